@@ -68,7 +68,7 @@ def throughput(presets: list[str], threads: int, quick: bool) -> list[dict]:
     import torch
 
     from nvsaug.render.config import preset
-    from nvsaug.render.field import Field
+    from nvsaug.render.field import Field, inference_mode
 
     torch.set_num_threads(threads)
     rows = []
@@ -97,6 +97,13 @@ def throughput(presets: list[str], threads: int, quick: bool) -> list[dict]:
                 with torch.no_grad():
                     field(x, d, field.appearance(img))
 
+            def forward_fp32():
+                conf.inference_dtype = "float32"
+                try:
+                    forward()
+                finally:
+                    conf.inference_dtype = "auto"
+
             def train():
                 sigma, rgb = field(x, d, field.appearance(img))
                 loss = sigma.mean() + ((rgb - 0.5) ** 2).mean()
@@ -105,7 +112,10 @@ def throughput(presets: list[str], threads: int, quick: bool) -> list[dict]:
                 opt.step()
 
             min_s = 1.0 if quick else 3.0
-            for what, fn in (("encoding fwd", encode), ("encoding+MLP fwd", forward),
+            with torch.no_grad():
+                mode = inference_mode(torch.device("cpu"), "auto")
+            for what, fn in (("encoding fwd", encode), (f"encoding+MLP fwd ({mode} MLPs)", forward),
+                             ("encoding+MLP fwd (fp32 MLPs)", forward_fp32),
                              ("encoding+MLP fwd+bwd+Adam", train)):
                 w, c, reps = _time_loop(fn, 2 if quick else 3, min_s)
                 rows.append({"preset": name, "impl": "fused" if fused else "torch", "what": what, "samples": n,
@@ -393,7 +403,17 @@ def main() -> None:
         print(f"   {json.dumps({k: v for k, v in row.items() if k in ('status', 'at', 'error')})}", flush=True)
     from nvsaug.dataset import atomic_write_json
 
-    atomic_write_json(OUT / "field.json", res)
+    out_json = OUT / "field.json"
+    if out_json.is_file():   # a run of some cases keeps the other cases' earlier results
+        old = json.loads(out_json.read_text())
+        if "throughput" not in cases and "throughput" in old:
+            res["throughput"] = old["throughput"]
+            res["throughput_loadavg_start"] = old.get("throughput_loadavg_start", old.get("loadavg_start"))
+        ran = {r["case"] for r in res["quality"]}
+        res["quality"] = [r for r in old.get("quality", []) if r.get("case") not in ran] + res["quality"]
+    if "throughput" in cases:
+        res["throughput_loadavg_start"] = res["loadavg_start"]
+    atomic_write_json(out_json, res)
     res["loadavg_end"] = os.getloadavg()
     print(tables(res))
     print(f"load average (1/5/15 min) at start {res['loadavg_start']}, at end {res['loadavg_end']} on "

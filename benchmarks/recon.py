@@ -2,6 +2,8 @@
 
 Cases
     basin-clear            synthetic 20 s clear basin run, ingested at 5 Hz (100 frames), sequential matching
+    basin-clear-60s        the same scene and seed over 60 s (300 frames, ≈ 115 USBL fixes): the alignment floor
+                           (the USBL's mean error over the run, see nvsaug.recon.evaluate) falls like 1/√fixes
     basin-sea              the same trajectory in sea turbidity, no enhancement
     basin-sea+clahe        sea turbidity, CLAHE on luminance before feature extraction
     basin-sea+grayworld    sea turbidity, gray-world white balance before feature extraction
@@ -9,7 +11,8 @@ Cases
                            centres of their transforms.json (imported with nvsaug.exports.import_transforms)
 
 Error against truth: synthetic cases use gt_camera_poses.csv (and show the USBL/compass poses' own error
-for reference); fox uses the transforms.json poses (so its "truth" is COLMAP's own earlier solution).
+for reference, and the alignment floor ‖mean USBL error‖ over the registered frames); fox uses the
+transforms.json poses (so its "truth" is COLMAP's own earlier solution).
 
 Usage: ``python benchmarks/recon.py [--cases basin-clear,fox] [--threads 2] [--keep]``; prints a table
 and writes ``benchmarks/out/recon.json``. Runs are cached under ``benchmarks/out/cache`` (synthetic runs)
@@ -30,7 +33,7 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
 ROOT = Path(__file__).resolve().parent
 OUT = ROOT / "out"
 FOX = ROOT.parent.parent / "shared" / "data" / "fox" / "transforms.json"
-CASES = ["basin-clear", "basin-sea", "basin-sea+clahe", "basin-sea+grayworld", "fox"]
+CASES = ["basin-clear", "basin-clear-60s", "basin-sea", "basin-sea+clahe", "basin-sea+grayworld", "fox"]
 
 
 def synth_dataset(turbidity: str, seconds: float = 20.0) -> tuple[Path, Path]:
@@ -58,7 +61,7 @@ def fox_dataset() -> tuple[Path, Path, int]:
 def run_case(name: str, threads: int, keep: bool) -> dict:
     from nvsaug.dataset import read_dataset, read_poses_csv
     from nvsaug.recon import ReconConfig, ReconError, main
-    from nvsaug.recon.evaluate import pose_errors, recon_errors
+    from nvsaug.recon.evaluate import pose_errors, recon_errors, usbl_mean_error
 
     extra = {}
     if name == "fox":
@@ -66,9 +69,9 @@ def run_case(name: str, threads: int, keep: bool) -> dict:
         conf = ReconConfig(max_image_size=1024, max_num_features=4096, num_threads=threads)
         extra["frames_missing_image"] = missing
     else:
-        turb = "clear" if name == "basin-clear" else "sea"
+        turb = "clear" if name.startswith("basin-clear") else "sea"
         t0 = time.perf_counter()
-        ds, truth = synth_dataset(turb)
+        ds, truth = synth_dataset(turb, seconds=60.0 if name.endswith("-60s") else 20.0)
         extra["synth_ingest_s"] = round(time.perf_counter() - t0, 1)
         enh = name.split("+")[1] if "+" in name else "none"
         conf = ReconConfig(matcher="sequential", enhance=enh, num_threads=threads)
@@ -96,6 +99,8 @@ def run_case(name: str, threads: int, keep: bool) -> dict:
         if name != "fox":
             src = read_dataset(ds).poses
             row["usbl_error"] = pose_errors(src, read_poses_csv(truth))
+            used = read_poses_csv(out / "dataset" / "poses.csv").images
+            row["alignment_floor_m"] = usbl_mean_error(src, read_poses_csv(truth), used)
     else:
         # a failed case still tells how far it got
         st = out / "work" / "state.json"
@@ -114,7 +119,7 @@ def _fmt(x, spec):
 
 
 def table(rows: list[dict]) -> str:
-    head = ("case", "imgs", "reg", "reproj px", "align rmse", "pos err med", "rot err med", "USBL pos/rot",
+    head = ("case", "imgs", "reg", "reproj px", "align rmse", "pos err med", "floor", "rot err med", "USBL pos/rot",
             "feat s", "match s", "map s", "total s")
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
@@ -130,7 +135,8 @@ def table(rows: list[dict]) -> str:
         lines.append(
             f"| {r['case']} | {r['images']} | {r['registered']} ({100 * r['registered_fraction']:.0f} %) | "
             f"{r['reproj_px']:.2f} | {_fmt(r['align_residual']['rmse'], '.4f')} | "
-            f"{te['position_m']['median']:.4f} | {te['orientation_deg']['median']:.3f}° | {u} | "
+            f"{te['position_m']['median']:.4f} | {_fmt(r.get('alignment_floor_m'), '.4f')} | "
+            f"{te['orientation_deg']['median']:.3f}° | {u} | "
             f"{t.get('features', 0):.0f} | {t.get('matches', 0):.0f} | {t.get('model', 0):.0f} | {r['wall_s']:.0f} |")
     return "\n".join(lines)
 

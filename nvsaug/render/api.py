@@ -42,13 +42,21 @@ class FieldRenderer:
         self.field_dir = field_dir
         self.image_names = image_names
         self.device = device
+        self.coarse_stride: int | None = None   # None = auto (see render)
 
     @property
     def box(self):
         return self.model.box
 
     def render(self, T_wc: np.ndarray, camera: Camera, appearance: int | None = None,
-               chunk: int = 16384) -> RenderOutput:
+               chunk: int = 16384, coarse_stride: int | None = None) -> RenderOutput:
+        """Render at camera-to-world ``T_wc``.
+
+        ``coarse_stride`` s shares the coarse pass over s×s pixel blocks (1 = one coarse ray per pixel); ``None``
+        (default, or ``self.coarse_stride``) = 2 when the short image side has ≥ 128 pixels, else 1. Measured on the
+        demo field at 224×224: 49 dB PSNR from the per-pixel render, 0.9 % median depth change, 1.6× faster; at
+        32×24 it costs ≈ 1 dB, hence per-pixel for small images.
+        """
         import torch
 
         from nvsaug.render.scene import camera_dirs_grid
@@ -67,7 +75,10 @@ class FieldRenderer:
         R = torch.from_numpy(T_wc[:3, :3]).float().to(dev)
         c = torch.from_numpy((T_wc[:3, 3] - box.centre) / box.scale).float().to(dev)
         with torch.no_grad():
-            r = self.model.render_image(R, c, dc, zs, appearance, chunk=chunk)
+            stride = coarse_stride if coarse_stride is not None else self.coarse_stride
+            if stride is None:
+                stride = 2 if min(camera.width, camera.height) >= 128 else 1
+            r = self.model.render_image(R, c, dc, zs, appearance, chunk=chunk, coarse_stride=int(stride))
         f = lambda t: np.ascontiguousarray(t.float().cpu().numpy(), dtype=np.float32)  # noqa: E731
         return RenderOutput(rgb=np.clip(f(r["rgb"]), 0, 1), depth=f(r["depth"]),
                             accumulation=np.clip(f(r["acc"]), 0, 1), depth_std=f(r["depth_std"]))

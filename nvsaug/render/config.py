@@ -71,6 +71,7 @@ class FieldConfig:
     final_eval_width: int = 160      # eval.json: held-out frames rendered at most this wide
     holdout_every: int = 8           # without splits/val.txt: every n-th image is held out
     device: str = "auto"
+    inference_dtype: str = "auto"    # MLPs without gradients: auto (bf16 where the hardware has it) | float32
     use_fused: bool = True           # the C++/OpenMP hash-grid kernel on CPU (falls back to torch)
     threads: int = 2
     preset: str = "cpu-fast"

@@ -62,17 +62,26 @@ def composite(sigma, rgb, t0, t1, scale, medium=None, background=None):
     return out, w, acc, s_mid
 
 
+def coarse_pass(field: Field, grid: OccupancyGrid, origins: torch.Tensor, dirs: torch.Tensor, edges: torch.Tensor,
+                termination_T: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Coarse weights and mask (R,S) of the candidate bins (:func:`nvsaug.render.sampler.coarse_weights`)."""
+    ext = field.grid._ext if field.grid.fused_active else None
+    return coarse_weights(field.density, grid, origins, dirs, edges, termination_T, ext=ext)
+
+
 def render_rays(field: Field, grid: OccupancyGrid, rays: RayBundle, edges: torch.Tensor, scale: float,
                 fine_samples: int, termination_T: float, gen: torch.Generator | None = None,
-                app: torch.Tensor | None = None) -> dict:
+                app: torch.Tensor | None = None,
+                coarse: tuple[torch.Tensor, torch.Tensor] | None = None) -> dict:
     """Render a bundle: coarse pass (no grad) → resampled intervals → field → composite.
 
     ``app`` (R,A) overrides the per-ray appearance codes (else ``field.appearance(rays.image_idx)``).
     ``gen`` jitters the resampling (training); ``None`` = deterministic midpoints (rendering).
+    ``coarse`` = precomputed (weights, mask) (R,S) to resample from (shared coarse pass of an image).
     """
-    dens = field.density
-    ext = field.grid._ext if field.grid.fused_active else None
-    w_c, mask = coarse_weights(dens, grid, rays.origins, rays.dirs, edges, termination_T, ext=ext)
+    if coarse is None:
+        coarse = coarse_pass(field, grid, rays.origins, rays.dirs, edges, termination_T)
+    w_c, mask = coarse
     t0, t1 = resample(edges, w_c, mask, fine_samples, gen)
     tm = 0.5 * (t0 + t1)
     R, K = tm.shape

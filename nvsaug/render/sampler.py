@@ -7,6 +7,9 @@ inverse-CDF resampling (the shared-network analogue of nerfacto's proposal sampl
    (``v ← max(decay·v, σ(random point in cell))``); a cell is occupied if ``v > min(τ/Δt_min, mean v)``.
 3. Coarse pass (no gradient): σ at the candidates in occupied cells only, marched in chunks along the ray;
    a ray stops once its transmittance ``T < termination_T``. Weights ``w_i = T_i (1 − e^{−σ_i Δ_i})``.
+   When rendering an image, the coarse pass may run once per ``s×s`` pixel block (ray through the block's mean
+   direction; :func:`shared_coarse`): a pixel resamples from the max of the weights of its block and the 8
+   neighbouring blocks (so a pixel at a silhouette edge keeps both surfaces), ≈ s² fewer coarse samples.
 4. ``K+1`` edges drawn from the piecewise-constant pdf ``∝ w + floor`` (stratified, jittered when training);
    the ``K`` intervals between them are the samples that are trained and rendered.
 """
@@ -149,3 +152,33 @@ def resample(edges: torch.Tensor, w: torch.Tensor, mask: torch.Tensor, k: int, g
     t = e0 + ((u - c0) / p).clamp(0, 1) * (e1 - e0)
     t = torch.sort(t, dim=1).values
     return t[:, :-1], t[:, 1:]
+
+
+def block_directions(dirs: torch.Tensor, stride: int) -> torch.Tensor:
+    """Unit mean direction of each ``stride×stride`` pixel block of (H,W,3) directions → (Hb,Wb,3) (edge blocks
+    average the pixels they have)."""
+    d = torch.nn.functional.avg_pool2d(dirs.permute(2, 0, 1)[None], stride, stride, ceil_mode=True)[0]
+    return torch.nn.functional.normalize(d.permute(1, 2, 0), dim=-1).contiguous()
+
+
+def shared_coarse(w: torch.Tensor, mask: torch.Tensor, hb: int, wb: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """3×3 max of block coarse weights / OR of masks over the (hb, wb) block grid; (hb·wb, S) each."""
+    def pool(t: torch.Tensor) -> torch.Tensor:
+        t = t.reshape(hb, wb, -1)
+        r = t.clone()
+        r[1:] = torch.maximum(r[1:], t[:-1])
+        r[:-1] = torch.maximum(r[:-1], t[1:])
+        c = r.clone()
+        c[:, 1:] = torch.maximum(c[:, 1:], r[:, :-1])
+        c[:, :-1] = torch.maximum(c[:, :-1], r[:, 1:])
+        return c.reshape(hb * wb, -1)
+
+    return pool(w), pool(mask)
+
+
+def pixel_blocks(h: int, w: int, stride: int, device) -> torch.Tensor:
+    """Flat block index (H·W,) of every pixel for ``stride×stride`` blocks."""
+    wb = -(-w // stride)
+    i = torch.arange(h, device=device) // stride
+    j = torch.arange(w, device=device) // stride
+    return (i[:, None] * wb + j[None, :]).reshape(-1)

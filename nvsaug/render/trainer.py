@@ -29,10 +29,10 @@ import torch
 
 from nvsaug.dataset import Camera, DatasetError, atomic_write_bytes, atomic_write_json, read_dataset
 from nvsaug.render.config import FieldConfig
-from nvsaug.render.field import Field
+from nvsaug.render.field import Field, inference_mode, run_mlp
 from nvsaug.render.losses import RobustLoss, psnr
-from nvsaug.render.renderer import RayBundle, render_rays
-from nvsaug.render.sampler import OccupancyGrid, candidate_edges
+from nvsaug.render.renderer import RayBundle, coarse_pass, render_rays
+from nvsaug.render.sampler import OccupancyGrid, block_directions, candidate_edges, pixel_blocks, shared_coarse
 from nvsaug.render.scene import SceneBox, camera_dirs_grid, read_ply_points, scene_box
 
 CKPT_DIR = "checkpoints"
@@ -164,8 +164,9 @@ class FieldModel(torch.nn.Module):
         return self.field.appearance.weight[int(image_idx)][None].expand(n, -1)
 
     def density_u(self, u: torch.Tensor) -> torch.Tensor:
-        h = self.field.density_mlp(self.field.grid(u.contiguous()))
-        return torch.exp(h[:, 0] - 1.0)
+        enc = self.field.grid(u.contiguous())
+        h = run_mlp(self.field.density_mlp, enc, inference_mode(enc.device, self.conf.inference_dtype))
+        return torch.exp(h[:, 0].float() - 1.0)
 
     def render(self, rays: RayBundle, gen: torch.Generator | None = None, app: torch.Tensor | None = None) -> dict:
         c = self.conf
@@ -174,17 +175,36 @@ class FieldModel(torch.nn.Module):
 
     @torch.no_grad()
     def render_image(self, R_wc: torch.Tensor, centre_n: torch.Tensor, dirs_cam: torch.Tensor, z_scale: torch.Tensor,
-                     image_idx: int | None = None, chunk: int = 8192) -> dict:
-        """Full image (H,W) from camera-frame unit directions; returns tensors rgb/depth/acc/depth_std."""
+                     image_idx: int | None = None, chunk: int = 8192, coarse_stride: int = 1) -> dict:
+        """Full image (H,W) from camera-frame unit directions; returns tensors rgb/depth/acc/depth_std.
+
+        ``coarse_stride`` s > 1 runs the coarse pass once per s×s pixel block (see :mod:`nvsaug.render.sampler`).
+        """
         H, W = dirs_cam.shape[:2]
         d = (dirs_cam.reshape(-1, 3) @ R_wc.T).contiguous()
         zs = z_scale.reshape(-1)
         o = centre_n[None].expand(d.shape[0], 3)
+        c = self.conf
+        shared = None
+        if coarse_stride > 1:
+            db = block_directions(d.reshape(H, W, 3), coarse_stride)
+            hb, wb = db.shape[:2]
+            db = db.reshape(-1, 3)
+            ob = centre_n[None].expand(db.shape[0], 3).contiguous()
+            parts = [coarse_pass(self.field, self.grid, ob[s:s + chunk], db[s:s + chunk], self.edges, c.termination_T)
+                     for s in range(0, db.shape[0], chunk)]
+            shared = shared_coarse(torch.cat([p[0] for p in parts]), torch.cat([p[1] for p in parts]), hb, wb)
+            block_of = pixel_blocks(H, W, coarse_stride, d.device)
         outs = {k: [] for k in ("rgb", "depth", "acc", "depth_std")}
         for s in range(0, d.shape[0], chunk):
             n = min(chunk, d.shape[0] - s)
             app = self.appearance_for(image_idx, n)
-            r = self.render(RayBundle(o[s:s + n].contiguous(), d[s:s + n], zs[s:s + n], None), None, app)
+            coarse = None
+            if shared is not None:
+                b = block_of[s:s + n]
+                coarse = (shared[0][b], shared[1][b])
+            r = render_rays(self.field, self.grid, RayBundle(o[s:s + n].contiguous(), d[s:s + n], zs[s:s + n], None),
+                            self.edges, self.box.scale, c.fine_samples, c.termination_T, None, app, coarse)
             for k in outs:
                 outs[k].append(r[k])
         return {k: torch.cat(v).reshape(H, W, -1).squeeze(-1) for k, v in outs.items()}

@@ -17,7 +17,7 @@ import pytest
 from nvsaug.dataset import (DatasetMeta, read_dataset, read_poses_csv, write_dataset_files,
                             write_image)
 from nvsaug.recon import ReconConfig, ReconError, main, read_points_ply
-from nvsaug.recon.evaluate import pose_errors, recon_errors
+from nvsaug.recon.evaluate import pose_errors, recon_errors, usbl_mean_error
 
 MAX_IMAGES = 40
 
@@ -113,9 +113,7 @@ def test_aligned_poses_beat_the_usbl(recon_basin, recon_basin_dataset, basin_tru
     src = read_dataset(recon_basin_dataset).poses
     used = read_poses_csv(recon_basin / "dataset" / "poses.csv").images
     usbl = pose_errors(src.subset([src.index()[n] for n in used]), truth)
-    ti = truth.index()
-    floor = float(np.linalg.norm((src.positions[[src.index()[n] for n in used]]
-                                  - truth.positions[[ti[n] for n in used]]).mean(axis=0)))
+    floor = usbl_mean_error(src, truth, used)
     print(f"\nrecon vs truth: {err}\nusbl vs truth: {usbl}\nusbl mean error (alignment floor): {floor:.3f} m")
     assert err["num_images"] >= 0.95 * MAX_IMAGES
     assert err["orientation_deg"]["median"] < 0.5

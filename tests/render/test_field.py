@@ -85,3 +85,40 @@ def test_bad_inputs_name_the_problem(tmp_path):
         from nvsaug.render.config import preset
 
         preset("fast-please")
+
+
+def test_bf16_inference_renders_like_fp32(tiny_field, toy_scene):
+    """The gradient-free bf16 MLP path (oneDNN on CPUs with bf16, else autocast) changes renders by noise only."""
+    ds = read_dataset(toy_scene)
+    r = load_field(tiny_field, device="cpu")
+    T = ds.poses.matrices()[4]
+    outs = {}
+    for dt in ("float32", "bfloat16"):
+        r.model.conf.inference_dtype = dt
+        outs[dt] = r.render(T, ds.meta.camera, coarse_stride=1)
+    a, b = outs["float32"], outs["bfloat16"]
+    assert not np.array_equal(a.rgb, b.rgb)          # the bf16 path really ran
+    assert _psnr(a.rgb, b.rgb) > 45.0
+    assert np.median(np.abs(a.depth - b.depth) / a.depth) < 0.01
+    r.model.conf.inference_dtype = "fp16"
+    with pytest.raises(ValueError, match="inference_dtype"):
+        r.render(T, ds.meta.camera)
+
+
+def test_shared_coarse_pass_renders_like_per_pixel(tiny_field, toy_scene):
+    """coarse_stride 2 (one coarse ray per 2×2 block, 3×3 block max) ≈ the per-pixel coarse pass, on an image
+    whose size is not a multiple of the stride (and large enough for the default to pick stride 2)."""
+    ds = read_dataset(toy_scene)
+    r = load_field(tiny_field, device="cpu")
+    cam = ds.meta.camera.scaled(171, 129)
+    T = ds.poses.matrices()[2]
+    auto = r.render(T, cam)
+    assert np.array_equal(auto.rgb, r.render(T, cam, coarse_stride=2).rgb)
+    for k in (2, 7):
+        T = ds.poses.matrices()[k]
+        a = r.render(T, cam, coarse_stride=1)
+        b = r.render(T, cam, coarse_stride=2)
+        gt, gd = render_pose(T, cam)
+        assert _psnr(a.rgb, b.rgb) > 35.0
+        assert _psnr(b.rgb, gt) > _psnr(a.rgb, gt) - 0.5
+        assert np.median(np.abs(b.depth - a.depth) / a.depth) < 0.03
