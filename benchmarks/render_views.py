@@ -65,10 +65,10 @@ def run_mode(name: str, conf: RenderViewsConfig, field: Path, poses: Path, work:
     rate = rep["images_per_s"]
     startup = max(wall - rep["seconds_render"], 0.0)
     d4_s = startup + D4_IMAGES / rate
-    row = {"mode": name, "images": n, "wall_s": wall, "render_s": rep["seconds_render"], "startup_s": startup,
+    row = {"mode": name, "fine_samples": conf.fine_samples or "field", "images": n, "wall_s": wall, "render_s": rep["seconds_render"], "startup_s": startup,
            "images_per_s": rate, "d4_minutes": d4_s / 60.0, "workers": len(rep["workers"]),
            "meets_target": d4_s / 60.0 < TARGET_MIN}
-    if name == "serial":  # in-process: CPU time is the work, whatever else shares the cores
+    if name.startswith("serial"):  # in-process: CPU time is the work, whatever else shares the cores
         row["cpu_s_per_image"] = cpu / max(n, 1)
         row["d4_minutes_idle_2core_estimate"] = D4_IMAGES * cpu / max(n, 1) / 2 / 60.0
     return row
@@ -82,7 +82,9 @@ def main_cli() -> None:
     ap.add_argument("--subset", type=int, default=8)
     ap.add_argument("--size", type=int, default=224)
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--modes", default="serial,workers,ray")
+    ap.add_argument("--modes", default="serial,serial-k,workers,ray",
+                    help="serial | serial-k (the field's training samples per ray instead of render-views' "
+                         "default 24) | workers | ray")
     args = ap.parse_args()
 
     work = Path(tempfile.mkdtemp(prefix="bench_rv_"))
@@ -100,6 +102,7 @@ def main_cli() -> None:
         poses = subset_poses(ds, args.subset, work / "poses.csv")
         base = dict(width=args.size, height=args.size)
         modes = {"serial": RenderViewsConfig(**base),
+                 "serial-k": RenderViewsConfig(**base, fine_samples=None),   # the field's own samples per ray
                  "workers": RenderViewsConfig(**base, workers=args.workers, batch=1),
                  "ray": RenderViewsConfig(**base, ray="local", workers=args.workers, batch=1)}
         rows = [run_mode(m, modes[m], field, poses, work) for m in args.modes.split(",")]
@@ -110,11 +113,11 @@ def main_cli() -> None:
     load = os.getloadavg()
     print(f"render-views, {args.size}x{args.size}, subset of {args.subset} poses, {os.cpu_count()} CPUs, "
           f"load average {load[0]:.1f} (field {'given' if args.field else f'trained {args.iters} it in {t_field:.0f} s'})")
-    hdr = f"{'mode':8s} {'workers':>7s} {'img/s':>8s} {'startup s':>9s} {'D4 (4193) min':>14s} {'< 45 min':>8s}"
+    hdr = f"{'mode':8s} {'samples':>7s} {'workers':>7s} {'img/s':>8s} {'startup s':>9s} {'D4 (4193) min':>14s} {'< 45 min':>8s}"
     print(hdr)
     print("-" * len(hdr))
     for r in rows:
-        print(f"{r['mode']:8s} {r['workers']:7d} {r['images_per_s']:8.3f} {r['startup_s']:9.1f} "
+        print(f"{r['mode']:8s} {str(r['fine_samples']):>7s} {r['workers']:7d} {r['images_per_s']:8.3f} {r['startup_s']:9.1f} "
               f"{r['d4_minutes']:14.1f} {str(r['meets_target']):>8s}")
     out = Path(__file__).resolve().parent / "out" / "render_views.json"
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -123,7 +126,7 @@ def main_cli() -> None:
                                "d4_images": D4_IMAGES, "target_minutes": TARGET_MIN, "rows": rows}, indent=2))
     for r in rows:
         if "cpu_s_per_image" in r:
-            print(f"serial: {r['cpu_s_per_image']:.2f} CPU-s per image → D4 on 2 idle cores ≈ "
+            print(f"{r['mode']}: {r['cpu_s_per_image']:.2f} CPU-s per image → D4 on 2 idle cores ≈ "
                   f"{r['d4_minutes_idle_2core_estimate']:.0f} min (CPU time / 2)")
     print(f"wrote {out}")
 

@@ -26,6 +26,10 @@ def render_views(
     batch: int = typer.Option(4, "--batch", help="poses per task"),
     device: str = typer.Option("auto", "--device", help="field device: auto | cpu | cuda"),
     appearance: int = typer.Option(None, "--appearance", help="appearance embedding index (default: mean)"),
+    fine_samples: int = typer.Option(24, "--fine-samples", help="field: samples per ray (0 = the field's "
+                                     "training value)"),
+    coarse_stride: int = typer.Option(0, "--coarse-stride", help="field: one coarse ray per s×s pixels "
+                                      "(0 = auto: 2 from 128 px up)"),
     overwrite: bool = typer.Option(False, "--overwrite", help="discard an OUT made with other arguments"),
     points: Path = typer.Option(None, "--points", help="posegen structure: recon points3D.ply "
                                 "(default: the field's depth, or the --mesh)"),
@@ -51,7 +55,8 @@ def render_views(
     try:
         conf = RenderViewsConfig(width=width, height=height, min_confidence=min_confidence,
                                  low_confidence=low_confidence, appearance=appearance, workers=workers, ray=ray,
-                                 batch=batch, device=device, overwrite=overwrite)
+                                 batch=batch, device=device, overwrite=overwrite,
+                                 fine_samples=fine_samples or None, coarse_stride=coarse_stride or None)
     except ValueError as e:
         raise typer.BadParameter(str(e)) from None
     spec = RendererSpec("field", str(field), device) if field is not None else RendererSpec("mesh", str(mesh))

@@ -35,6 +35,8 @@ class RenderOutput:
 class FieldRenderer:
     """A trained field loaded for rendering (no gradients)."""
 
+    accepts_render_options = True   # render(..., fine_samples=, coarse_stride=) (render-views passes them)
+
     def __init__(self, model, camera: Camera, digest: str, field_dir: Path, image_names: list[str], device):
         self.model = model
         self.camera = camera
@@ -49,8 +51,11 @@ class FieldRenderer:
         return self.model.box
 
     def render(self, T_wc: np.ndarray, camera: Camera, appearance: int | None = None,
-               chunk: int = 16384, coarse_stride: int | None = None) -> RenderOutput:
+               chunk: int = 16384, coarse_stride: int | None = None,
+               fine_samples: int | None = None) -> RenderOutput:
         """Render at camera-to-world ``T_wc``.
+
+        ``fine_samples`` per ray (default: the field's training value, ``FieldConfig.fine_samples``).
 
         ``coarse_stride`` s shares the coarse pass over s×s pixel blocks (1 = one coarse ray per pixel); ``None``
         (default, or ``self.coarse_stride``) = 2 when the short image side has ≥ 128 pixels, else 1. Measured on the
@@ -78,7 +83,10 @@ class FieldRenderer:
             stride = coarse_stride if coarse_stride is not None else self.coarse_stride
             if stride is None:
                 stride = 2 if min(camera.width, camera.height) >= 128 else 1
-            r = self.model.render_image(R, c, dc, zs, appearance, chunk=chunk, coarse_stride=int(stride))
+            if fine_samples is not None and int(fine_samples) < 2:
+                raise ValueError(f"render: fine_samples must be ≥ 2, got {fine_samples}")
+            r = self.model.render_image(R, c, dc, zs, appearance, chunk=chunk, coarse_stride=int(stride),
+                                        fine_samples=None if fine_samples is None else int(fine_samples))
         f = lambda t: np.ascontiguousarray(t.float().cpu().numpy(), dtype=np.float32)  # noqa: E731
         return RenderOutput(rgb=np.clip(f(r["rgb"]), 0, 1), depth=f(r["depth"]),
                             accumulation=np.clip(f(r["acc"]), 0, 1), depth_std=f(r["depth_std"]))

@@ -175,10 +175,12 @@ class FieldModel(torch.nn.Module):
 
     @torch.no_grad()
     def render_image(self, R_wc: torch.Tensor, centre_n: torch.Tensor, dirs_cam: torch.Tensor, z_scale: torch.Tensor,
-                     image_idx: int | None = None, chunk: int = 8192, coarse_stride: int = 1) -> dict:
+                     image_idx: int | None = None, chunk: int = 8192, coarse_stride: int = 1,
+                     fine_samples: int | None = None) -> dict:
         """Full image (H,W) from camera-frame unit directions; returns tensors rgb/depth/acc/depth_std.
 
-        ``coarse_stride`` s > 1 runs the coarse pass once per s×s pixel block (see :mod:`nvsaug.render.sampler`).
+        ``coarse_stride`` s > 1 runs the coarse pass once per s×s pixel block (see :mod:`nvsaug.render.sampler`);
+        ``fine_samples`` overrides ``conf.fine_samples``.
         """
         H, W = dirs_cam.shape[:2]
         d = (dirs_cam.reshape(-1, 3) @ R_wc.T).contiguous()
@@ -204,7 +206,8 @@ class FieldModel(torch.nn.Module):
                 b = block_of[s:s + n]
                 coarse = (shared[0][b], shared[1][b])
             r = render_rays(self.field, self.grid, RayBundle(o[s:s + n].contiguous(), d[s:s + n], zs[s:s + n], None),
-                            self.edges, self.box.scale, c.fine_samples, c.termination_T, None, app, coarse)
+                            self.edges, self.box.scale, fine_samples or c.fine_samples, c.termination_T, None, app,
+                            coarse)
             for k in outs:
                 outs[k].append(r[k])
         return {k: torch.cat(v).reshape(H, W, -1).squeeze(-1) for k, v in outs.items()}

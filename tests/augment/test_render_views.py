@@ -68,8 +68,10 @@ def test_field_render_dataset_validates(baseline, toy_field, field_poses):
     _, extra = read_poses_csv(baseline / "poses.csv", keep_extra=True)
     conf = np.array(extra["confidence"], float)
     assert np.all((conf >= 0) & (conf <= 1))
-    # the stored depth is the field's depth in mm where opaque
-    out = r.render(ds.poses.matrices()[3], cam)
+    # the stored depth is the field's depth in mm where opaque (rendered with render-views' settings)
+    rc = RenderViewsConfig(width=W, height=H)
+    assert prov["render"]["fine_samples"] == rc.fine_samples == 24
+    out = r.render(ds.poses.matrices()[3], cam, fine_samples=rc.fine_samples, coarse_stride=rc.coarse_stride)
     d = cv2.imread(str(baseline / "depth" / "000003.png"), cv2.IMREAD_UNCHANGED)
     assert d.dtype == np.uint16 and d.shape == (H, W)
     ok = out.accumulation >= 0.5
