@@ -57,6 +57,10 @@ class FieldConfig:
     seed: int = 0
     image_max_width: int = 320       # images are downscaled to at most this width for training
     # robust loss (RobustNeRF)
+    # mip-NeRF 360 distortion loss (nerfacto uses 0.002 in its own distance space). On the demo basin, 3 min:
+    # 0 → 32.04 dB / SSIM 0.865, novel-view depth spread 0.050 (another run of the same config: 0.17, fog);
+    # 5e-4 → 32.29 dB / 0.865, spread 0.017; 2e-3 → 31.41 dB / 0.818, spread 0.011
+    distortion_weight: float = 5e-4
     robust: bool = False
     patch_size: int = 8
     robust_quantile: float = 0.8

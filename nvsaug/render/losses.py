@@ -11,6 +11,13 @@ RobustNeRF on a batch of ``P`` patches of ``p×p`` rays, residual ``ε = ‖Ĉ �
    ``W₃' = W₃ ∧ ¬(¬W̃ ∧ dilate₃ₓ₃(¬W₃))``. Isolated residuals touch no smoothed outlier and stay inliers;
 4. patch inlier test: a patch is an inlier if ``mean(W₃') ≥ T_R``; otherwise all its pixels are dropped;
 5. weight ``ω = W₃' ∧ patch_inlier``; loss ``Σ ω ε / Σ ω``.
+
+Distortion loss (mip-NeRF 360, Barron et al. 2022; weight ``FieldConfig.distortion_weight``): for a ray's intervals with
+weights ``w_i``, midpoints ``m_i`` and widths ``δ_i`` in the contracted distance ``g(t) = t`` (t ≤ 1), ``2 − 1/t``
+(t > 1) (normalised units), ``L_dist = Σ_{i,j} w_i w_j |m_i − m_j| + ⅓ Σ_i w_i² δ_i``, computed in O(K) with
+prefix sums ``Σ_{i,j} w_i w_j |m_i − m_j| = 2 Σ_i w_i (m_i W_{<i} − S_{<i})``, ``W_{<i} = Σ_{j<i} w_j``,
+``S_{<i} = Σ_{j<i} w_j m_j`` (midpoints sorted). It pulls each ray's weight into one compact interval: surfaces
+instead of fog.
 """
 
 from __future__ import annotations
@@ -21,6 +28,22 @@ import torch.nn.functional as F
 
 def mse(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     return ((pred - target) ** 2).mean()
+
+
+def _contract_t(t: torch.Tensor) -> torch.Tensor:
+    return torch.where(t <= 1.0, t, 2.0 - 1.0 / t.clamp_min(1e-6))
+
+
+def distortion_loss(weights: torch.Tensor, t0: torch.Tensor, t1: torch.Tensor) -> torch.Tensor:
+    """Mean over rays of ``L_dist`` for (R,K) weights on sorted intervals ``[t0, t1)`` (normalised units)."""
+    g0, g1 = _contract_t(t0), _contract_t(t1)
+    m, delta = 0.5 * (g0 + g1), (g1 - g0).clamp_min(0)
+    wm = weights * m
+    W_before = torch.cumsum(weights, dim=1) - weights
+    S_before = torch.cumsum(wm, dim=1) - wm
+    inter = 2.0 * (weights * (m * W_before - S_before)).sum(1)
+    intra = (weights ** 2 * delta).sum(1) / 3.0
+    return (inter + intra).mean()
 
 
 def psnr(mse_value: float) -> float:

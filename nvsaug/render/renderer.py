@@ -95,5 +95,6 @@ def render_rays(field: Field, grid: OccupancyGrid, rays: RayBundle, edges: torch
     depth = (w * z).sum(1) / accc
     var = (w * (z - depth[:, None]) ** 2).sum(1) / accc
     return {"rgb": out, "acc": acc, "depth": depth, "depth_std": var.clamp_min(0).sqrt(), "weights": w,
+            "t0": t0, "t1": t1,
             "n_coarse": int(mask.sum()), "n_fine": R * K}
 

@@ -30,7 +30,7 @@ import torch
 from nvsaug.dataset import Camera, DatasetError, atomic_write_bytes, atomic_write_json, read_dataset
 from nvsaug.render.config import FieldConfig
 from nvsaug.render.field import Field, inference_mode, run_mlp
-from nvsaug.render.losses import RobustLoss, psnr
+from nvsaug.render.losses import RobustLoss, distortion_loss, psnr
 from nvsaug.render.renderer import RayBundle, coarse_pass, render_rays
 from nvsaug.render.sampler import OccupancyGrid, block_directions, candidate_edges, pixel_blocks, shared_coarse
 from nvsaug.render.scene import SceneBox, camera_dirs_grid, read_ply_points, scene_box
@@ -300,6 +300,8 @@ class Trainer:
         else:
             loss = ((out["rgb"] - target) ** 2).mean()
             inlier = 1.0
+        if c.distortion_weight > 0:
+            loss = loss + c.distortion_weight * distortion_loss(out["weights"], out["t0"], out["t1"])
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
         self.opt.step()
