@@ -19,6 +19,8 @@ def train_field_cmd(
     device: str = typer.Option("auto", "--device", help="auto | cpu | cuda"),
     robust: Optional[bool] = typer.Option(None, "--robust/--no-robust", help="RobustNeRF loss (transient masking)"),
     water: Optional[bool] = typer.Option(None, "--water/--no-water", help="SeaThru-style water medium"),
+    distortion: Optional[float] = typer.Option(None, "--distortion", help="distortion-loss weight (mip-NeRF 360; "
+                                               "0 = off, the default; 5e-4 sharpens depth but blurs haze)"),
     max_width: Optional[int] = typer.Option(None, "--max-width", help="train on images downscaled to this width"),
     threads: int = typer.Option(2, "--threads", help="CPU threads"),
     quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
@@ -29,7 +31,7 @@ def train_field_cmd(
 
     if minutes is not None and iters is not None:
         raise typer.BadParameter("give either --minutes or --iters, not both")
-    conf = preset(preset_name, seed=seed, device=device, robust=robust, water_medium=water,
+    conf = preset(preset_name, seed=seed, device=device, robust=robust, water_medium=water, distortion_weight=distortion,
                   image_max_width=max_width, threads=threads, minutes=minutes, max_iters=iters)
     final = train_field(conf, recon, out, resume=resume, progress=not quiet)
     import json

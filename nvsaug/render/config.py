@@ -57,10 +57,11 @@ class FieldConfig:
     seed: int = 0
     image_max_width: int = 320       # images are downscaled to at most this width for training
     # robust loss (RobustNeRF)
-    # mip-NeRF 360 distortion loss (nerfacto uses 0.002 in its own distance space). On the demo basin, 3 min:
-    # 0 → 32.04 dB / SSIM 0.865, novel-view depth spread 0.050 (another run of the same config: 0.17, fog);
-    # 5e-4 → 32.29 dB / 0.865, spread 0.017; 2e-3 → 31.41 dB / 0.818, spread 0.011
-    distortion_weight: float = 5e-4
+    # mip-NeRF 360 distortion loss (nerfacto uses 0.002 in its own distance space); off by default. Demo basin, 3 min:
+    # 0 → 32.04 dB / 0.865 held-out, novel-view depth spread 0.050 (another run: 0.17, fog); 5e-4 → 32.29 dB,
+    # spread 0.017. But on benchmarks/field.py's basin (novel poses vs true renders) 5e-4 costs ≈ 3 dB
+    # (29.75 vs 32.78 dB at 5 min): it squeezes the water's volumetric haze onto surfaces.
+    distortion_weight: float = 0.0
     robust: bool = False
     patch_size: int = 8
     robust_quantile: float = 0.8
