@@ -229,21 +229,27 @@ def basin_recon(threads: int, fresh: bool, seconds: float = 20.0) -> tuple[Path,
     return rec_dir, run_dir, times
 
 
-def basin_case(minutes: float, threads: int, fresh: bool, eval_width: int, preset_name: str) -> dict:
+def basin_truth_frame(rec_dir: Path, run_dir: Path):
+    """(RECON dataset, names in both, T_rec, T_gt, (s, R, t)): the frames the RECON and the true poses share and
+    the world → RECON similarity fitted to all their camera centres (removes the USBL alignment error)."""
     from nvsaug.dataset import read_dataset, read_poses_csv
-    from nvsaug.geometry import make_T
-    from nvsaug.render.config import preset
-    from nvsaug.synth import render_true_views
 
-    rec_dir, run_dir, times = basin_recon(threads, fresh)
     rec = read_dataset(rec_dir / "dataset")
     gt = read_poses_csv(run_dir / "gt_camera_poses.csv")
     gi = gt.index()
     names = [n for n in rec.poses.images if n in gi]
     T_rec = rec.poses.matrices()[[rec.poses.index()[n] for n in names]]
     T_gt = gt.matrices()[[gi[n] for n in names]]
-    # world → RECON frame: similarity fitted to all camera centres (removes the USBL alignment error)
-    s, R, t = _umeyama(T_gt[:, :3, 3], T_rec[:, :3, 3])
+    return rec, names, T_rec, T_gt, _umeyama(T_gt[:, :3, 3], T_rec[:, :3, 3])
+
+
+def basin_case(minutes: float, threads: int, fresh: bool, eval_width: int, preset_name: str) -> dict:
+    from nvsaug.geometry import make_T
+    from nvsaug.render.config import preset
+    from nvsaug.synth import render_true_views
+
+    rec_dir, run_dir, times = basin_recon(threads, fresh)
+    rec, names, T_rec, T_gt, (s, R, t) = basin_truth_frame(rec_dir, run_dir)
     res = np.linalg.norm((s * T_gt[:, :3, 3] @ R.T + t) - T_rec[:, :3, 3], axis=1)
     R_res = np.einsum("nji,njk->nik", R @ T_gt[:, :3, :3], T_rec[:, :3, :3])    # (R R_gt)ᵀ R_rec
     ang = np.degrees(np.arccos(np.clip((np.trace(R_res, axis1=1, axis2=2) - 1) / 2, -1, 1)))

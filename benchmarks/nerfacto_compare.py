@@ -191,18 +191,12 @@ def _pick(held: list[int], n: int) -> list[int]:
 
 def basin_case(threads: int, n_views: int) -> dict:
     """field.py ``basin_case`` without the training: RECON, the world → RECON similarity, held-out frames."""
-    from nvsaug.dataset import Camera, read_dataset, read_poses_csv
+    from nvsaug.dataset import Camera
     from nvsaug.geometry import make_T
     from nvsaug.synth import render_true_views
 
     rec_dir, run_dir, _ = fb.basin_recon(threads, fresh=False)      # cached: synth / ingest / recon skipped
-    rec = read_dataset(rec_dir / "dataset")
-    gt = read_poses_csv(run_dir / "gt_camera_poses.csv")
-    gi = gt.index()
-    names = [n for n in rec.poses.images if n in gi]
-    T_rec = rec.poses.matrices()[[rec.poses.index()[n] for n in names]]
-    T_gt = gt.matrices()[[gi[n] for n in names]]
-    s, R, t = fb._umeyama(T_gt[:, :3, 3], T_rec[:, :3, 3])
+    rec, names, T_rec, T_gt, (s, R, t) = fb.basin_truth_frame(rec_dir, run_dir)
     field_dir = CACHE / "basin_field"
     cfg = json.loads((field_dir / "config.json").read_text())
     held = _pick([names.index(n) for n in cfg["eval"] if n in names], n_views)

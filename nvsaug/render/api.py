@@ -44,7 +44,6 @@ class FieldRenderer:
         self.field_dir = field_dir
         self.image_names = image_names
         self.device = device
-        self.coarse_stride: int | None = None   # None = auto (see render)
 
     @property
     def box(self):
@@ -58,7 +57,7 @@ class FieldRenderer:
         ``fine_samples`` per ray (default: the field's training value, ``FieldConfig.fine_samples``).
 
         ``coarse_stride`` s shares the coarse pass over s×s pixel blocks (1 = one coarse ray per pixel); ``None``
-        (default, or ``self.coarse_stride``) = 2 when the short image side has ≥ 128 pixels, else 1. Measured on the
+        (default) = 2 when the short image side has ≥ 128 pixels, else 1. Measured on the
         demo field at 224×224: 49 dB PSNR from the per-pixel render, 0.9 % median depth change, 1.6× faster; at
         32×24 it costs ≈ 1 dB, hence per-pixel for small images.
         """
@@ -80,7 +79,7 @@ class FieldRenderer:
         R = torch.from_numpy(T_wc[:3, :3]).float().to(dev)
         c = torch.from_numpy((T_wc[:3, 3] - box.centre) / box.scale).float().to(dev)
         with torch.no_grad():
-            stride = coarse_stride if coarse_stride is not None else self.coarse_stride
+            stride = coarse_stride
             if stride is None:
                 stride = 2 if min(camera.width, camera.height) >= 128 else 1
             if fine_samples is not None and int(fine_samples) < 2:

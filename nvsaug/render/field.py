@@ -14,9 +14,9 @@ colour ``c_bs`` (global, in 1/metre), see :mod:`nvsaug.render.renderer`.
 
 from __future__ import annotations
 
-import torch
 from functools import lru_cache
 
+import torch
 from torch import nn
 from torch.nn import functional as F
 
@@ -145,11 +145,15 @@ class Field(nn.Module):
     def encode(self, x: torch.Tensor) -> torch.Tensor:
         return self.grid(x.contiguous(), contract=True)
 
-    def density_and_geo(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """σ (B,) fp32 and the geometry features (B, geo) (bf16 when the MLPs run in bf16)."""
-        enc = self.encode(x)
-        h = run_mlp(self.density_mlp, enc, inference_mode(enc.device, self.conf.inference_dtype))
+    def density_head(self, enc: torch.Tensor, mode: str | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """σ (B,) fp32 and the geometry features (B, geo) from encodings (bf16 when the MLPs run in bf16);
+        ``mode`` as :func:`inference_mode` (default: from the config)."""
+        mode = mode or inference_mode(enc.device, self.conf.inference_dtype)
+        h = run_mlp(self.density_mlp, enc, mode)
         return trunc_exp(h[:, 0].float() - 1.0), h[:, 1:]
+
+    def density_and_geo(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.density_head(self.encode(x))
 
     def density(self, x: torch.Tensor) -> torch.Tensor:
         return self.density_and_geo(x)[0]
@@ -194,19 +198,11 @@ class Field(nn.Module):
         for r0 in range(0, R, step):
             r1 = min(R, r0 + step)
             n = r1 - r0
-            h = _onednn_chain(self._linears_density, self.encode(x[r0:r1].reshape(n * K, 3)).to(torch.bfloat16))
-            sigma[r0:r1] = trunc_exp(h[:, 0].float() - 1.0).reshape(n, K)
-            inp = torch.cat([h[:, 1:].reshape(n, K, -1), per_ray_in[r0:r1, None, :].expand(n, K, -1)], dim=-1)
-            rgb[r0:r1] = torch.sigmoid(_onednn_chain(self._linears_colour, inp.reshape(n * K, -1)).float()).reshape(n, K, 3)
+            sig, geo = self.density_head(self.encode(x[r0:r1].reshape(n * K, 3)), "onednn")
+            sigma[r0:r1] = sig.reshape(n, K)
+            inp = torch.cat([geo.reshape(n, K, -1), per_ray_in[r0:r1, None, :].expand(n, K, -1)], dim=-1)
+            rgb[r0:r1] = torch.sigmoid(run_mlp(self.colour_mlp, inp.reshape(n * K, -1), "onednn").float()).reshape(n, K, 3)
         return sigma, rgb
-
-    @property
-    def _linears_density(self) -> list[nn.Linear]:
-        return [m for m in self.density_mlp if isinstance(m, nn.Linear)]
-
-    @property
-    def _linears_colour(self) -> list[nn.Linear]:
-        return [m for m in self.colour_mlp if isinstance(m, nn.Linear)]
 
     def medium(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None:
         if not self.water_medium:

@@ -25,13 +25,16 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
+from nvsaug.render.field import contract
+
 
 def mse(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     return ((pred - target) ** 2).mean()
 
 
 def _contract_t(t: torch.Tensor) -> torch.Tensor:
-    return torch.where(t <= 1.0, t, 2.0 - 1.0 / t.clamp_min(1e-6))
+    """The scene contraction (:func:`nvsaug.render.field.contract`) of distances t ≥ 0: t ≤ 1 kept, else 2 − 1/t."""
+    return contract(t[..., None])[..., 0]
 
 
 def distortion_loss(weights: torch.Tensor, t0: torch.Tensor, t1: torch.Tensor) -> torch.Tensor:

@@ -29,7 +29,7 @@ import torch
 
 from nvsaug.dataset import Camera, DatasetError, atomic_write_bytes, atomic_write_json, read_dataset
 from nvsaug.render.config import FieldConfig
-from nvsaug.render.field import Field, inference_mode, run_mlp
+from nvsaug.render.field import Field
 from nvsaug.render.losses import RobustLoss, distortion_loss, psnr
 from nvsaug.render.renderer import RayBundle, coarse_pass, render_rays
 from nvsaug.render.sampler import OccupancyGrid, block_directions, candidate_edges, pixel_blocks, shared_coarse
@@ -164,9 +164,7 @@ class FieldModel(torch.nn.Module):
         return self.field.appearance.weight[int(image_idx)][None].expand(n, -1)
 
     def density_u(self, u: torch.Tensor) -> torch.Tensor:
-        enc = self.field.grid(u.contiguous())
-        h = run_mlp(self.field.density_mlp, enc, inference_mode(enc.device, self.conf.inference_dtype))
-        return torch.exp(h[:, 0].float() - 1.0)
+        return self.field.density_head(self.field.grid(u.contiguous()))[0]
 
     def render(self, rays: RayBundle, gen: torch.Generator | None = None, app: torch.Tensor | None = None) -> dict:
         c = self.conf
