@@ -41,7 +41,7 @@ OUT = ROOT / "out"
 CACHE = OUT / "field_cache"
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 FOX = DATA / "fox" / "transforms.json"
-CASES = ["throughput", "basin", "fox"]
+CASES = ["throughput", "basin", "fox", "moved-basin", "moved-pillar", "moved-turbid"]
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -322,6 +322,214 @@ def fox_case(minutes: float, threads: int, downscale: int, preset_name: str) -> 
 
 
 # ----------------------------------------------------------------------------------------------------------
+# (d) moved poses: out of the mapped volume (issue "Views a survey can trust")
+# ----------------------------------------------------------------------------------------------------------
+
+#: scene, water and recon enhancement of each moved-pose case
+MOVED_SCENES = {
+    "moved-basin": dict(scene="basin", turbidity="clear", enhance="none"),
+    "moved-pillar": dict(scene="pillar", turbidity="clear", enhance="none"),
+    "moved-turbid": dict(scene="basin", turbidity="sea", enhance="clahe"),
+}
+#: field variants compared on every moved case (FieldConfig overrides)
+VARIANTS = {
+    "plain": dict(water_medium=False, depth_weight=0.0, free_space_weight=0.0),
+    "water": dict(water_medium=True, depth_weight=0.0, free_space_weight=0.0),
+    "water-fs": dict(water_medium=True),
+}
+
+
+def scene_recon(name: str, threads: int, fresh: bool, seconds: float = 20.0) -> tuple[Path, Path]:
+    """(RECON, run) of a moved-pose case's synthetic run (320x240, seed 0); cached."""
+    from nvsaug.ingest import IngestConfig
+    from nvsaug.ingest import main as ingest
+    from nvsaug.recon import ReconConfig
+    from nvsaug.recon import main as recon
+    from nvsaug.synth import SynthConfig
+    from nvsaug.synth import main as synth
+
+    sc = MOVED_SCENES[name]
+    tag = f"{sc['scene']}_{sc['turbidity']}_{seconds:g}s"
+    run_dir, ds_dir, rec_dir = (CACHE / f"{tag}_{k}" for k in ("run", "ds", "recon"))
+    if fresh:
+        for p in (run_dir, ds_dir, rec_dir):
+            shutil.rmtree(p, ignore_errors=True)
+    done = (rec_dir / "points3D.ply").is_file() and (rec_dir / "dataset" / "dataset.json").is_file()
+    if done and (run_dir / "gt_camera_poses.csv").is_file() and (run_dir / "scene.ply").is_file():
+        return rec_dir, run_dir      # cached (a newer synth version may describe the same run differently)
+    synth(SynthConfig(scene=sc["scene"], seconds=seconds, turbidity=sc["turbidity"], seed=0, width=320, height=240,
+                      format="ros1"), run_dir, progress=False)
+    ingest(IngestConfig(), run_dir, ds_dir, quiet=True)
+    if not done:
+        shutil.rmtree(rec_dir, ignore_errors=True)
+        recon(ReconConfig(matcher="sequential", num_threads=threads, enhance=sc["enhance"]), ds_dir, rec_dir)
+    return rec_dir, run_dir
+
+
+def moved_poses(run_dir: Path, T_gt: np.ndarray, names: list[str], camera, n: int, seed: int = 1) -> np.ndarray:
+    """``n`` true-frame poses moved from the run's poses by a depth offset U(−0.75, 0.75) m and a standoff shift
+    U(−0.6, 0.6) m (posegen's random mode, orientation kept), checked against the true mesh (clearance 0.3 m,
+    ≥ half the probe rays on the structure)."""
+    from nvsaug.dataset import Poses
+    from nvsaug.geometry import T_to_pose
+    from nvsaug.posegen.core import PosegenConfig, generate_poses
+    from nvsaug.posegen.structure import Structure
+
+    pos, q = zip(*[T_to_pose(T) for T in T_gt])
+    poses = Poses(list(names), np.zeros(len(names), np.int64), np.array(pos), np.array(q))
+    conf = PosegenConfig(depth_offsets=(-0.75, 0.75), standoff_offsets=(-0.6, 0.6), mode="random", per_pose=2,
+                         count=n, seed=seed)
+    res = generate_poses(conf, poses, camera, Structure.from_mesh_file(run_dir / "scene.ply"))
+    return res.poses.matrices(), {k: np.asarray(v) for k, v in res.extra.items()}
+
+
+def true_views(scene: str, turbidity: str, T_wc: np.ndarray, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+    """Noise-free true images (N,H,W,3 float) and z-depths (N,H,W; 0 = no hit) at world poses."""
+    from nvsaug.synth.pipeline import form_image
+    from nvsaug.synth.render import Renderer, default_camera
+    from nvsaug.synth.scene import build_scene
+    from nvsaug.synth.water import get_water
+
+    water = get_water(turbidity)
+    cam = default_camera(width, height)
+    imgs, depths = [], []
+    with Renderer(build_scene(scene), cam, water_Kd=water.Kd) as r:
+        for T in T_wc:
+            J, z = r.render(T)
+            imgs.append(form_image(J, z, water, 1.0, 0.0, None).astype(np.float32) / 255.0)
+            depths.append(np.where(np.isfinite(z), z / r.norms, 0.0))
+    return np.stack(imgs), np.stack(depths)
+
+
+def _spearman(a, b) -> float:
+    from scipy.stats import spearmanr
+
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    ok = np.isfinite(a) & np.isfinite(b)
+    if ok.sum() < 3 or np.std(a[ok]) == 0 or np.std(b[ok]) == 0:
+        return float("nan")
+    return float(spearmanr(a[ok], b[ok]).statistic)
+
+
+def score_views(field_dir: Path, ckpt: Path | None, poses: np.ndarray, camera, truth: np.ndarray,
+                truth_depth: np.ndarray) -> dict:
+    """Per-view PSNR / SSIM / cues of renders at field-frame ``poses`` against the truth, and their summary."""
+    from nvsaug.render.api import load_field
+    from nvsaug.render.trust import image_confidence
+
+    r = load_field(field_dir, device="cpu", checkpoint=ckpt)
+    views = []
+    for T, gt, gd in zip(poses, truth, truth_depth):
+        out = r.render(T, camera)
+        conf = image_confidence(out)
+        tr = r.trust(T, camera, out)
+        hit = gd > 0
+        true_med = float(np.median(gd[hit])) if hit.any() else float("nan")
+        op = out.accumulation > 0.5
+        ren_med = float(np.median(out.depth[op])) if op.any() else float("inf")
+        views.append({"psnr": _psnr(out.rgb, gt), "ssim": _ssim(out.rgb, gt), **conf, **tr,
+                      "true_depth_median": true_med, "render_depth_median": ren_med,
+                      # a fog wall: the truth sees structure, the render stops at < ½ of its depth or sees nothing
+                      "fog_wall": bool(hit.mean() > 0.3 and not ren_med >= 0.5 * true_med)})
+    p = np.array([v["psnr"] for v in views])
+    t = np.array([v["trust"] for v in views])
+    good, kept = p >= 20.0, t >= 0.5
+    summ = {"views": len(views), "psnr_mean": float(p.mean()), "psnr_median": float(np.median(p)),
+            "psnr_min": float(p.min()), "share_below_20": float((~good).mean()),
+            "ssim_mean": float(np.mean([v["ssim"] for v in views])),
+            "fog_walls": int(sum(v["fog_wall"] for v in views)),
+            "spearman": {k: _spearman([v[k] for v in views], p) for k in
+                         ("trust", "support", "confidence", "accumulation", "neg_depth_spread")},
+            "kept_share": float(kept.mean()),
+            "kept_min_psnr": float(p[kept].min()) if kept.any() else float("nan"),
+            "kept_below_20": int((kept & ~good).sum()),
+            "precision": float((kept & good).sum() / max(kept.sum(), 1)),
+            "recall": float((kept & good).sum() / max(good.sum(), 1)),
+            "flag_share": float((~kept).mean())}
+    return {"summary": summ, "views": views}
+
+
+def moved_case(name: str, minutes: float, threads: int, fresh: bool, eval_width: int, preset_name: str,
+               variants: list[str], n_views: int, iters: int | None = None) -> dict:
+    """Train each variant on the case's RECON; score held-out on-path views and ``n_views`` moved views.
+
+    ``iters``: train a fixed number of steps instead of ``minutes`` (equal work for every variant on a shared
+    machine; the step rate on idle cores converts it to minutes), scored once at the end."""
+    from nvsaug.geometry import make_T
+    from nvsaug.render.config import preset
+
+    sc = MOVED_SCENES[name]
+    rec_dir, run_dir = scene_recon(name, threads, fresh)
+    rec, names, T_rec, T_gt, (s, R, t) = basin_truth_frame(rec_dir, run_dir)
+    W = eval_width
+    H = int(round(W * rec.meta.camera.height / rec.meta.camera.width))
+    cam = rec.meta.camera.scaled(W, H)
+    T_mv, extra = moved_poses(run_dir, T_gt, names, rec.meta.camera, n_views)
+    to_field = lambda Ts: np.stack([make_T(R @ T[:3, :3], s * R @ T[:3, 3] + t) for T in Ts])  # noqa: E731
+    truth, truth_d = true_views(sc["scene"], sc["turbidity"], T_mv, W, H)
+    truth_d = truth_d * s
+    z_run = T_gt[:, 2, 3]
+    row = {"case": name, "status": "ok", **sc, "images": len(rec.poses), "eval_size": f"{W}x{H}",
+           "preset": preset_name, "minutes": minutes, "moved_views": len(T_mv),
+           "run_depth_range_m": [float(-z_run.max()), float(-z_run.min())],
+           "moved_depth_beyond_m": float(np.max(np.maximum(-T_mv[:, 2, 3] + z_run.max(), 0) +
+                                                 np.maximum(-z_run.min() + T_mv[:, 2, 3], 0))),
+           "depth_offsets": extra["depth_offset"].tolist(), "standoff_shifts": extra["standoff_shift"].tolist(),
+           "variants": {}}
+    for v in variants:
+        conf = preset(preset_name, threads=threads, **VARIANTS[v])
+        if iters:
+            field_dir = CACHE / f"{name}_{v}_field"
+            shutil.rmtree(field_dir, ignore_errors=True)
+            t0 = time.perf_counter()
+            from nvsaug.render.api import train_field
+
+            train_field(replace(conf, max_iters=iters, minutes=None, checkpoint_every=0, eval_every=0), rec_dir,
+                        field_dir, progress=False)
+            wall = time.perf_counter() - t0
+        else:
+            field_dir, wall = _train(conf, rec_dir, CACHE / f"{name}_{v}_field", minutes)
+        cfg = json.loads((field_dir / "config.json").read_text())
+        held = [names.index(n) for n in cfg["eval"] if n in names]
+        truth_h, truth_hd = true_views(sc["scene"], sc["turbidity"], T_gt[held], W, H)
+        res = {"train": _train_stats(field_dir, conf.rays_per_batch), "train_wall_s": wall, "at": {}}
+        marks = [(f"{iters} it", None)] if iters else [(minutes / 2, field_dir / "snapshots" / f"min_{minutes / 2:g}.pt"),
+                                                       (minutes, None)]
+        for m, ck in marks:
+            if ck is not None and not ck.is_file():
+                continue
+            hv = score_views(field_dir, ck, to_field(T_gt[held]), cam, truth_h, truth_hd * s)
+            mv = score_views(field_dir, ck, to_field(T_mv), cam, truth, truth_d)
+            res["at"][m if isinstance(m, str) else f"{m:g}"] = {"heldout_psnr": hv["summary"]["psnr_mean"], "moved": mv["summary"],
+                                   "moved_views": mv["views"]}
+        row["variants"][v] = res
+        print(f"   {name} {v}: " + json.dumps({m: {"heldout": round(a["heldout_psnr"], 2),
+              **{k: (round(x, 3) if isinstance(x, float) else x) for k, x in a["moved"].items() if k != "spearman"},
+              "spearman_trust": round(a["moved"]["spearman"]["trust"], 3)} for m, a in res["at"].items()}), flush=True)
+    return row
+
+
+def moved_tables(rows: list[dict]) -> str:
+    lines = ["Moved poses (depth offset ±0.75 m, standoff ±0.6 m; true renders; trust kept = trust ≥ 0.5)", "",
+             "| case | variant | min | steps | held-out | moved mean | median | min | < 20 dB | fog walls | "
+             "ρ(trust) | ρ(conf) | kept | kept min | precision | recall |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        if r.get("status") != "ok":
+            lines.append(f"| {r['case']} | {r.get('status')}: {r.get('error', '')} |")
+            continue
+        for v, res in r["variants"].items():
+            for m, a in res["at"].items():
+                mv = a["moved"]
+                lines.append(f"| {r['case']} | {v} | {m} | {res['train']['steps']} | {a['heldout_psnr']:.2f} | "
+                             f"{mv['psnr_mean']:.2f} | {mv['psnr_median']:.2f} | {mv['psnr_min']:.2f} | "
+                             f"{mv['share_below_20'] * 100:.0f} % | {mv['fog_walls']} | {mv['spearman']['trust']:.2f} | "
+                             f"{mv['spearman']['confidence']:.2f} | {mv['kept_share'] * 100:.0f} % | "
+                             f"{mv['kept_min_psnr']:.2f} | {mv['precision']:.2f} | {mv['recall']:.2f} |")
+    return "\n".join(lines)
+
+
+# ----------------------------------------------------------------------------------------------------------
 # report
 # ----------------------------------------------------------------------------------------------------------
 
@@ -339,7 +547,7 @@ def tables(res: dict) -> str:
                          f"{r['samples']} | {r['samples_per_s'] / 1e3:.0f} | "
                          f"{r['samples_per_cpu_s'] * r['threads'] / 1e3:.0f} |")
         lines.append("")
-    q = [r for r in res.get("quality", [])]
+    q = [r for r in res.get("quality", []) if not r["case"].startswith("moved-")]
     if q:
         lines += ["Novel-view quality (held-out views; mean appearance embedding)", "",
                   "| case | train imgs | held-out | train size | eval size | train min | steps | rays/s | "
@@ -367,6 +575,9 @@ def tables(res: dict) -> str:
             if r["status"] == "ok" and r["case"] == "fox":
                 lines.append(f"fox: 1/{r['downscale']} resolution, {r['frames_missing_image']} listed frames without image; "
                              f"mean-colour baseline {r['mean_colour_psnr']:.2f} dB")
+    mv = [r for r in res.get("quality", []) if r["case"].startswith("moved-")]
+    if mv:
+        lines += ["", moved_tables(mv)]
     return "\n".join(lines)
 
 
@@ -381,6 +592,10 @@ def main() -> None:
     ap.add_argument("--fox-downscale", type=int, default=4)
     ap.add_argument("--quick", action="store_true", help="smaller throughput batches (smoke run)")
     ap.add_argument("--fresh", action="store_true", help="redo synth / ingest / recon")
+    ap.add_argument("--variants", default=",".join(VARIANTS), help="field variants of the moved-* cases")
+    ap.add_argument("--views", type=int, default=40, help="moved views per moved-* case")
+    ap.add_argument("--iters", type=int, default=None, help="moved-* cases: train this many steps instead of "
+                    "--minutes (equal work per variant on a loaded machine)")
     a = ap.parse_args()
     cases = a.cases.split(",")
     for c in cases:
@@ -399,14 +614,20 @@ def main() -> None:
         print(f"== {c} ({a.minutes:g} min of training)", flush=True)
         t0 = time.perf_counter()
         try:
-            row = (basin_case(a.minutes, a.threads, a.fresh, a.eval_width, a.preset) if c == "basin"
-                   else fox_case(a.minutes, a.threads, a.fox_downscale, a.preset))
+            if c.startswith("moved-"):
+                row = moved_case(c, a.minutes, a.threads, a.fresh, a.eval_width, a.preset, a.variants.split(","),
+                                 a.views, a.iters)
+            elif c == "basin":
+                row = basin_case(a.minutes, a.threads, a.fresh, a.eval_width, a.preset)
+            else:
+                row = fox_case(a.minutes, a.threads, a.fox_downscale, a.preset)
         except Exception as e:  # noqa: BLE001 - a failed case is reported, the others still run
             row = {"case": c, "status": "failed", "error": f"{type(e).__name__}: {e}"}
         row["case_wall_s"] = time.perf_counter() - t0
         row["loadavg_end"] = os.getloadavg()
         res["quality"].append(row)
-        print(f"   {json.dumps({k: v for k, v in row.items() if k in ('status', 'at', 'error')})}", flush=True)
+        if not c.startswith("moved-"):
+            print(f"   {json.dumps({k: v for k, v in row.items() if k in ('status', 'at', 'error')})}", flush=True)
     from nvsaug.dataset import atomic_write_json
 
     out_json = OUT / "field.json"

@@ -31,6 +31,7 @@ from typing import Any, Iterable
 import numpy as np
 
 from nvsaug import __version__
+from nvsaug.errors import ConfigError, NvsaugError
 from nvsaug.geometry import DEFAULT_T_BODY_CAMERA, quat_canonical
 
 SCHEMA_VERSION = 1
@@ -40,7 +41,7 @@ SPLITS = ("train", "val", "test")
 QUAT_NORM_TOL = 1e-3
 
 
-class DatasetError(ValueError):
+class DatasetError(NvsaugError):
     """Bad dataset input: says which file, row and column, what was found and what was expected."""
 
     def __init__(self, path: Path | str, message: str, row: int | None = None, column: str | None = None):
@@ -51,6 +52,69 @@ class DatasetError(ValueError):
         if column is not None:
             where += f", column '{column}'"
         super().__init__(f"{where}: {message}")
+
+
+# --------------------------------------------------------------------------------------------
+# Confined names: an image name is a relative path inside images/, an output path lies inside --out
+# --------------------------------------------------------------------------------------------
+
+
+def name_problem(name: str) -> str | None:
+    """Why ``name`` is not a confined relative path (``None`` if it is): absolute, ``..``/``.``/empty
+    components, backslash, NUL or another control character."""
+    if not name:
+        return "empty name"
+    if any(ord(ch) < 32 for ch in name):
+        return "contains a NUL or control character"
+    if "\\" in name:
+        return "contains a backslash (use '/' between folders)"
+    if name.startswith("/") or (len(name) > 1 and name[1] == ":"):
+        return "is an absolute path"
+    parts = name.split("/")
+    if ".." in parts:
+        return "has a '..' component"
+    if any(p in ("", ".") for p in parts):
+        return "has an empty or '.' component"
+    return None
+
+
+def _escapes(root: Path, name: str) -> bool:
+    """True when ``root/name``'s parent folder resolves (symlinks followed) outside ``root``.
+
+    The file itself may be a link (recon and merge link images), its folders may not."""
+    if "/" not in name:
+        return False
+    base = root.resolve()
+    parent = (root / name).parent.resolve()
+    return parent != base and base not in parent.parents
+
+
+def check_name(name: str, path: Path | str, row: int | None = None, column: str = "image",
+               root: Path | str | None = None) -> str:
+    """The one validator of image names read from a file (``poses.csv``, ``splits/*.txt``, exports).
+
+    Raises :class:`DatasetError` naming ``path``, ``row`` and ``column`` when ``name`` is not a relative
+    path inside the images folder (``root`` if given, which also rejects symlinked parents leaving it)."""
+    why = name_problem(name)
+    if why is None and root is not None and _escapes(Path(root), name):
+        why = f"resolves outside {root} (a symlinked folder)"
+    if why is not None:
+        raise DatasetError(path, f"image name {name!r} {why}; an image name must be a relative path "
+                           "inside images/", row=row, column=column)
+    return name
+
+
+def confined_path(root: Path | str, name: str | Path) -> Path:
+    """``root / name``, refusing any ``name`` that would leave ``root`` (the check every writer makes)."""
+    root = Path(root)
+    name = str(name)
+    why = name_problem(name)
+    if why is None and _escapes(root, name):
+        why = "resolves outside it through a symlinked folder"
+    if why is not None:
+        raise DatasetError(root, f"refusing to write {name!r}: the name {why}; names must stay inside the "
+                           "output folder")
+    return root / name
 
 
 # --------------------------------------------------------------------------------------------
@@ -111,7 +175,7 @@ def staging_dir(out: Path | str, overwrite: bool = False):
     """
     out = Path(out)
     if out.exists() and not overwrite:
-        raise FileExistsError(f"{out} already exists; remove it or pass overwrite")
+        raise FileExistsError(f"{out} already exists; use a new --out or pass --overwrite")
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent))
     try:
@@ -119,14 +183,9 @@ def staging_dir(out: Path | str, overwrite: bool = False):
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    if out.exists():
-        old = out.with_name(f".{out.name}.old")
-        shutil.rmtree(old, ignore_errors=True)
-        os.replace(out, old)
-        os.replace(tmp, out)
-        shutil.rmtree(old, ignore_errors=True)
-    else:
-        os.replace(tmp, out)
+    from nvsaug.stage import swap_in
+
+    swap_in(tmp, out)
 
 
 def _json_default(o):
@@ -331,6 +390,7 @@ def read_poses_csv(path: Path | str, require: tuple[str, ...] = tuple(POSE_COLUM
             name = (row.get("image") or "").strip() if "image" in header else f"{r - 1:06d}.png"
             if not name:
                 raise DatasetError(path, "empty image name", row=r, column="image")
+            check_name(name, path, r)
             if name in seen:
                 raise DatasetError(path, f"duplicate image name {name!r}", row=r, column="image")
             seen.add(name)
@@ -384,20 +444,20 @@ class Dataset:
         return self.root / "images"
 
     def image_path(self, name: str) -> Path:
+        """``images/name``; a name that would leave ``images/`` raises :class:`DatasetError`."""
+        check_name(name, self.root / "poses.csv", root=self.image_dir)
         return self.image_dir / name
 
     def split(self, which: str) -> list[str]:
         return read_split(self.root, which)
 
     def load_image(self, name: str) -> np.ndarray:
-        """RGB uint8 (H, W, 3)."""
+        """RGB uint8 (H, W, 3); the decoded-size limit is checked first (:func:`nvsaug.files.decode_image`)."""
         import cv2
 
-        p = self.image_path(name)
-        img = cv2.imread(str(p), cv2.IMREAD_COLOR)
-        if img is None:
-            raise DatasetError(p, "cannot decode image (corrupt or not an image); re-export the frame")
-        return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+        from nvsaug.files import decode_image
+
+        return cv2.cvtColor(decode_image(self.image_path(name)), cv2.COLOR_BGR2RGB)
 
     def sensors_path(self) -> Path:
         return self.root / "sensors.csv"
@@ -418,6 +478,8 @@ def read_dataset(root: Path | str, check_images: bool = True) -> Dataset:
     if meta.count and meta.count != len(poses):
         raise DatasetError(mpath, f"count is {meta.count} but poses.csv has {len(poses)} rows; "
                            "rewrite dataset.json or poses.csv", column="count")
+    for r, name in enumerate(poses.images, start=1):
+        check_name(name, root / "poses.csv", r, root=root / "images")
     if check_images:
         for r, name in enumerate(poses.images, start=1):
             if not (root / "images" / name).is_file():
@@ -428,6 +490,7 @@ def read_dataset(root: Path | str, check_images: bool = True) -> Dataset:
         if sp.is_file():
             known = set(poses.images)
             for r, name in enumerate(_read_lines(sp), start=1):
+                check_name(name, sp, r)
                 if name not in known:
                     raise DatasetError(sp, f"image {name!r} is not in poses.csv", row=r, column="image")
     return Dataset(root, meta, poses)
@@ -467,24 +530,24 @@ def _read_lines(path: Path) -> list[str]:
 
 def read_split(root: Path | str, which: str) -> list[str]:
     if which not in SPLITS:
-        raise ValueError(f"split must be one of {SPLITS}, got {which!r}")
+        raise ConfigError(f"split must be one of {SPLITS}, got {which!r}")
     p = Path(root) / "splits" / f"{which}.txt"
     if not p.is_file():
         raise DatasetError(p, f"split '{which}' not found; create it with `nvsaug split`")
-    return _read_lines(p)
+    return [check_name(n, p, r) for r, n in enumerate(_read_lines(p), start=1)]
 
 
 def write_splits(root: Path | str, splits: dict[str, list[str]]) -> None:
     for which, names in splits.items():
         if which not in SPLITS:
-            raise ValueError(f"split must be one of {SPLITS}, got {which!r}")
+            raise ConfigError(f"split must be one of {SPLITS}, got {which!r}")
         atomic_write_text(Path(root) / "splits" / f"{which}.txt", "".join(n + "\n" for n in names))
 
 
 def random_splits(names: list[str], fractions=(0.6, 0.2, 0.2), seed: int = 0) -> dict[str, list[str]]:
     """Random train/val/test split (the paper's interpolation test uses 60/20/20)."""
     if abs(sum(fractions) - 1.0) > 1e-6:
-        raise ValueError(f"split fractions must sum to 1, got {fractions}")
+        raise ConfigError(f"split fractions must sum to 1, got {fractions}")
     rng = np.random.default_rng(seed)
     order = rng.permutation(len(names))
     n_tr = int(round(fractions[0] * len(names)))

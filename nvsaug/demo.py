@@ -1,20 +1,19 @@
 """``make demo``: the whole pipeline on the built-in synthetic basin, as a user would type it.
 
 synth → ingest → recon → train-field → render-views (new depths and standoffs) → merge → qa.
-Every step is one ``nvsaug`` command; each stage skips work it has already finished, so a rerun (or a
-run that was interrupted) resumes where it stopped. Defaults are sized for 2 CPU cores (≈10 minutes).
+Every step calls a stage function hloc-style, ``main(conf, inputs…, out) -> out`` (``nvsaug.stages``
+and the synth / ingest / recon mains); each skips work it has already finished with the same inputs
+(``nvsaug.stage``), so a rerun (or a run that was interrupted) resumes where it stopped. Defaults are sized for 2 CPU cores (≈10 minutes).
 """
 
 from __future__ import annotations
 
 import argparse
 import os
-import shlex
-import subprocess
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 
 @dataclass
@@ -32,44 +31,67 @@ class DemoConfig:
     seed: int = 0
 
 
-def steps(conf: DemoConfig, out: Path) -> list[tuple[str, list[str]]]:
+def steps(conf: DemoConfig, out: Path) -> list[tuple[str, Callable[[], Path]]]:
+    """(title, thunk) per stage; each thunk calls the stage function ``main(conf, inputs…, out) -> out``."""
+    from nvsaug import stages
+    from nvsaug.augment.merge import MergeConfig
+    from nvsaug.augment.render_views import RendererSpec, RenderViewsConfig
+    from nvsaug.ingest import IngestConfig
+    from nvsaug.ingest import main as ingest
+    from nvsaug.posegen.cli import OPT, config_from_options
+    from nvsaug.qa.config import QAConfig
+    from nvsaug.recon.pipeline import ReconConfig
+    from nvsaug.recon.pipeline import main as recon_main
+    from nvsaug.render.config import preset
+    from nvsaug.synth import SynthConfig
+    from nvsaug.synth import main as synth
+
     run, d1, recon, field = out / "run", out / "D1", out / "recon", out / "field"
     d4, train, qa = out / "D4", out / "train", out / "qa"
+    opt = {k: OPT[k].default for k in ("standoff_scales", "mode", "per_pose", "stride", "clearance", "max_unmapped",
+                                       "max_range", "seabed_z", "surface_z")}
+    posegen = config_from_options(conf.depth_offsets, conf.standoff_offsets, opt["standoff_scales"], opt["mode"],
+                                  opt["per_pose"], conf.views, conf.seed, opt["stride"], opt["clearance"],
+                                  opt["max_unmapped"], opt["max_range"], opt["seabed_z"], opt["surface_z"])
+    field_conf = preset("cpu-fast", seed=conf.seed, minutes=conf.field_minutes, threads=2)
+    # the demo owns its folder: a changed input replaces what depends on it (overwrite)
     return [
-        ("synthetic mapping run", ["synth", conf.scene, "--out", run, "--seconds", conf.seconds,
-                                   "--turbidity", conf.turbidity, "--seed", conf.seed]),
-        ("ingest", ["ingest", run, "--out", d1]),
-        ("recon (SfM + USBL alignment)", ["recon", d1, "--out", recon]),
-        ("train the field", ["train-field", recon, "--out", field, "--minutes", conf.field_minutes,
-                             "--seed", conf.seed, "--quiet"]),
-        ("render new views (D4)", ["render-views", "--field", field, "--from", recon / "dataset",
-                                   "--points", recon / "points3D.ply", "--depth-offsets", conf.depth_offsets,
-                                   "--standoff-offsets", conf.standoff_offsets, "--count", conf.views,
-                                   "--width", conf.size, "--height", conf.size, "--seed", conf.seed,
-                                   "--out", d4]),
-        ("merge real + generated", ["merge", d1, d4, "--out", train]),
-        ("QA report", ["qa", d1, d4, "--recon", recon, "--field", field, "--fidelity-frames",
-                       conf.fidelity_frames, "--fidelity-width", conf.fidelity_width, "--out", qa]),
+        ("synthetic mapping run", lambda: synth(SynthConfig(scene=conf.scene, seconds=conf.seconds,
+                                                            turbidity=conf.turbidity, seed=conf.seed), run)),
+        ("ingest", lambda: ingest(IngestConfig(), run, d1)),
+        ("recon (SfM + USBL alignment)", lambda: recon_main(ReconConfig(), d1, recon)),
+        ("train the field", lambda: stages.train_field(field_conf, recon, field, overwrite=True, progress=False)),
+        ("render new views (D4)", lambda: stages.render_views(
+            RenderViewsConfig(width=conf.size, height=conf.size, overwrite=True), d4, RendererSpec("field", str(field)),
+            source=recon / "dataset", posegen=posegen, points=recon / "points3D.ply", progress=False)),
+        ("merge real + generated", lambda: stages.merge(MergeConfig(overwrite=True), [d1, d4], train)),
+        ("QA report", lambda: stages.qa(QAConfig(fidelity_max_frames=conf.fidelity_frames,
+                                                 fidelity_width=conf.fidelity_width), [d1, d4], qa,
+                                        recon=recon, field=field, overwrite=True)),
     ]
 
 
 def main(conf: DemoConfig, out: Path) -> Path:
+    """Run every stage in order (a finished stage with unchanged inputs returns at once); → the QA report."""
+    import torch  # noqa: F401 - torch and torchvision before any OpenGL import (see nvsaug/gl.py)
+    import torchvision  # noqa: F401
+
+    from nvsaug.errors import NvsaugError
+
+    os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    exe = [sys.executable, "-m", "nvsaug.cli"]
-    env = dict(os.environ)
-    env.setdefault("PYOPENGL_PLATFORM", "osmesa")
     timings = []
     t_all = time.time()
-    for title, args in steps(conf, out):
-        cmd = exe + [str(a) for a in args]
-        print(f"\n=== {title}: nvsaug {shlex.join(cmd[3:])}", flush=True)
+    for title, step in steps(conf, out):
+        print(f"\n=== {title}", flush=True)
         t0 = time.time()
-        rc = subprocess.call(cmd, env=env)
+        try:
+            step()
+        except NvsaugError as e:
+            raise SystemExit(f"demo step '{title}' failed: {' '.join(str(e).split())}; fix it and rerun "
+                             "`make demo` (finished steps are skipped)") from None
         timings.append((title, time.time() - t0))
-        if rc != 0:
-            raise SystemExit(f"demo step '{title}' failed (exit {rc}); fix the error above and rerun "
-                             f"`make demo` (finished steps are skipped)")
     print("\n=== timings")
     for title, dt in timings:
         print(f"  {title:32s} {dt:7.1f} s")

@@ -22,6 +22,8 @@ from nvsaug.dataset import (
     Camera,
     Dataset,
     DatasetError,
+    check_name,
+    confined_path,
     DatasetMeta,
     Poses,
     atomic_write_json,
@@ -121,12 +123,9 @@ def export_transforms(dataset_dir: Path | str, out_path: Path | str | None = Non
 def _camera_from_transforms(d: dict, path: Path, first_image: Path | None) -> Camera:
     w, h = d.get("w"), d.get("h")
     if (w is None or h is None) and first_image is not None:
-        import cv2
+        from nvsaug.files import check_header
 
-        img = cv2.imread(str(first_image))
-        if img is None:
-            raise DatasetError(first_image, "cannot decode image to read its size")
-        h, w = img.shape[:2]
+        w, h = check_header(Path(first_image).read_bytes(), first_image)  # the header only, nothing decoded
     if w is None or h is None:
         raise DatasetError(path, "no 'w'/'h' and no readable image to take the size from", column="w")
     w, h = int(w), int(h)
@@ -182,7 +181,10 @@ def import_transforms(transforms_json: Path | str, out: Path | str, copy_images:
         if M.shape not in ((4, 4), (3, 4)) or not np.all(np.isfinite(M)):
             raise DatasetError(path, f"transform_matrix must be a finite 4x4, got shape {M.shape}", row=r,
                                column="transform_matrix")
-        img = _resolve_frame_image(base, fr["file_path"])
+        fp = str(fr["file_path"])
+        rel = os.path.normpath(fp).replace(os.sep, "/")
+        check_name(rel, path, r, column="file_path", root=base)  # images stay inside the transforms.json folder
+        img = _resolve_frame_image(base, rel)
         if img is None:
             missing += 1
             continue
@@ -207,7 +209,7 @@ def import_transforms(transforms_json: Path | str, out: Path | str, copy_images:
     with staging_dir(out, overwrite=overwrite) as tmp:
         (tmp / "images").mkdir()
         for name, (_, img, _) in zip(names, found):
-            dst = tmp / "images" / name
+            dst = confined_path(tmp / "images", name)
             if copy_images:
                 shutil.copy2(img, dst)
             else:

@@ -20,6 +20,9 @@ def render_views(
     width: int = typer.Option(224, "--width"),
     height: int = typer.Option(224, "--height"),
     min_confidence: float = typer.Option(0.0, "--min-confidence", help="renders below are dropped or flagged"),
+    min_trust: float = typer.Option(0.0, "--min-trust", help="renders whose trust (0-1: multi-view support of the "
+                                    "rendered surface) is below are dropped or flagged; 0.5 keeps views that "
+                                    "measured >= 20 dB (benchmarks/field.py)"),
     low_confidence: str = typer.Option("drop", "--low-confidence", help="drop | flag"),
     workers: int = typer.Option(1, "--workers", help="local worker processes (or Ray actors with --ray)"),
     ray: str = typer.Option(None, "--ray", help="auto | local | ADDRESS: shard over Ray actors"),
@@ -45,30 +48,26 @@ def render_views(
     and per-image confidence. Resumable; local workers or Ray."""
     import json
 
-    from nvsaug.augment.render_views import RendererSpec, RenderViewsConfig, main
+    from nvsaug.augment.render_views import RendererSpec, RenderViewsConfig
     from nvsaug.posegen.cli import config_from_options
+    from nvsaug.stages import render_views as run
 
     if (field is None) == (mesh is None):
         raise typer.BadParameter("give exactly one renderer: --field FIELD or --mesh MESH")
     if (from_ is None) == (poses is None):
         raise typer.BadParameter("give exactly one of --from DATASET (posegen) or --poses POSES.csv")
-    try:
-        conf = RenderViewsConfig(width=width, height=height, min_confidence=min_confidence,
-                                 low_confidence=low_confidence, appearance=appearance, workers=workers, ray=ray,
-                                 batch=batch, device=device, overwrite=overwrite,
-                                 fine_samples=fine_samples or None, coarse_stride=coarse_stride or None)
-    except ValueError as e:
-        raise typer.BadParameter(str(e)) from None
+    conf = RenderViewsConfig(width=width, height=height, min_confidence=min_confidence, min_trust=min_trust,
+                             low_confidence=low_confidence, appearance=appearance, workers=workers, ray=ray,
+                             batch=batch, device=device, overwrite=overwrite,
+                             fine_samples=fine_samples or None, coarse_stride=coarse_stride or None)
     spec = RendererSpec("field", str(field), device) if field is not None else RendererSpec("mesh", str(mesh))
-    pg = structure = None
+    pg = None
     if from_ is not None:
         pg = config_from_options(depth_offsets, standoff_offsets, standoff_scales, mode, per_pose, count, seed,
                                  stride, clearance, max_unmapped, max_range, seabed_z, surface_z)
-        if points is not None or structure_mesh is not None:
-            from nvsaug.posegen.core import load_structure
-
-            structure = load_structure(points=points, mesh=structure_mesh, voxel=voxel)
-    path = main(conf, out, spec, poses_csv=poses, source=from_ or source, posegen=pg, structure=structure)
+    path = run(conf, out, spec, poses_csv=poses, source=from_ or source, posegen=pg,
+               points=points if from_ is not None else None,
+               structure_mesh=structure_mesh if from_ is not None else None, voxel=voxel)
     counts = json.loads((path / "dataset.json").read_text())["provenance"]["counts"]
     typer.echo(f"{path}: {counts['written']} images ({counts['dropped_low_confidence']} dropped, "
                f"{counts['flagged_low_confidence']} flagged low-confidence of {counts['planned']} planned)")
@@ -86,10 +85,10 @@ def merge_cmd(
     overwrite: bool = typer.Option(False, "--overwrite"),
 ) -> None:
     """Merge datasets into one (images renamed <tag>__<name>, per-image provenance columns)."""
-    from nvsaug.augment.merge import MergeConfig, merge
+    from nvsaug.augment.merge import MergeConfig
+    from nvsaug.stages import merge
 
-    path = merge(datasets, out, MergeConfig(link=link, allow_mixed_cameras=allow_mixed_cameras,
-                                            overwrite=overwrite))
+    path = merge(MergeConfig(link=link, allow_mixed_cameras=allow_mixed_cameras, overwrite=overwrite), datasets, out)
     typer.echo(str(path))
     if splits:
         split_cmd(path, mode=splits, fractions="0.6,0.2,0.2", seed=seed, test=test, val=val, val_fraction=0.0)
@@ -112,10 +111,7 @@ def split_cmd(
     if len(fr) != 3:
         raise typer.BadParameter(f"--fractions needs three numbers, got {fractions!r}")
     tags = lambda s: tuple(t for t in s.split(",") if t)  # noqa: E731
-    try:
-        sp = split(dataset, mode, fr, seed, tags(test), tags(val), val_fraction)
-    except ValueError as e:
-        raise typer.BadParameter(str(e)) from None
+    sp = split(dataset, mode, fr, seed, tags(test), tags(val), val_fraction)
     typer.echo(f"{dataset}: train {len(sp['train'])}, val {len(sp['val'])}, test {len(sp['test'])}")
 
 

@@ -8,6 +8,7 @@ seeded with ``torch.manual_seed`` is repeatable. Input: float tensor (3, H, W) i
 from __future__ import annotations
 
 from dataclasses import dataclass
+from nvsaug.errors import ConfigError
 
 
 @dataclass
@@ -20,9 +21,9 @@ class JitterConfig:
     def validate(self) -> "JitterConfig":
         for k in ("brightness", "contrast", "saturation"):
             if getattr(self, k) < 0:
-                raise ValueError(f"jitter {k} must be >= 0, got {getattr(self, k)}")
+                raise ConfigError(f"jitter {k} must be >= 0, got {getattr(self, k)}")
         if not 0 <= self.hue <= 0.5:
-            raise ValueError(f"jitter hue must be in [0, 0.5], got {self.hue}")
+            raise ConfigError(f"jitter hue must be in [0, 0.5], got {self.hue}")
         return self
 
 

@@ -25,8 +25,9 @@ from pathlib import Path
 
 import numpy as np
 
+from nvsaug.errors import ConfigError
 from nvsaug.dataset import (
-    DatasetError, DatasetMeta, Poses, atomic_write_json, random_splits, read_dataset, read_poses_csv,
+    DatasetError, DatasetMeta, Poses, atomic_write_json, confined_path, random_splits, read_dataset, read_poses_csv,
     staging_dir, write_dataset_files, write_splits,
 )
 
@@ -42,7 +43,7 @@ class MergeConfig:
 
     def __post_init__(self):
         if self.link not in ("hardlink", "copy", "symlink"):
-            raise ValueError(f"link must be hardlink, copy or symlink, got {self.link!r}")
+            raise ConfigError(f"link must be hardlink, copy or symlink, got {self.link!r}")
 
 
 def _tag(name: str) -> str:
@@ -73,7 +74,7 @@ def merge(inputs: list[Path], out: Path, conf: MergeConfig | None = None) -> Pat
     """Merge ``inputs`` into ``out`` (built under a temporary name, renamed when complete)."""
     conf = conf or MergeConfig()
     if len(inputs) < 1:
-        raise ValueError("merge needs at least one input dataset")
+        raise ConfigError("merge needs at least one input dataset")
     out = Path(out)
     dss = [read_dataset(p) for p in inputs]
     extras = [read_poses_csv(Path(p) / "poses.csv", keep_extra=True)[1] for p in inputs]
@@ -99,7 +100,7 @@ def merge(inputs: list[Path], out: Path, conf: MergeConfig | None = None) -> Pat
         for ds, tag, ex in zip(dss, tags, extras):
             for i, n in enumerate(ds.poses.images):
                 new = f"{tag}__{n.replace('/', '__')}"
-                _place(ds.image_path(n), tmp / "images" / new, conf.link)
+                _place(ds.image_path(n), confined_path(tmp / "images", new), conf.link)
                 names.append(new)
                 cols["dataset"].append(tag)
                 cols["dataset_image"].append(n)
@@ -150,9 +151,9 @@ def split(dataset: Path, mode: str = "random", fractions: tuple[float, float, fl
         known = sorted(set(tags))
         for t in (*test_datasets, *val_datasets):
             if t not in known:
-                raise ValueError(f"{dataset}: no dataset tagged {t!r}; tags are {known}")
+                raise ConfigError(f"{dataset}: no dataset tagged {t!r}; tags are {known}")
         if not test_datasets:
-            raise ValueError("split by dataset needs at least one test dataset (--test D3)")
+            raise ConfigError("split by dataset needs at least one test dataset (--test D3)")
         test = [n for n, t in zip(names, tags) if t in test_datasets]
         val = [n for n, t in zip(names, tags) if t in val_datasets]
         train = [n for n, t in zip(names, tags) if t not in test_datasets and t not in val_datasets]
@@ -161,6 +162,6 @@ def split(dataset: Path, mode: str = "random", fractions: tuple[float, float, fl
             train, val = s["train"], s["val"]
         sp = {"train": train, "val": val, "test": test}
     else:
-        raise ValueError(f"split mode must be 'random' or 'by-dataset', got {mode!r}")
+        raise ConfigError(f"split mode must be 'random' or 'by-dataset', got {mode!r}")
     write_splits(dataset, sp)
     return sp

@@ -6,7 +6,7 @@ Output layout (the shared dataset format plus per-image render products)::
       dataset.json        kind "nvs", camera = source camera scaled to W×H, provenance (renderer digest,
                           source dataset, posegen parameters and counts, render settings, counts)
       poses.csv           image,t_ns,x,y,z,qw,qx,qy,qz + the input's extra columns (e.g. source_image)
-                          + confidence, accumulation, depth_spread [, low_confidence]
+                          + confidence, accumulation, depth_spread, trust, support [, low_confidence]
       images/<name>       RGB render (PNG unless the input name says otherwise)
       depth/<stem>.png    uint16 depth along camera z in millimetres, 0 = no depth (accumulation below
                           ``depth_min_accumulation``); values clipped to 65 535 mm
@@ -18,7 +18,8 @@ Per-image confidence (accumulated opacity and depth spread):
 ``confidence = mean_p[ a(p) · 1(a(p) ≥ a_min ∧ σ_d(p) ≤ ρ·d(p)) ]`` with accumulation ``a``, depth ``d``,
 depth spread ``σ_d`` (the field's depth_std), ``ρ = spread_rel``: the opaque, sharply localised fraction of
 the image. ``depth_spread`` = median relative spread ``σ_d/d`` over opaque pixels. Renders with
-``confidence < min_confidence`` are dropped (``low_confidence="drop"``) or kept with ``low_confidence=1``
+``confidence < min_confidence`` or ``trust < min_trust`` (``trust``: the multi-view support of the rendered
+surface, :mod:`nvsaug.render.trust`; NaN for renderers without training views) are dropped (``low_confidence="drop"``) or kept with ``low_confidence=1``
 (``"flag"``); both are counted.
 
 Resume: each image's files are written atomically (temp + rename), then its record; an image counts as
@@ -45,14 +46,16 @@ from typing import Any, Iterator, Protocol
 
 import numpy as np
 
+from nvsaug.errors import ConfigError, NvsaugError
 from nvsaug.dataset import (
-    Camera, DatasetError, DatasetMeta, atomic_write_bytes, encode_image, atomic_write_json, atomic_write_text,
+    Camera, DatasetError, DatasetMeta, atomic_write_bytes, confined_path, encode_image, atomic_write_json, atomic_write_text,
     poses_to_csv, read_dataset, read_poses_csv, write_dataset_files,
 )
 from nvsaug.geometry import DEFAULT_T_BODY_CAMERA
+from nvsaug.render.trust import image_confidence
 
 STATE_DIR = ".render_views"
-STAT_COLUMNS = ("confidence", "accumulation", "depth_spread")
+STAT_COLUMNS = ("confidence", "accumulation", "depth_spread", "trust", "support")
 
 
 class Renderer(Protocol):
@@ -67,6 +70,9 @@ class RenderViewsConfig:
     width: int = 224
     height: int = 224
     min_confidence: float = 0.0
+    #: renders with trust below this (nvsaug.render.trust: multi-view support of the rendered surface) are dropped /
+    #: flagged like low confidence ones
+    min_trust: float = 0.0
     low_confidence: str = "drop"          #: "drop" | "flag"
     spread_rel: float = 0.1               #: ρ: a pixel is sharp when depth_std ≤ ρ · depth
     depth_min_accumulation: float = 0.5   #: a_min: opaque enough to carry a depth
@@ -83,19 +89,19 @@ class RenderViewsConfig:
 
     def __post_init__(self):
         if self.width < 8 or self.height < 8:
-            raise ValueError(f"output size must be at least 8×8, got {self.width}×{self.height}")
+            raise ConfigError(f"output size must be at least 8×8, got {self.width}×{self.height}")
         if self.low_confidence not in ("drop", "flag"):
-            raise ValueError(f"low_confidence must be 'drop' or 'flag', got {self.low_confidence!r}")
+            raise ConfigError(f"low_confidence must be 'drop' or 'flag', got {self.low_confidence!r}")
         if self.workers < 1 or self.batch < 1:
-            raise ValueError("workers and batch must be ≥ 1")
+            raise ConfigError("workers and batch must be ≥ 1")
         if self.fine_samples is not None and self.fine_samples < 2:
-            raise ValueError(f"fine_samples must be ≥ 2 (or None: the field's value), got {self.fine_samples}")
+            raise ConfigError(f"fine_samples must be ≥ 2 (or None: the field's value), got {self.fine_samples}")
         if self.coarse_stride is not None and self.coarse_stride < 1:
-            raise ValueError(f"coarse_stride must be ≥ 1 (or None: auto), got {self.coarse_stride}")
+            raise ConfigError(f"coarse_stride must be ≥ 1 (or None: auto), got {self.coarse_stride}")
 
     def result_params(self) -> dict:
         """The settings that change the output (not how it is computed)."""
-        return {k: getattr(self, k) for k in ("width", "height", "min_confidence", "low_confidence",
+        return {k: getattr(self, k) for k in ("width", "height", "min_confidence", "min_trust", "low_confidence",
                                               "spread_rel", "depth_min_accumulation", "appearance",
                                               "fine_samples", "coarse_stride")}
 
@@ -118,9 +124,9 @@ class RendererSpec:
             from nvsaug.augment.mesh_renderer import MeshRenderer
 
             if self.camera is None:
-                raise ValueError("a mesh renderer needs the source camera (give --from or --source DATASET)")
+                raise ConfigError("a mesh renderer needs the source camera (give --from or --source DATASET)")
             return MeshRenderer(self.path, Camera(**self.camera))
-        raise ValueError(f"unknown renderer kind {self.kind!r} (field | mesh)")
+        raise ConfigError(f"unknown renderer kind {self.kind!r} (field | mesh)")
 
 
 # --------------------------------------------------------------------------------------------
@@ -147,20 +153,18 @@ def render_one(renderer: Renderer, job: tuple[int, str, list], camera: Camera, p
     rgb = np.asarray(out.rgb, dtype=np.float32)
     depth = np.asarray(out.depth, dtype=np.float32).reshape(H, W)
     acc = np.clip(np.asarray(out.accumulation, dtype=np.float32).reshape(H, W), 0.0, 1.0)
-    std = np.asarray(out.depth_std, dtype=np.float32).reshape(H, W)
     if rgb.shape != (H, W, 3):
         raise ValueError(f"renderer returned rgb of shape {rgb.shape}, expected {(H, W, 3)}")
     valid = (acc >= params["depth_min_accumulation"]) & np.isfinite(depth) & (depth > 0)
-    rel = np.where(valid, np.nan_to_num(std, nan=np.inf) / np.where(valid, depth, 1.0), np.inf)
-    sharp = valid & (rel <= params["spread_rel"])
-    confidence = float(np.mean(acc * sharp))
-    spread = float(np.median(rel[valid])) if valid.any() else float("nan")
+    cues = image_confidence(out, params["depth_min_accumulation"], params["spread_rel"])
+    trust = renderer.trust(np.asarray(T, dtype=np.float64), camera, out) if hasattr(renderer, "trust") else {}
     rgb8 = (np.clip(np.nan_to_num(rgb), 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
     depth_mm = np.where(valid, np.clip(np.round(depth * 1000.0), 1, 65535), 0).astype(np.uint16)
     acc8 = (acc * 255.0 + 0.5).astype(np.uint8)
     return {
-        "index": idx, "name": name, "confidence": confidence, "accumulation": float(acc.mean()),
-        "depth_spread": spread, "rgb": encode_image(name, rgb8), "depth": _png(depth_mm), "acc": _png(acc8),
+        "index": idx, "name": name, "confidence": cues["confidence"], "accumulation": cues["accumulation"],
+        "depth_spread": cues["depth_spread"], "trust": float(trust.get("trust", float("nan"))),
+        "support": float(trust.get("support", float("nan"))), "rgb": encode_image(name, rgb8), "depth": _png(depth_mm), "acc": _png(acc8),
         "worker": f"{os.uname().nodename}:{os.getpid()}",
     }
 
@@ -319,9 +323,9 @@ def main(conf: RenderViewsConfig, out: Path, renderer: RendererSpec | Renderer, 
     out = Path(out)
     t0 = time.time()
     if (poses_csv is None) == (posegen is None):
-        raise ValueError("give either poses_csv (--poses) or a posegen config with a source dataset (--from)")
+        raise ConfigError("give either poses_csv (--poses) or a posegen config with a source dataset (--from)")
     if posegen is not None and source is None:
-        raise ValueError("posegen needs a source dataset (--from DATASET)")
+        raise ConfigError("posegen needs a source dataset (--from DATASET)")
     src_ds = read_dataset(source, check_images=False) if source is not None else None
     spec = renderer if isinstance(renderer, RendererSpec) else None
     if spec is not None and spec.kind == "mesh" and spec.camera is None and src_ds is not None:
@@ -422,16 +426,17 @@ def main(conf: RenderViewsConfig, out: Path, renderer: RendererSpec | Renderer, 
         try:
             for r in it:
                 name = r["name"]
-                keep = r["confidence"] >= conf.min_confidence or conf.low_confidence == "flag"
+                low = bool(r["confidence"] < conf.min_confidence or r["trust"] < conf.min_trust)
+                keep = not low or conf.low_confidence == "flag"
                 if keep:
                     stem = _stem(name)
-                    atomic_write_bytes(out / "depth" / f"{stem}.png", r["depth"])
-                    atomic_write_bytes(out / "accumulation" / f"{stem}.png", r["acc"])
-                    atomic_write_bytes(out / "images" / name, r["rgb"])
+                    atomic_write_bytes(confined_path(out, f"depth/{stem}.png"), r["depth"])
+                    atomic_write_bytes(confined_path(out, f"accumulation/{stem}.png"), r["acc"])
+                    atomic_write_bytes(confined_path(out, f"images/{name}"), r["rgb"])
                 rec = {"args_hash": args_hash, "name": name, "kept": bool(keep),
-                       "low_confidence": bool(r["confidence"] < conf.min_confidence),
+                       "low_confidence": low,
                        **{k: r[k] for k in STAT_COLUMNS}}
-                atomic_write_json(done_dir / f"{name}.json", rec)
+                atomic_write_json(confined_path(done_dir, f"{name}.json"), rec)
                 records[name] = rec
                 workers_seen[r["worker"]] = workers_seen.get(r["worker"], 0) + 1
                 loads[r["worker"]] = r.get("loads", 1)
@@ -443,7 +448,7 @@ def main(conf: RenderViewsConfig, out: Path, renderer: RendererSpec | Renderer, 
     # ---- assemble the dataset -------------------------------------------------------------------
     missing = [n for n in plan.images if n not in records]
     if missing:
-        raise RuntimeError(f"{len(missing)} renders missing after the run (first {missing[0]}); rerun to finish")
+        raise NvsaugError(f"{len(missing)} renders missing after the run (first {missing[0]}); rerun to finish")
     kept = [i for i, n in enumerate(plan.images) if records[n]["kept"]]
     low = [n for n in plan.images if records[n]["low_confidence"]]
     poses = plan.subset(np.array(kept, dtype=int))
@@ -468,7 +473,8 @@ def main(conf: RenderViewsConfig, out: Path, renderer: RendererSpec | Renderer, 
         "counts": counts,
         "products": {"depth": "depth/<stem>.png uint16 millimetres along camera z, 0 = none",
                      "accumulation": "accumulation/<stem>.png uint8 opacity x 255",
-                     "confidence": "poses.csv columns confidence, accumulation, depth_spread"},
+                     "confidence": "poses.csv columns confidence, accumulation, depth_spread",
+                     "trust": "poses.csv columns trust (0-1, multi-view support; nvsaug.render.trust), support"},
     }
     T_bc = src_ds.meta.T_body_camera if src_ds is not None else DEFAULT_T_BODY_CAMERA
     meta = DatasetMeta(out.name, "nvs", cam_out, T_body_camera=T_bc, provenance=prov)

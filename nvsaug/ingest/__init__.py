@@ -16,7 +16,13 @@ Rules (each module's docstring has the details)
   ``--max-gap`` (0.5 s) of its nearest sample; positions/ranges linear, orientation slerp.
 * Sampling (:mod:`.sync`): grid ``t0 + k/rate``, nearest usable frame per window, corrupt frames
   (:mod:`.images`) fall back to the next-nearest, kept stamps never closer than ``0.75/rate``.
-* Pose (:mod:`.pipeline`): ``T_wc = [R_compass | (usbl_x, usbl_y, range + seabed_z)] · T_body_camera``.
+* Navigation (:mod:`.navmsgs`): positions from PointStamped / PoseStamped / PoseWithCovarianceStamped /
+  Odometry / NavSatFix (→ local ENU), z from an altimeter or a depth sensor, ``--nav-frame ned`` converted.
+* Mounting (:mod:`.extrinsics`, :mod:`.tf`): ``T_body_camera`` from ``--body-camera``, ``/tf_static``, run.json
+  or the default; the position-fix lever arm from tf.
+* Intrinsics (:mod:`.calib`, :mod:`nvsaug.camcheck`): CameraInfo, camera.json, OpenCV / ROS YAML, or
+  ``auto``; checked for plausibility before any frame is written.
+* Pose (:mod:`.pipeline`): ``T_wc = [R_compass | (fix_xy − (R·t_bp)_xy, range + seabed_z | −depth)] · T_body_camera``.
 * Output (:mod:`.writer`): built in ``.<out>.ingest-tmp-<pid>`` beside ``--out`` and renamed; an existing
   ``--out`` is replaced only if it is an earlier ingest output; rerun with the same input + config skips.
   Files: ``dataset.json`` (kind "camera"), ``images/<t_ns>.jpg`` (JPEG bytes copied) or ``.png`` (raw

@@ -20,7 +20,11 @@ from nvsaug.dataset import Camera
 
 from .config import IngestConfig, IngestError
 from .streams import FramePayload, FrameSource, RunInput, make_stream, order_stamps
+from .navmsgs import depth_value, geodetic_to_enu, navsat_alt, position_row
+from .tf import TfTree, transform_to_T
 from .topics import SENSOR_TYPES, find_topics
+
+TF_TYPE = "tf2_msgs/msg/TFMessage"
 
 _REPAIR = {"ros1": "`rosbag reindex FILE` (or re-record/re-export the bag)",
            "ros2-sqlite3": "`sqlite3 FILE.db3 .recover` then `ros2 bag reindex DIR` (or re-export the bag)",
@@ -148,27 +152,89 @@ def _image_payload(msg, msgtype: str, where: str) -> FramePayload:
     return FramePayload("raw", np.ascontiguousarray(img), where)
 
 
+def _z_kind(conf: IngestConfig, topic_types: dict[str, str]) -> str:
+    """"altimeter" or "depth": the sensor world z comes from (``conf.z_source``; auto prefers an altimeter)."""
+    if conf.z_source != "auto":
+        return conf.z_source
+    types = set(topic_types.values())
+    if conf.altimeter_topic or "sensor_msgs/msg/Range" in types:
+        return "altimeter"
+    if conf.depth_topic or "sensor_msgs/msg/FluidPressure" in types:
+        return "depth"
+    return "altimeter"
+
+
+def _read_tf(reader, path: Path, kind: str, topic_types: dict[str, str]) -> TfTree | None:
+    tf_topics = sorted(t for t, m in topic_types.items() if m == TF_TYPE)
+    if not tf_topics:
+        return None
+    tree = TfTree()
+    for topic in tf_topics:
+        static = topic.rstrip("/").endswith("tf_static")
+        for i, _bt, msg in _messages(reader, path, topic, kind):
+            for j, tr in enumerate(msg.transforms):
+                try:
+                    T = transform_to_T(tr.transform)
+                except ValueError as e:
+                    raise IngestError(f"{path}: topic {topic}, message #{i}, transform {j} "
+                                      f"({tr.header.frame_id} → {tr.child_frame_id}): {e}; fix the tf publisher") \
+                        from None
+                tree.add(tr.header.frame_id, tr.child_frame_id, T, static, topic)
+    return tree
+
+
+def _geo_origin(conf: IngestConfig, run_meta: dict, rows: list, alts: list, ok: list, where: str):
+    if conf.geo_origin is not None:
+        return tuple(float(v) for v in conf.geo_origin), "--geo-origin"
+    if "geo_origin" in run_meta:
+        o = run_meta["geo_origin"]
+        try:
+            o = [float(v) for v in o] + [0.0] * (3 - len(o))
+        except (TypeError, ValueError):
+            o = []
+        if len(o) != 3:
+            raise IngestError(f"run.json, field 'geo_origin': expected [lat, lon] or [lat, lon, alt], got "
+                              f"{run_meta['geo_origin']!r}")
+        return tuple(o), "run.json"
+    for r, a, good in zip(rows, alts, ok):
+        if good and np.isfinite(r[0]) and np.isfinite(r[1]):
+            return (float(r[0]), float(r[1]), float(a)), "first fix"
+    raise IngestError(f"{where}: no NavSatFix with a fix (status >= 0); pass --usbl-topic with another position "
+                      "topic")
+
+
 def read_bag(path: Path, conf: IngestConfig, run_meta: dict) -> RunInput:
     kind = bag_kind(path)
     explicit = {"image": conf.image_topic, "camera_info": conf.camera_info_topic, "usbl": conf.usbl_topic,
-                "altimeter": conf.altimeter_topic, "compass": conf.compass_topic}
-    need = tuple(s for s in SENSOR_TYPES if not (s == "camera_info" and conf.intrinsics))
+                "altimeter": conf.altimeter_topic, "compass": conf.compass_topic, "depth": conf.depth_topic}
     warnings: list[str] = []
+    pos_frames: list[str] = []
+    geo: dict = {}
     with _Bag(path, kind) as reader:
         topic_types = {name: info.msgtype for name, info in reader.topics.items() if info.msgtype}
+        z_kind = _z_kind(conf, topic_types)
+        need = tuple(["image"] + ([] if conf.intrinsics else ["camera_info"]) + ["usbl", z_kind, "compass"])
         topics = find_topics(str(path), topic_types, explicit, need)
+        tree = _read_tf(reader, path, kind, topic_types)
 
         def collect(sensor: str):
-            t, bag_t, rows, extra = [], [], [], []
+            t, bag_t, rows, extra, alts = [], [], [], [], []
             topic = topics[sensor]
+            mt = topic_types[topic]
             for i, bt, msg in _messages(reader, path, topic, kind):
                 try:
-                    t.append(_stamp_ns(msg))
+                    t.append(_stamp_ns(msg) if hasattr(msg, "header") else 0)
                     bag_t.append(bt)
                     if sensor == "usbl":
-                        p = msg.point if hasattr(msg, "point") else (
-                            msg.pose.pose.position if hasattr(msg.pose, "pose") else msg.pose.position)
-                        rows.append((p.x, p.y))
+                        row, frame, ok = position_row(msg, mt)
+                        rows.append(row)
+                        extra.append(not ok)
+                        if frame and not pos_frames:
+                            pos_frames.append(frame)
+                        if mt.endswith("NavSatFix"):
+                            alts.append(navsat_alt(msg))
+                    elif sensor == "depth":
+                        rows.append((depth_value(msg, mt, conf.surface_pressure_pa, conf.water_density),))
                     elif sensor == "altimeter":
                         rows.append((msg.range,))
                         lo, hi = float(msg.min_range), float(msg.max_range)
@@ -184,9 +250,15 @@ def read_bag(path: Path, conf: IngestConfig, run_meta: dict) -> RunInput:
             t = np.asarray(t, dtype=np.int64)
             zero = t == 0
             t[zero] = np.asarray(bag_t, dtype=np.int64)[zero] if len(t) else t[zero]
-            vals = np.asarray(rows, dtype=np.float64).reshape(len(t), -1 if rows else {"usbl": 2, "altimeter": 1,
-                                                                                      "compass": 4}[sensor])
+            vals = np.asarray(rows, dtype=np.float64).reshape(len(t), -1 if rows else {"usbl": 4, "altimeter": 1,
+                                                                                      "depth": 1, "compass": 4}[sensor])
             invalid = {}
+            if sensor == "usbl":
+                invalid["no_fix"] = np.asarray(extra, dtype=bool)
+                if mt.endswith("NavSatFix") and len(vals):
+                    origin, src = _geo_origin(conf, run_meta, rows, alts, [not e for e in extra], f"{path}:{topic}")
+                    geo.update(origin=origin, source=src)
+                    vals[:, :2] = geodetic_to_enu(vals[:, 0], vals[:, 1], alts, origin)[:, :2]
             if sensor == "altimeter":
                 invalid["out_of_range"] = np.asarray(extra, dtype=bool)
             if sensor == "compass":
@@ -200,7 +272,7 @@ def read_bag(path: Path, conf: IngestConfig, run_meta: dict) -> RunInput:
                                   f"({st.read} read, skipped {st.skipped or 'none'})")
             return st
 
-        usbl, alt, comp = collect("usbl"), collect("altimeter"), collect("compass")
+        usbl, alt, comp = collect("usbl"), collect(z_kind), collect("compass")
 
         camera = None
         if "camera_info" in topics:
@@ -213,10 +285,12 @@ def read_bag(path: Path, conf: IngestConfig, run_meta: dict) -> RunInput:
 
         img_topic = topics["image"]
         img_type = topic_types[img_topic]
-        stamps, bag_ts = [], []
+        stamps, bag_ts, cam_frames = [], [], []
         for _i, bt, msg in _messages(reader, path, img_topic, kind):
             stamps.append(_stamp_ns(msg))
             bag_ts.append(bt)
+            if not cam_frames and msg.header.frame_id:
+                cam_frames.append(str(msg.header.frame_id))
     t = np.asarray(stamps, dtype=np.int64)
     zero = t == 0
     if zero.any():
@@ -243,4 +317,7 @@ def read_bag(path: Path, conf: IngestConfig, run_meta: dict) -> RunInput:
     frames = FrameSource(f"{path}:{img_topic}", t[order], fetch, read=len(t), notes=notes)
     if len(frames.t_ns) == 0:
         raise IngestError(f"{path}: image topic {img_topic} has no messages")
-    return RunInput(kind, str(path), frames, camera, usbl, alt, comp, run_meta, topics, warnings)
+    return RunInput(kind, str(path), frames, camera, usbl, alt, comp, run_meta, topics, warnings, z_kind=z_kind,
+                    position_type=topic_types[topics["usbl"]], position_frame=pos_frames[0] if pos_frames else None,
+                    camera_frame=cam_frames[0] if cam_frames else None, tf=tree, geo_origin=geo.get("origin"),
+                    geo_origin_source=geo.get("source"))

@@ -1,6 +1,7 @@
 """Read a mapping run stored as a folder of frames + CSV logs (layout in ``docs/run_formats.md`` §2)::
 
-    RUN/frames/<t_ns>.jpg|png   camera.json   usbl.csv (t_ns,x,y[,z])   altimeter.csv (t_ns,range)
+    RUN/frames/<t_ns>.jpg|png   camera.json | camera.yaml (:mod:`.calib`)   usbl.csv (t_ns,x,y[,z])
+    altimeter.csv (t_ns,range) | depth.csv (t_ns,depth; metres, positive down; ``--z-from``)
     compass.csv (t_ns,qw,qx,qy,qz)   run.json (optional)
 
 Rows must be in strictly increasing ``t_ns``; a non-number is an error naming file, row and column;
@@ -23,6 +24,7 @@ from .streams import FramePayload, FrameSource, RunInput, make_stream
 
 LOGS = {"usbl": ("usbl.csv", ["t_ns", "x", "y"]), "altimeter": ("altimeter.csv", ["t_ns", "range"]),
         "compass": ("compass.csv", ["t_ns", "qw", "qx", "qy", "qz"])}
+DEPTH_LOG = ("depth.csv", ["t_ns", "depth"])  # instead of altimeter.csv: metres below the surface (z = −depth)
 FRAME_EXTS = {".jpg": "jpg", ".jpeg": "jpg", ".png": "png"}
 
 
@@ -118,13 +120,27 @@ def read_csv_run(path: Path, conf: IngestConfig, run_meta: dict) -> RunInput:
 
     frames = FrameSource(str(fdir), t[order], fetch, read=len(files))
     streams = {}
-    for sensor, (fname, cols) in LOGS.items():
+    z_kind = conf.z_source if conf.z_source != "auto" else (
+        "depth" if not (path / "altimeter.csv").is_file() and (path / DEPTH_LOG[0]).is_file() else "altimeter")
+    logs = dict(LOGS) if z_kind == "altimeter" else {k: (DEPTH_LOG if k == "altimeter" else v) for k, v in LOGS.items()}
+    for sensor, (fname, cols) in logs.items():
         ts, vals = read_log(path / fname, cols)
+        sensor = "depth" if fname == DEPTH_LOG[0] else sensor
         st = make_stream(sensor, str(path / fname), ts, vals, strict=True, quat_tol=conf.max_quat_norm_error)
         if len(st.t_ns) == 0:
             raise IngestError(f"{path / fname}: no usable {sensor} samples ({st.read} rows, skipped "
                               f"{st.skipped or 'none'})")
-        streams[sensor] = st
-    camera = None if conf.intrinsics else read_camera_json(path / "camera.json")
+        streams["altimeter" if sensor == "depth" else sensor] = st
+    camera = None
+    if not conf.intrinsics:
+        from .calib import find_calibration, read_calibration
+        from .images import first_frame_size
+
+        calib = find_calibration(path)
+        if calib is None:
+            read_camera_json(path / "camera.json")  # raises: not found, with the format
+        camera, w = read_calibration(calib, first_frame_size(frames))
+        warnings.extend(w)
     return RunInput("csv", str(path), frames, camera, streams["usbl"], streams["altimeter"], streams["compass"],
-                    run_meta, {s: str(path / f) for s, (f, _) in LOGS.items()} | {"image": str(fdir)}, warnings)
+                    run_meta, {s: str(path / f) for s, (f, _) in logs.items()} | {"image": str(fdir)}
+                    | ({"camera_info": str(calib)} if camera is not None else {}), warnings, z_kind=z_kind)

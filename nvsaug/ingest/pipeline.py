@@ -2,12 +2,15 @@
 
 Pose of frame ``i`` (ENU world, OpenCV camera)::
 
-    p_body = (usbl_x(t_i), usbl_y(t_i), altimeter_range(t_i) + seabed_z)     linear interpolation
     R_wb   = slerp(compass)(t_i)                                              body FLU in ENU
-    T_wc   = [R_wb | p_body] · T_body_camera                                  (run.json or the default)
+    p_xy   = fix_xy(t_i) − (R_wb · t_body_position)_xy                        linear interpolation
+    z      = altimeter_range(t_i) + seabed_z   or   −depth(t_i)               (--z-from)
+    T_wc   = [R_wb | (p_xy, z)] · T_body_camera
 
-The USBL fix is taken as the body origin (lever arms belong in ``T_body_camera``); the altimeter
-range is taken as vertical.
+``T_body_camera`` and ``t_body_position`` (the point the position fixes locate, in the body frame) come
+from ``--body-camera``, tf, run.json or the default (:mod:`.extrinsics`); NED logs are converted to
+ENU first (:mod:`.navmsgs`). The altimeter range is taken as vertical; depth and range at the body origin.
+The intrinsics are checked for plausibility (:mod:`nvsaug.camcheck`) before any frame is written.
 """
 
 from __future__ import annotations
@@ -19,10 +22,15 @@ import numpy as np
 
 from nvsaug import __version__
 from nvsaug.dataset import DatasetMeta, Poses, write_dataset_files, write_sensors_csv, atomic_write_json
-from nvsaug.geometry import DEFAULT_T_BODY_CAMERA, T_to_pose, body_to_camera_pose, pose_to_T
+from nvsaug.geometry import T_to_pose, body_to_camera_pose, interp_positions, pose_to_T
+
+from nvsaug.camcheck import prior_camera, problems
+from nvsaug.geometry import quat_to_matrix
 
 from .config import IngestConfig, IngestError
-from .images import check_frame
+from .extrinsics import body_positions, resolve
+from .images import check_frame, first_frame_size
+from .navmsgs import ned_positions_to_enu, ned_quats_to_enu
 from .outliers import usbl_outliers
 from .source import T_body_camera_from, open_run, resolve_run, find_run_json
 from .sync import bracket_flag, enforce_spacing, gate, interpolate, rate_windows, target_distance
@@ -32,7 +40,7 @@ from .writer import REPORT, finalize, fingerprint, is_complete, temp_dir_for, to
 def _fingerprint_inputs(run: Path, conf: IngestConfig) -> str:
     _, path = resolve_run(run)
     rj = find_run_json(run, path)
-    extra = [Path(conf.intrinsics)] if conf.intrinsics and Path(conf.intrinsics).exists() else []
+    extra = [Path(f) for f in (conf.intrinsics, conf.body_camera, conf.mask) if f and Path(f).is_file()]
     return fingerprint([path] + ([rj] if rj and not str(rj).startswith(str(path)) else []) + extra)
 
 
@@ -68,28 +76,51 @@ def _ingest(conf: IngestConfig, run: Path, out: Path, tmp: Path, cfg: dict, fp: 
 
     rin, rj = open_run(run, conf)
     where_rj = str(rj) if rj else "run.json"
-    seabed_z = conf.seabed_z if conf.seabed_z is not None else rin.run_meta.get("seabed_z")
-    if seabed_z is None:
-        raise IngestError(f"{run}: seabed_z unknown (world z = altimeter range + seabed_z); pass --seabed-z Z or "
-                          "add \"seabed_z\" to run.json beside the bag")
-    try:
-        seabed_z = float(seabed_z)
-    except (TypeError, ValueError):
-        raise IngestError(f"{where_rj}, field 'seabed_z': expected a number, got {seabed_z!r}") from None
-    T_bc = T_body_camera_from(rin.run_meta, where_rj)
-    if T_bc is None:
-        T_bc = DEFAULT_T_BODY_CAMERA.copy()
-        rin.warnings.append("T_body_camera not in run.json: using the default forward-looking camera")
-    if conf.intrinsics:
-        from .csvrun import read_camera_json
+    seabed_z = None
+    if rin.z_kind == "altimeter":
+        seabed_z = conf.seabed_z if conf.seabed_z is not None else rin.run_meta.get("seabed_z")
+        if seabed_z is None:
+            raise IngestError(f"{run}: seabed_z unknown (world z = altimeter range + seabed_z); pass --seabed-z Z or "
+                              "add \"seabed_z\" to run.json beside the bag (or --z-from depth with a depth sensor)")
+        try:
+            seabed_z = float(seabed_z)
+        except (TypeError, ValueError):
+            raise IngestError(f"{where_rj}, field 'seabed_z': expected a number, got {seabed_z!r}") from None
+    if conf.nav_frame == "ned":
+        rin.compass.values = ned_quats_to_enu(rin.compass.values)
+        if not rin.position_type.endswith("NavSatFix"):
+            rin.usbl.values = ned_positions_to_enu(rin.usbl.values)
+    if rin.usbl.values.shape[1] < 4:  # CSV logs: no covariance
+        rin.usbl.values = np.column_stack([rin.usbl.values[:, :2], -np.ones((len(rin.usbl.t_ns), 2))])
+    ex = resolve(conf.body_camera, conf.body_frame, rin.tf, rin.camera_frame, T_body_camera_from(rin.run_meta, where_rj),
+                 where_rj, conf.position_frame or rin.position_frame, conf.position_frame is not None)
+    T_bc = ex.T_body_camera
+    rin.warnings.extend(ex.warnings)
+    size = first_frame_size(rin.frames)
+    if conf.intrinsics == "auto":
+        if size is None:
+            raise IngestError(f"{rin.frames.source}: the first frames do not decode, so --intrinsics auto has no "
+                              "image size; pass --intrinsics FILE")
+        camera, cam_src = prior_camera(*size), "auto (prior f = 1.2·max(w, h); estimate with nvsaug recon --intrinsics auto)"
+    elif conf.intrinsics:
+        from .calib import read_calibration
 
-        camera, cam_src = read_camera_json(Path(conf.intrinsics)), str(conf.intrinsics)
+        camera, w = read_calibration(Path(conf.intrinsics), size)
+        rin.warnings.extend(w)
+        cam_src = str(conf.intrinsics)
     else:
         camera, cam_src = rin.camera, rin.topics.get("camera_info", str(Path(rin.path) / "camera.json"))
+        if rin.kind != "csv":
+            cam_src = f"{rin.path}: topic {cam_src}"
     assert camera is not None
+    bad = problems(camera, size)
+    if bad:
+        raise IngestError(f"{cam_src}: implausible intrinsics: {'; '.join(bad)}. Fix the calibration, pass "
+                          "--intrinsics FILE calibrated for these frames, or --intrinsics auto (then "
+                          "nvsaug recon --intrinsics auto estimates them)")
 
     # USBL outlier gate, then remove rejected fixes.
-    streams = {"usbl": rin.usbl, "altimeter": rin.altimeter, "compass": rin.compass}
+    streams = {"usbl": rin.usbl, "altimeter": rin.altimeter, "compass": rin.compass}  # "altimeter": the z sensor
     mask, gate_info = usbl_outliers(rin.usbl.t_ns, rin.usbl.values[:, :2], conf.usbl_gate_window,
                                     conf.usbl_gate_sigma, conf.usbl_gate_min_m)
     rejected_t = rin.usbl.t_ns[mask]
@@ -150,7 +181,8 @@ def _ingest(conf: IngestConfig, run: Path, out: Path, tmp: Path, cfg: dict, fp: 
     names = [kept[int(i)] for i in idx]
 
     vals = interpolate(t, streams)
-    p_body = np.column_stack([vals["usbl"], vals["altimeter"] + seabed_z])
+    z = vals["altimeter"] + seabed_z if rin.z_kind == "altimeter" else -vals["altimeter"]
+    p_body = np.column_stack([body_positions(vals["usbl"], quat_to_matrix(vals["compass"]), ex.t_body_position), z])
     T_wc = body_to_camera_pose(pose_to_T(p_body, vals["compass"]), T_bc)
     pos_c, q_c = T_to_pose(T_wc)
     poses = Poses(names, t, pos_c, q_c)
@@ -162,19 +194,29 @@ def _ingest(conf: IngestConfig, run: Path, out: Path, tmp: Path, cfg: dict, fp: 
     for a, b in zip(f_out, f_norm):
         flags.append("|".join(n for n, on in (("usbl_outlier_bridged", a), ("compass_normalised", b)) if on))
     q = vals["compass"]
-    write_sensors_csv(tmp / "sensors.csv", {
+    zcol = "altimeter_range" if rin.z_kind == "altimeter" else "depth_m"
+    cols = {
         "image": names, "t_ns": t.tolist(),
         "usbl_x": vals["usbl"][:, 0].tolist(), "usbl_y": vals["usbl"][:, 1].tolist(),
-        "altimeter_range": vals["altimeter"].tolist(),
+        zcol: vals["altimeter"].tolist(),
         "compass_qw": q[:, 0].tolist(), "compass_qx": q[:, 1].tolist(), "compass_qy": q[:, 2].tolist(),
         "compass_qz": q[:, 3].tolist(),
-        "usbl_dt_ns": gaps["usbl"][idx].tolist(), "altimeter_dt_ns": gaps["altimeter"][idx].tolist(),
+        "usbl_dt_ns": gaps["usbl"][idx].tolist(), f"{zcol.split('_')[0]}_dt_ns": gaps["altimeter"][idx].tolist(),
         "compass_dt_ns": gaps["compass"][idx].tolist(), "flags": flags,
-    })
+    }
+    std = rin.usbl.values[:, 2:4]
+    if len(std) and np.all(std > 0):  # per-fix position sigma (covariance): recon's alignment weight
+        s_xy = interp_positions(t, rin.usbl.t_ns, std)
+        cols["usbl_std_x"], cols["usbl_std_y"] = s_xy[:, 0].tolist(), s_xy[:, 1].tolist()
+    write_sensors_csv(tmp / "sensors.csv", cols)
+    mask_info = _write_mask(conf, tmp, names, camera)
     meta = DatasetMeta(
         name=out.name, kind="camera", camera=camera, T_body_camera=T_bc,
         provenance={"source_run": str(Path(run).resolve()), "input": rin.path, "input_kind": rin.kind,
-                    "stage": "ingest", "seabed_z": seabed_z, "intrinsics_from": cam_src},
+                    "stage": "ingest", "seabed_z": seabed_z, "intrinsics_from": cam_src,
+                    "extrinsics_from": ex.source, "lever_arm_m": ex.lever_arm().tolist(), "z_from": rin.z_kind,
+                    "nav_frame": conf.nav_frame, **({"geo_origin": list(rin.geo_origin)} if rin.geo_origin else {}),
+                    **({"mask": {k: v for k, v in mask_info.items() if k != "config"}} if mask_info else {})},
     )
     write_dataset_files(tmp, meta, poses)
 
@@ -186,15 +228,20 @@ def _ingest(conf: IngestConfig, run: Path, out: Path, tmp: Path, cfg: dict, fp: 
         "config": cfg,
         "source": {"run": str(run), "input": rin.path, "kind": rin.kind, "topics": rin.topics,
                    "run_json": str(rj) if rj else None, "fingerprint": fp, "intrinsics_from": cam_src,
-                   "seabed_z": seabed_z},
+                   "seabed_z": seabed_z, "z_from": rin.z_kind, "position_type": rin.position_type or "csv",
+                   "nav_frame": conf.nav_frame, "geo_origin": list(rin.geo_origin) if rin.geo_origin else None,
+                   "geo_origin_from": rin.geo_origin_source},
+        "extrinsics": ex.to_json() | {"tf": rin.tf.to_json() if rin.tf is not None else None,
+                                      "camera_frame": rin.camera_frame, "body_frame": conf.body_frame},
         "frames": {"read": fr.read, "kept": len(idx), "dropped": dropped,
                    "not_selected_by_rate": int(fr.read - len(idx) - sum(dropped.values())),
                    "rate_windows_without_frame": int(n_windows_total - len(idx)),
                    "notes": fr.notes, "corrupt": corrupt},
         "camera_stream": {"source": fr.source, "read": fr.read, "rate_hz": fr.rate_hz()},
-        "sensors": {n: {"source": s.source, "read": s.read, "used": int(len(s.t_ns)), "rate_hz": s.rate_hz(),
+        "sensors": {s.name: {"source": s.source, "read": s.read, "used": int(len(s.t_ns)), "rate_hz": s.rate_hz(),
                         "skipped": s.skipped, "notes": s.notes} for n, s in streams.items()},
         "usbl_outliers": gate_info,
+        "mask": mask_info,
         "time_span": {"run_start_ns": int(all_t.min()), "run_end_ns": int(all_t.max()),
                       "run_s": float((all_t.max() - all_t.min()) / 1e9),
                       "kept_start_ns": int(t[0]), "kept_end_ns": int(t[-1]), "kept_s": float((t[-1] - t[0]) / 1e9)},
@@ -203,3 +250,23 @@ def _ingest(conf: IngestConfig, run: Path, out: Path, tmp: Path, cfg: dict, fp: 
     rep = to_jsonable(rep)
     atomic_write_json(tmp / REPORT, rep)
     return rep
+
+
+def _write_mask(conf: IngestConfig, tmp: Path, names: list[str], camera) -> dict | None:
+    """``images_mask.png`` (:mod:`nvsaug.mask`): detected on the kept frames, or ``--mask FILE``; None: no mask."""
+    from nvsaug.files import decode_image
+    from nvsaug.mask import MASK_NAME, MaskConfig, detect_static_mask, read_mask_file, sample_frames, write_mask
+
+    if conf.mask == "none":
+        return None
+    if conf.mask != "auto":
+        keep = read_mask_file(conf.mask, camera.width, camera.height)
+        info = {"method": "file", "source": str(Path(conf.mask).resolve()), "masked_share": float(1.0 - keep.mean())}
+    else:
+        mc = MaskConfig()
+        frames = [decode_image(tmp / "images" / n) for n in sample_frames(names, mc.max_frames)]  # BGR: grey only
+        keep, info = detect_static_mask([f[..., ::-1] for f in frames], mc)
+        if keep.all():
+            return {**info, "file": None}
+    write_mask(tmp / MASK_NAME, keep)
+    return {**info, "file": MASK_NAME}

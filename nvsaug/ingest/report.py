@@ -42,5 +42,23 @@ def print_report(rep: dict, console=None) -> None:
     span = rep["time_span"]
     console.print(f"USBL outliers rejected: [bold]{o['rejected']}[/bold] (gate {o['gate_m']:.2f} m, robust σ "
                   f"{o['sigma_m']:.3f} m) · run span {span['run_s']:.1f} s · kept span {span['kept_s']:.1f} s")
+    ex = rep.get("extrinsics")
+    if ex:
+        chain = f" ({' → '.join(ex['chain'])})" if ex.get("chain") else ""
+        la = ", ".join(f"{v:+.3f}" for v in ex["lever_arm_m"])
+        pos = f"; position fixes at {ex['position_frame']} ({ex['position_source']})" if ex.get("position_frame") else ""
+        console.print(f"camera mounting from [bold]{ex['source']}[/bold]{chain}: lever arm camera − position fix "
+                      f"= ({la}) m in the body frame (x fwd, y left, z up){pos}")
+    src = rep["source"]
+    if src.get("geo_origin"):
+        o = src["geo_origin"]
+        console.print(f"NavSatFix → local ENU, origin lat {o[0]:.7f}°, lon {o[1]:.7f}°, alt {o[2]:.2f} m "
+                      f"({src.get('geo_origin_from')})")
+    m = rep.get("mask")
+    if m:
+        where = m["file"] or "none written"
+        how = f"from {m['source']}" if m["method"] == "file" else f"detected on {m.get('frames_used', 0)} frames"
+        console.print(f"static-overlay mask ({how}): [bold]{m['masked_share']:.1%}[/bold] of the image masked → {where}"
+                      + (f" ({m['note']})" if m.get("note") else ""))
     for w in rep.get("warnings", []):
         console.print(f"[yellow]warning:[/yellow] {w}")

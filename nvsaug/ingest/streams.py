@@ -97,6 +97,13 @@ class RunInput:
     run_meta: dict
     topics: dict[str, str] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
+    z_kind: str = "altimeter"            # what ``altimeter`` holds: "altimeter" (range) | "depth" (m, down)
+    position_type: str = ""              # message type of the position fixes ("" for CSV logs)
+    position_frame: str | None = None    # vehicle frame the fixes locate (Odometry child / NavSatFix frame)
+    camera_frame: str | None = None      # header.frame_id of the images (bags)
+    tf: object | None = None             # :class:`nvsaug.ingest.tf.TfTree` of the bag, if it has tf topics
+    geo_origin: tuple[float, float, float] | None = None  # NavSatFix → ENU origin (lat, lon, alt)
+    geo_origin_source: str | None = None
 
 
 def _bump(d: dict[str, int], key: str, n: int) -> None:

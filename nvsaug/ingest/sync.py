@@ -43,7 +43,7 @@ def gate(t_frames: np.ndarray, streams: dict[str, Stream], max_gap_ns: int) -> t
         outside = (t < s.t_ns[0]) | (t > s.t_ns[-1])
         for i in np.flatnonzero(outside | (g > max_gap_ns)):
             if reasons[i] is None:
-                reasons[i] = f"{name}_not_bracketed" if outside[i] else f"{name}_gap"
+                reasons[i] = f"{s.name}_not_bracketed" if outside[i] else f"{s.name}_gap"
     return reasons, gaps
 
 

@@ -8,15 +8,18 @@ lists the candidates and the flag to pass. An explicit topic must exist and have
 from __future__ import annotations
 
 from .config import IngestError
+from .navmsgs import DEPTH_TYPES, POSITION_TYPES
 
 SENSOR_TYPES: dict[str, tuple[str, ...]] = {
     "image": ("sensor_msgs/msg/CompressedImage", "sensor_msgs/msg/Image"),
     "camera_info": ("sensor_msgs/msg/CameraInfo",),
-    "usbl": ("geometry_msgs/msg/PointStamped", "geometry_msgs/msg/PoseStamped",
-             "geometry_msgs/msg/PoseWithCovarianceStamped"),
+    "usbl": POSITION_TYPES,
     "altimeter": ("sensor_msgs/msg/Range",),
     "compass": ("sensor_msgs/msg/Imu",),
+    "depth": ("sensor_msgs/msg/FluidPressure",),
 }
+#: types accepted only when the topic is named explicitly (too common to find by type)
+EXPLICIT_TYPES: dict[str, tuple[str, ...]] = {"depth": DEPTH_TYPES}
 FLAGS = {s: f"--{s.replace('_', '-')}-topic" for s in SENSOR_TYPES}
 
 
@@ -25,7 +28,7 @@ def _namespace(topic: str) -> str:
 
 
 def find_topics(bag: str, topic_types: dict[str, str], explicit: dict[str, str | None],
-                need: tuple[str, ...] = tuple(SENSOR_TYPES)) -> dict[str, str]:
+                need: tuple[str, ...] = ("image", "camera_info", "usbl", "altimeter", "compass")) -> dict[str, str]:
     """Map each sensor in ``need`` to a topic. ``topic_types``: topic → message type (from the bag)."""
     listing = ", ".join(f"{t} ({m})" for t, m in sorted(topic_types.items())) or "none"
     out: dict[str, str] = {}
@@ -36,9 +39,10 @@ def find_topics(bag: str, topic_types: dict[str, str], explicit: dict[str, str |
         if want:
             if want not in topic_types:
                 raise IngestError(f"{bag}: topic {want!r} given by {flag} is not in the bag; topics: {listing}")
-            if topic_types[want] not in types:
+            ok_types = EXPLICIT_TYPES.get(sensor, types)
+            if topic_types[want] not in ok_types:
                 raise IngestError(f"{bag}: topic {want!r} ({flag}) has type {topic_types[want]}, expected one of "
-                                  f"{', '.join(types)}")
+                                  f"{', '.join(ok_types)}")
             out[sensor] = want
             continue
         cands = sorted(t for t, m in topic_types.items() if m in types)

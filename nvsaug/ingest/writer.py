@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from nvsaug.dataset import write_image
+from nvsaug.dataset import confined_path, write_image
 
 from .config import IngestError
 from .streams import FramePayload
@@ -37,10 +37,10 @@ def write_frame(tmp: Path, t_ns: int, p: FramePayload) -> str:
     """
     if p.fmt in ("jpg", "png"):
         name = f"{int(t_ns)}.{p.fmt}"
-        (tmp / "images" / name).write_bytes(bytes(p.data))
+        confined_path(tmp / "images", name).write_bytes(bytes(p.data))
     else:
         name = f"{int(t_ns)}.png"
-        write_image(tmp / "images" / name, p.data)
+        write_image(confined_path(tmp / "images", name), p.data)
     return name
 
 
@@ -52,17 +52,10 @@ def check_out(out: Path) -> None:
 
 def finalize(tmp: Path, out: Path) -> Path:
     """Rename ``tmp`` to ``out`` (replacing an earlier ingest output)."""
+    from nvsaug.stage import swap_in
+
     check_out(out)
-    old = None
-    if out.exists():
-        old = out.parent / f".{out.name}.ingest-old-{os.getpid()}"
-        if old.exists():
-            shutil.rmtree(old)
-        os.replace(out, old)
-    os.replace(tmp, out)
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
-    return out
+    return swap_in(tmp, out)
 
 
 def fingerprint(paths: list[Path]) -> str:

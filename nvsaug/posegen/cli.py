@@ -43,15 +43,12 @@ def config_from_options(depth_offsets: str, standoff_offsets: str, standoff_scal
                         max_range: float | None, seabed_z: float | None, surface_z: float):
     from nvsaug.posegen.core import PosegenConfig
 
-    try:
-        return PosegenConfig(
-            depth_offsets=parse_floats(depth_offsets, "--depth-offsets"),
-            standoff_offsets=parse_floats(standoff_offsets, "--standoff-offsets"),
-            standoff_scales=parse_floats(standoff_scales, "--standoff-scales"),
-            mode=mode, per_pose=per_pose, count=count, seed=seed, stride=stride, clearance=clearance,
-            max_unmapped=max_unmapped, max_range=max_range, seabed_z=seabed_z, surface_z=surface_z)
-    except ValueError as e:
-        raise typer.BadParameter(str(e)) from None
+    return PosegenConfig(
+        depth_offsets=parse_floats(depth_offsets, "--depth-offsets"),
+        standoff_offsets=parse_floats(standoff_offsets, "--standoff-offsets"),
+        standoff_scales=parse_floats(standoff_scales, "--standoff-scales"),
+        mode=mode, per_pose=per_pose, count=count, seed=seed, stride=stride, clearance=clearance,
+        max_unmapped=max_unmapped, max_range=max_range, seabed_z=seabed_z, surface_z=surface_z)
 
 
 def posegen(

@@ -21,15 +21,15 @@ structure, or most probe rays first hit a back face of an oriented surface), ``s
 
 from __future__ import annotations
 
-import hashlib
 import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from nvsaug.errors import ConfigError, NvsaugError
 from nvsaug.dataset import Camera, DatasetError, Poses, atomic_write_json, read_dataset, write_poses_csv
-from nvsaug.posegen.structure import PointStructure, Structure, file_digest, pixel_rays, points_from_field
+from nvsaug.posegen.structure import PointStructure, Structure, pixel_rays, points_from_field
 
 REASONS = ("above_water", "below_seabed", "outside_volume", "too_close", "standoff_unknown", "unmapped_view")
 EXTRA_COLUMNS = ("source_image", "depth_offset", "standoff_shift", "standoff_m")
@@ -59,15 +59,15 @@ class PosegenConfig:
         self.standoff_offsets = tuple(float(v) for v in self.standoff_offsets)
         self.standoff_scales = tuple(float(v) for v in self.standoff_scales)
         if self.mode not in ("grid", "random"):
-            raise ValueError(f"posegen mode must be 'grid' or 'random', got {self.mode!r}")
+            raise ConfigError(f"posegen mode must be 'grid' or 'random', got {self.mode!r}")
         if any(s <= 0 for s in self.standoff_scales):
-            raise ValueError(f"standoff scales must be > 0, got {self.standoff_scales}")
+            raise ConfigError(f"standoff scales must be > 0, got {self.standoff_scales}")
         if not (self.depth_offsets or self.standoff_offsets or self.standoff_scales):
-            raise ValueError("nothing to vary: give --depth-offsets and/or --standoff-offsets/--standoff-scales")
+            raise ConfigError("nothing to vary: give --depth-offsets and/or --standoff-offsets/--standoff-scales")
         if self.count is not None and self.count < 1:
-            raise ValueError(f"count must be ≥ 1, got {self.count}")
+            raise ConfigError(f"count must be ≥ 1, got {self.count}")
         if self.stride < 1 or self.per_pose < 1:
-            raise ValueError("stride and per_pose must be ≥ 1")
+            raise ConfigError("stride and per_pose must be ≥ 1")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -220,7 +220,7 @@ def load_structure(poses: Poses | None = None, mesh: Path | None = None, points:
     """Exactly one of ``mesh`` (file), ``points`` (PLY), ``field`` (a renderer or a field folder)."""
     given = [x is not None for x in (mesh, points, field)]
     if sum(given) != 1:
-        raise ValueError("give exactly one structure: --mesh MESH, --points PLY or --field FIELD")
+        raise ConfigError("give exactly one structure: --mesh MESH, --points PLY or --field FIELD")
     if mesh is not None:
         return Structure.from_mesh_file(mesh)
     if points is not None:
@@ -231,17 +231,13 @@ def load_structure(poses: Poses | None = None, mesh: Path | None = None, points:
 
         renderer = load_field(Path(field))
     if poses is None:
-        raise ValueError("a field structure needs the source poses to back-project depth from")
+        raise ConfigError("a field structure needs the source poses to back-project depth from")
     pts = points_from_field(renderer, poses.matrices())
     if len(pts) < 8:
-        raise ValueError(f"field {field}: fewer than 8 opaque depth samples at the source poses; "
+        raise NvsaugError(f"field {field}: fewer than 8 opaque depth samples at the source poses; "
                          "is the field trained on this dataset?")
     return PointStructure(pts, voxel, source=f"field:{field}" if isinstance(field, (str, Path)) else "field",
                           digest=getattr(renderer, "digest", ""))
-
-
-def params_hash(obj) -> str:
-    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
 def main(conf: PosegenConfig, dataset: Path, out: Path, mesh: Path | None = None, points: Path | None = None,
@@ -251,10 +247,12 @@ def main(conf: PosegenConfig, dataset: Path, out: Path, mesh: Path | None = None
     dataset, out = Path(dataset), Path(out)
     ds = read_dataset(dataset, check_images=False)
     struct_src = mesh or points or field
-    key = params_hash({"conf": conf.to_dict(), "dataset": str(dataset.resolve()),
-                       "poses": file_digest(dataset / "poses.csv"),
-                       "structure": [str(struct_src), file_digest(struct_src) if Path(struct_src).is_file() else ""],
-                       "voxel": voxel})
+    from nvsaug.stage import fingerprint
+
+    # the content of the inputs (a field folder by its files' digests), not their paths
+    key = fingerprint({"conf": conf.to_dict(), "voxel": voxel, "structure_kind": "mesh" if mesh else
+                       "points" if points else "field"},
+                      {"dataset": [dataset / "dataset.json", dataset / "poses.csv"], "structure": struct_src})
     report_path = out.with_suffix(".json")
     if not overwrite and out.is_file() and report_path.is_file():
         try:

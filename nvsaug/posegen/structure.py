@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from nvsaug.errors import NvsaugError
 from nvsaug.dataset import Camera, DatasetError, file_digest  # noqa: F401  (re-exported)
 
 
@@ -111,7 +112,7 @@ class PointStructure(Structure):
         pts = np.asarray(points, float).reshape(-1, 3)
         pts = pts[np.all(np.isfinite(pts), axis=1)]
         if len(pts) < 8:
-            raise ValueError(f"{source or 'points'}: need at least 8 finite structure points, got {len(pts)}")
+            raise NvsaugError(f"{source or 'points'}: need at least 8 finite structure points, got {len(pts)}")
         tree = cKDTree(pts)
         k = min(5, len(pts))
         dk = tree.query(pts, k=k)[0][:, -1]  # distance to the 4th neighbour
@@ -139,13 +140,12 @@ class PointStructure(Structure):
     @staticmethod
     def from_ply(path: Path | str, voxel: float | None = None) -> "PointStructure":
         """The recon's ``points3D.ply`` (world frame)."""
-        import open3d as o3d
+        from nvsaug.ply import read_ply
 
         path = Path(path)
         if not path.is_file():
             raise DatasetError(path, "points file not found (the recon writes RECON/points3D.ply)")
-        pc = o3d.io.read_point_cloud(str(path))
-        pts = np.asarray(pc.points)
+        pts = read_ply(path)[0]
         if len(pts) == 0:
             raise DatasetError(path, "no points read; expected a PLY point cloud with x, y, z vertices")
         return PointStructure(pts, voxel, source=str(path), digest=file_digest(path))
@@ -165,12 +165,15 @@ def _voxel_cubes(vox: np.ndarray, size: float) -> tuple[np.ndarray, np.ndarray]:
 def pixel_rays(camera: Camera, nx: int, ny: int) -> np.ndarray:
     """Unit viewing directions in the camera frame (OpenCV) through an ``nx × ny`` grid of pixel centres.
 
-    ``d = K⁻¹[u, v, 1]ᵀ / ‖·‖`` for ``u = (i + ½)·W/nx − ½``; distortion is ignored (probe rays only).
+    ``d ∝ K⁻¹[u, v, 1]ᵀ`` (distortion inverted: :func:`nvsaug.render.scene.camera_dirs`, the one
+    camera-to-ray function) for ``u = (i + ½)·W/nx − ½``.
     """
+    from nvsaug.render.scene import camera_dirs
+
     u = (np.arange(nx) + 0.5) * camera.width / nx - 0.5
     v = (np.arange(ny) + 0.5) * camera.height / ny - 0.5
     uu, vv = np.meshgrid(u, v)
-    d = np.stack([(uu - camera.cx) / camera.fx, (vv - camera.cy) / camera.fy, np.ones_like(uu)], -1).reshape(-1, 3)
+    d = camera_dirs(camera, uu, vv).reshape(-1, 3)
     return d / np.linalg.norm(d, axis=1, keepdims=True)
 
 
@@ -180,8 +183,9 @@ def points_from_field(renderer, T_wcs: np.ndarray, width: int = 32, height: int 
     cam = renderer.camera.scaled(width, height)
     T_wcs = np.asarray(T_wcs, float).reshape(-1, 4, 4)
     pick = np.unique(np.linspace(0, len(T_wcs) - 1, min(max_poses, len(T_wcs))).round().astype(int))
-    u, v = np.meshgrid(np.arange(width, dtype=float), np.arange(height, dtype=float))
-    rays = np.stack([(u - cam.cx) / cam.fx, (v - cam.cy) / cam.fy, np.ones_like(u)], -1)  # z = 1
+    from nvsaug.render.scene import camera_dirs_grid
+
+    rays = camera_dirs_grid(cam)  # z = 1, the rays the field renders
     out = []
     for i in pick:
         r = renderer.render(T_wcs[i], cam)

@@ -357,10 +357,13 @@ def depth_map_floaters(path: Path, conf: QAConfig) -> float:
     ``floater_depth_ratio ×`` the median depth. NaN when the map is missing or has < 10 valid pixels."""
     import cv2
 
+    from nvsaug.files import ImageError, decode_image
+
     if not path.is_file():
         return float("nan")
-    d = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if d is None:
+    try:
+        d = decode_image(path, cv2.IMREAD_UNCHANGED)
+    except ImageError:  # unreadable depth map: no floater measure (counted as NaN)
         return float("nan")
     d = d.astype(np.float32).reshape(d.shape[0], d.shape[1], -1)[..., 0]
     v = d[d > 0]
@@ -446,7 +449,14 @@ def flags(dsets: list[QADataset], stats: dict, fid: dict, renderer, conf: QAConf
         per = st["_per"]
         names = q.names
         if q.kind == "nvs":
-            conf_col = q.stat("confidence")
+            trust = q.stat("trust")
+            if trust is not None:
+                for i in np.flatnonzero(trust < fc.min_trust):
+                    add(q.label, names[i], "low_trust",
+                        f"trust {trust[i]:.3f} < {fc.min_trust} ({q.stats_source['trust']}): the rendered surface "
+                        "was not seen by ≥ 2 training views from a comparable distance and angle", trust[i],
+                        fc.min_trust)
+            conf_col = q.stat("confidence") if trust is None or not np.isfinite(trust).any() else None
             if conf_col is not None:
                 for i in np.flatnonzero(conf_col < fc.min_confidence):
                     add(q.label, names[i], "low_confidence",

@@ -20,22 +20,26 @@ def qa(
     max_images: int = typer.Option(0, "--max-images", help="images per dataset for statistics (0 = all)"),
     embed: bool = typer.Option(False, "--embed/--no-embed", help="inline the PNGs in report.html (base64)"),
     force: bool = typer.Option(False, "--force", help="recompute even if the report matches its inputs"),
+    overwrite: bool = typer.Option(False, "--overwrite", help="replace an --out made from other inputs/options"),
 ) -> None:
     """Write a QA report of DATASET(s): coverage, registration, fidelity, image statistics, flags, verdict."""
     from rich.console import Console
 
     from nvsaug.qa.config import QAConfig
-    from nvsaug.qa.report import main
+    from nvsaug.stages import qa as main
+
+    from nvsaug.dataset import DatasetError
 
     for d in datasets:
         if not (d / "dataset.json").is_file():
-            raise typer.BadParameter(f"{d}: not a dataset folder (no dataset.json)", param_hint="DATASET")
+            raise DatasetError(d, "not a dataset folder (no dataset.json); give the folders of `nvsaug ingest` "
+                               "or `render-views`")
     if lpips_weights is not None and not lpips_weights.is_file():
-        raise typer.BadParameter(f"{lpips_weights}: file not found", param_hint="--lpips-weights")
+        raise DatasetError(lpips_weights, "--lpips-weights file not found; give a LPIPS state dict (.pth)")
     conf = QAConfig(fidelity_max_frames=fidelity_frames, fidelity_width=fidelity_width,
                     max_images_per_dataset=max_images, embed_images=embed, force=force,
                     lpips_weights=str(lpips_weights) if lpips_weights else None)
-    html = main(conf, datasets, out, recon=recon, field=field)
+    html = main(conf, datasets, out, recon=recon, field=field, overwrite=overwrite) / "report.html"
     import json
 
     rep = json.loads((html.parent / "report.json").read_text())

@@ -19,6 +19,7 @@ from nvsaug.dataset import Dataset, DatasetError, POSE_COLUMNS, read_dataset, re
 STAT_PATTERNS = {
     "confidence": r"^(?!low_)(.*_)?(conf|confidence)(_mean)?$",
     "low_confidence": r"^(low_confidence|low_conf|flagged|is_low_confidence)$",
+    "trust": r"^(trust|trust_score)$",                               # 0–1 per-image trust (render-views)
     "accumulation": r"^(.*_)?(acc|accumulation|opacity|alpha)(_mean)?$",
     "depth_spread": r"depth_?spread|rel(ative)?_depth_std",        # relative σ_d / d (render-views)
     "depth_std": r"^(?!rel)(.*_)?depth_?std$",                      # metres; relative to 'depth'
@@ -236,72 +237,18 @@ def _walk(d: Any, prefix: str = "") -> list[tuple[str, Any]]:
 # PLY (vertices only)
 # --------------------------------------------------------------------------------------------
 
-_PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2",
-              "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
-              "float": "f4", "float32": "f4", "double": "f8", "float64": "f8"}
-
-
 def read_ply_points(path: Path | str) -> np.ndarray:
-    """``(N, 3)`` float64 vertex positions of a PLY (ascii / binary little or big endian)."""
-    path = Path(path)
-    data = path.read_bytes()
-    end = data.find(b"end_header")
-    if not data.startswith(b"ply") or end < 0:
-        raise ValueError(f"{path}: not a PLY file (no 'ply' magic / 'end_header')")
-    nl = data.find(b"\n", end)
-    header = data[:nl].decode("ascii", "replace").splitlines()
-    body = data[nl + 1:]
-    fmt, elements, cur = None, [], None
-    for ln in header:
-        t = ln.split()
-        if not t:
-            continue
-        if t[0] == "format":
-            fmt = t[1]
-        elif t[0] == "element":
-            cur = {"name": t[1], "count": int(t[2]), "props": []}
-            elements.append(cur)
-        elif t[0] == "property" and cur is not None:
-            if t[1] == "list":
-                cur["props"].append(("list", t[2], t[3], t[4]))
-            else:
-                cur["props"].append((t[2], t[1]))
-    vert = next((e for e in elements if e["name"] == "vertex"), None)
-    if vert is None:
-        raise ValueError(f"{path}: no 'vertex' element")
-    if elements[0] is not vert and fmt != "ascii":
-        raise ValueError(f"{path}: vertex element is not first; unsupported layout")
-    names = [p[0] for p in vert["props"]]
-    if not {"x", "y", "z"} <= set(names) or any(p[0] == "list" for p in vert["props"]):
-        raise ValueError(f"{path}: vertex needs scalar properties x, y, z; has {names}")
-    if fmt == "ascii":
-        lines = body.decode("ascii", "replace").splitlines()
-        start = 0
-        for e in elements:
-            if e is vert:
-                break
-            start += e["count"]
-        rows = [ln.split() for ln in lines[start:start + vert["count"]]]
-        arr = np.array([[float(r[names.index(c)]) for c in "xyz"] for r in rows], dtype=np.float64)
-        return arr.reshape(-1, 3)
-    endian = "<" if fmt == "binary_little_endian" else ">" if fmt == "binary_big_endian" else None
-    if endian is None:
-        raise ValueError(f"{path}: unknown PLY format {fmt!r}")
-    dt = np.dtype([(n, endian + _PLY_TYPES[t]) for n, t in vert["props"]])
-    if len(body) < dt.itemsize * vert["count"]:
-        raise ValueError(f"{path}: truncated ({len(body)} bytes for {vert['count']} vertices)")
-    v = np.frombuffer(body, dtype=dt, count=vert["count"])
-    return np.stack([v["x"], v["y"], v["z"]], axis=1).astype(np.float64)
+    """``(N, 3)`` float64 vertex positions of a PLY (:func:`nvsaug.ply.read_ply`)."""
+    from nvsaug.ply import read_ply
+
+    return read_ply(path)[0]
 
 
 def write_ply_points(path: Path | str, pts: np.ndarray) -> Path:
     """Binary little-endian PLY of ``(N, 3)`` points (used by tests and the screenshot benchmark)."""
-    from nvsaug.dataset import atomic_write_bytes
+    from nvsaug.ply import write_ply
 
-    pts = np.asarray(pts, dtype=np.float32).reshape(-1, 3)
-    head = (f"ply\nformat binary_little_endian 1.0\nelement vertex {len(pts)}\n"
-            "property float x\nproperty float y\nproperty float z\nend_header\n").encode()
-    return atomic_write_bytes(path, head + pts.tobytes())
+    return write_ply(path, pts)
 
 
 # --------------------------------------------------------------------------------------------

@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from nvsaug.errors import ConfigError, NvsaugError
+
 # layer widths and the index in torchvision's ``features`` after which each LPIPS tap is taken
 BACKBONES = {
     "alex": {"channels": [64, 192, 384, 256, 256], "taps": [1, 4, 7, 9, 11]},
@@ -45,11 +47,11 @@ def build_features(name: str):
                 layers += [nn.Conv2d(c, v, 3, padding=1), nn.ReLU(inplace=True)]
                 c = v
         return nn.Sequential(*layers)
-    raise ValueError(f"unknown LPIPS backbone {name!r} (alex | vgg)")
+    raise ConfigError(f"unknown LPIPS backbone {name!r} (alex | vgg)")
 SCALE = (0.458, 0.448, 0.450)
 
 
-class LpipsWeightsError(ValueError):
+class LpipsWeightsError(NvsaugError):
     pass
 
 
@@ -62,10 +64,12 @@ class LPIPS:
         path = Path(weights)
         if not path.is_file():
             raise LpipsWeightsError(f"{path}: LPIPS weights file not found")
+        from nvsaug.files import CheckpointError, torch_load
+
         try:
-            sd = torch.load(path, map_location="cpu", weights_only=True)
-        except Exception as e:  # noqa: BLE001 - report any unpickling problem with the file name
-            raise LpipsWeightsError(f"{path}: cannot read as a torch state dict ({e})") from None
+            sd = torch_load(path, "cpu", "LPIPS weights file", "give the lpips package's .pth state dict")
+        except CheckpointError as e:
+            raise LpipsWeightsError(str(e)) from None
         if isinstance(sd, dict) and "state_dict" in sd and isinstance(sd["state_dict"], dict):
             sd = sd["state_dict"]
         lins: dict[int, "torch.Tensor"] = {}

@@ -251,3 +251,18 @@ def gallery(images: list[tuple[str, np.ndarray]], path: Path, width: int) -> Pat
         row.append(pad)
     return write_image(path, np.concatenate(row, axis=1))
 
+
+
+def mask_overlay(img: np.ndarray, keep: np.ndarray, path: Path, width: int) -> Path:
+    """A frame with its static-overlay mask (``keep`` False) tinted red, beside the mask itself (white = used)."""
+    import cv2
+
+    h, w = img.shape[:2]
+    tw = max(16, int(width))
+    th = max(8, int(round(tw * h / w)))
+    tint = img.copy()
+    tint[~keep] = (0.35 * tint[~keep] + 0.65 * np.array([255, 0, 0])).astype(np.uint8)
+    m = np.repeat(np.where(keep, 255, 0).astype(np.uint8)[..., None], 3, -1)
+    tiles = [cv2.resize(x, (tw, th), interpolation=cv2.INTER_AREA) for x in (tint, m)]
+    gap = np.full((th, 4, 3), 128, np.uint8)
+    return write_image(path, np.concatenate([tiles[0], gap, tiles[1]], axis=1))

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import base64
 import datetime as _dt
-import hashlib
 import json
 import re
 from pathlib import Path
@@ -16,6 +15,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from nvsaug.errors import ConfigError
 from nvsaug import __version__
 from nvsaug.dataset import atomic_write_json, atomic_write_text
 from nvsaug.qa import analysis as A
@@ -44,37 +44,22 @@ def _strip_private(o: Any) -> Any:
     return o
 
 
-def _mtime_digest(paths: list[Path]) -> str:
-    h = hashlib.sha256()
-    for p in paths:
-        if p.is_file():
-            st = p.stat()
-            h.update(f"{p}:{st.st_size}:{st.st_mtime_ns}\n".encode())
-        elif p.is_dir():
-            for q in sorted(p.rglob("*")):
-                if q.is_file() and q.name in ("dataset.json", "poses.csv", "report.json", "alignment.json",
-                                              "points3D.ply") or q.suffix in (".pt", ".ckpt", ".pth", ".json"):
-                    st = q.stat()
-                    h.update(f"{q}:{st.st_size}:{st.st_mtime_ns}\n".encode())
-        else:
-            h.update(f"{p}:absent\n".encode())
-    return h.hexdigest()
-
-
 def fingerprint(conf: QAConfig, datasets: Sequence[Path | str], recon, field) -> str:
     paths = []
     for d in datasets:
         d = Path(d)
         paths += [d / "dataset.json", d / "poses.csv"] + sorted(d.glob("*.csv")) + sorted((d / "splits").glob("*.txt"))
+        paths += sorted(d.glob("images_mask.png"))
     if recon is not None:
         r = Path(recon)
         paths += [r / "report.json", r / "alignment.json", r / "points3D.ply", r / "dataset" / "poses.csv"]
     if field is not None and not hasattr(field, "render"):
         paths.append(Path(field))
-    h = hashlib.sha256(_mtime_digest(paths).encode())
-    h.update(json.dumps(conf.to_dict(), sort_keys=True, default=str).encode())
-    h.update(f"field-object:{type(field).__name__ if hasattr(field, 'render') else ''}".encode())
-    return h.hexdigest()[:16]
+    from nvsaug.stage import fingerprint as content_fingerprint
+
+    # content of the inputs (nvsaug.stage: names, sizes and sha256), not their modification times
+    return content_fingerprint({"conf": conf.to_dict(), "field_object": type(field).__name__ if hasattr(field, "render")
+                                else ""}, {"paths": paths})[:16]
 
 
 def main(conf: QAConfig, datasets: Sequence[Path | str], out: Path | str, recon: Path | str | None = None,
@@ -86,7 +71,7 @@ def main(conf: QAConfig, datasets: Sequence[Path | str], out: Path | str, recon:
     """
     out = Path(out)
     if not datasets:
-        raise ValueError("nvsaug qa: give at least one DATASET folder")
+        raise ConfigError("nvsaug qa: give at least one DATASET folder")
     fp = fingerprint(conf, datasets, recon, field)
     html_path, json_path = out / "report.html", out / "report.json"
     if not conf.force and html_path.is_file() and json_path.is_file() and not hasattr(field, "render"):
@@ -162,7 +147,7 @@ def main(conf: QAConfig, datasets: Sequence[Path | str], out: Path | str, recon:
         c = q.ds.meta.camera
         ds_rows.append({"label": q.label, "kind": q.kind, "count": len(q.names), "path": str(q.ds.root),
                         "camera": f"{c.width}×{c.height}, fx {c.fx:.1f}", "stats_columns": dict(q.stats_source),
-                        "gallery": gpath})
+                        "gallery": gpath, "mask": _mask_row(q, plots_dir / f"mask_{safe}.png", conf, rel)})
 
     inputs = {"datasets": [str(Path(d)) for d in datasets], "recon": str(recon) if recon is not None else None,
               "field": (str(field) if not hasattr(field, "render") else f"<{type(field).__name__}>")
@@ -178,6 +163,20 @@ def main(conf: QAConfig, datasets: Sequence[Path | str], out: Path | str, recon:
     atomic_write_text(html_path, html)
     atomic_write_json(json_path, clean)
     return html_path
+
+
+def _mask_row(q, path: Path, conf: QAConfig, rel) -> dict | None:
+    """The dataset's static-overlay mask (:mod:`nvsaug.mask`): masked share, source and a plot; None without one."""
+    from nvsaug.mask import MASK_NAME, read_dataset_mask
+
+    c = q.ds.meta.camera
+    keep = read_dataset_mask(q.ds.root, c.width, c.height)
+    if keep is None:
+        return None
+    src = q.ds.meta.provenance.get("mask", {})
+    img = q.ds.load_image(q.names[len(q.names) // 2]) if q.names else np.zeros((c.height, c.width, 3), np.uint8)
+    return {"file": MASK_NAME, "masked_share": float(1.0 - keep.mean()), "method": src.get("method", "file"),
+            "source": src.get("source"), "plot": rel(P.mask_overlay(img, keep, path, 2 * conf.thumb_width))}
 
 
 def _fmt(v) -> str:

@@ -47,6 +47,10 @@ REPORT_HTML = r"""<!DOCTYPE html>
 <td><code>{{ d.path }}</code></td><td>{% for k, v in d.stats_columns.items() %}{{ k }} ← <code>{{ v }}</code><br>{% else %}—{% endfor %}</td></tr>
 {% endfor %}
 </table>
+{% for d in datasets %}{% if d.mask %}
+<div class="small">{{ d.label }} — static-overlay mask <code>{{ d.mask.file }}</code> ({{ d.mask.method }}{% if d.mask.source %}: <code>{{ d.mask.source }}</code>{% endif %}): {{ pct(d.mask.masked_share) }} of each image masked (red), kept out of SfM features and field training</div>
+<img class="plot" src="{{ img(d.mask.plot) }}" alt="mask {{ d.label }}">
+{% endif %}{% endfor %}
 {% for d in datasets %}{% if d.gallery %}
 <div class="small">{{ d.label }} — sample images</div>
 <img class="plot" src="{{ img(d.gallery) }}" alt="gallery {{ d.label }}">

@@ -11,7 +11,8 @@ orientations ``R_wc ↦ R·R_wc``) in three stages:
    ``max(3°, 5·σ_θ)`` are orientation outliers.
 3. Weighted nonlinear least squares (Huber, 2σ) over ``(log s, R, t)`` of
    ``Σ‖W_p^½ (s·R·c_i + t − c̃_i)‖² + Σ‖log(R̃_iᵀ·R·R_i)‖² / σ_θ²`` on the inliers, with
-   ``W_p = diag(σ_x, σ_y, σ_z)⁻²`` (USBL x, y are noisier than altimeter z).
+   ``W_p = diag(σ_x, σ_y, σ_z)⁻²`` (USBL x, y are noisier than altimeter z); ``sigma_pos`` may be (N, 3),
+   one row per image (e.g. the covariance of each PoseWithCovarianceStamped / NavSatFix fix).
 
 Why orientations: a survey track is often thin (a few laps along one line, at near-constant depth);
 its centres then leave the rotation about the track axis nearly unobservable (15° off on the 20 s synthetic
@@ -27,10 +28,11 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
+from nvsaug.errors import NvsaugError
 from nvsaug.geometry import Sim3, quat_angle_deg, quat_to_matrix
 
 
-class AlignmentError(ValueError):
+class AlignmentError(NvsaugError):
     """The SfM model cannot be aligned to the dataset's camera poses."""
 
 
@@ -126,7 +128,8 @@ def _refine(S: Sim3, src, tgt, pmask, Rs, Rt, rmask, w_pos: np.ndarray, sigma_ro
 
     def fun(x):
         s, R, t = unpack(x)
-        parts = [((s * src[pmask] @ R.T + t - tgt[pmask]) * w_pos).ravel()]
+        w = w_pos[pmask] if w_pos.ndim == 2 else w_pos  # per-image sigmas (message covariance) or one for all
+        parts = [((s * src[pmask] @ R.T + t - tgt[pmask]) * w).ravel()]
         if Rs is not None and rmask.any():
             E = np.einsum("nji,jk,nkl->nil", Rt[rmask], R, Rs[rmask])  # R̃ᵀ·R·R_i
             parts.append(Rotation.from_matrix(E).as_rotvec().ravel() / sigma_rot)
@@ -140,7 +143,7 @@ def _refine(S: Sim3, src, tgt, pmask, Rs, Rt, rmask, w_pos: np.ndarray, sigma_ro
 
 def align_poses(names: list[str], src: np.ndarray, tgt: np.ndarray, src_quats: np.ndarray | None = None,
                 tgt_quats: np.ndarray | None = None, max_error: float | None = None,
-                sigma_pos: tuple[float, float, float] = (0.15, 0.15, 0.05), sigma_rot_deg: float = 1.0,
+                sigma_pos: tuple[float, float, float] | np.ndarray = (0.15, 0.15, 0.05), sigma_rot_deg: float = 1.0,
                 min_inliers: int = 3, min_inlier_fraction: float = 0.5, seed: int = 0) -> Alignment:
     """Align model centres ``src`` (N,3) [and orientations ``src_quats``, camera-to-world] to the target
     ``tgt`` [``tgt_quats``]; raises :class:`AlignmentError` when it cannot."""

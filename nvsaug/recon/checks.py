@@ -48,16 +48,15 @@ def check_frames(dataset: Dataset, names: list[str], blank_max_std: float = 2.0,
     """
     import cv2
 
+    from nvsaug.files import decode_image
+
     cam = dataset.meta.camera
     res = FrameCheck()
     seen: dict[str, str] = {}
     prev_name, prev_thumb = None, None
     for name in names:
         path = dataset.image_path(name)
-        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-        if img is None:
-            raise DatasetError(path, "cannot decode image (corrupt or not an image); re-export the frame "
-                               "or remove its row from poses.csv")
+        img = decode_image(path)  # ImageError (a DatasetError) names the file: oversized, truncated, corrupt
         h, w = img.shape[:2]
         if (w, h) != (cam.width, cam.height):
             raise DatasetError(dataset.root / "dataset.json",

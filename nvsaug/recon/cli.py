@@ -22,6 +22,11 @@ def recon(
     max_image_size: int = typer.Option(1600, "--max-image-size", help="SIFT on images downscaled to this size"),
     max_num_features: int = typer.Option(8192, "--max-num-features"),
     refine_intrinsics: bool = typer.Option(False, "--refine-intrinsics", help="refine focal and distortion in BA"),
+    intrinsics: str = typer.Option("dataset", "--intrinsics", help="dataset | auto: no usable calibration; estimate "
+                                   "one (focal prior 1.2·max(w, h), --camera-model) in bundle adjustment and write it "
+                                   "to RECON/dataset/dataset.json"),
+    camera_model: str = typer.Option("RADIAL", "--camera-model", help="with --intrinsics auto: RADIAL (f, k1, k2) | "
+                                     "SIMPLE_RADIAL (f, k) | OPENCV (fx, fy, k1, k2, p1, p2)"),
     align_max_error: float = typer.Option(None, "--align-max-error",
                                           help="alignment inlier threshold in dataset units (default: from the data)"),
     drop_bad_frames: bool = typer.Option(False, "--drop-bad-frames", help="leave out blank/duplicated frames"),
@@ -31,25 +36,16 @@ def recon(
     verbose: bool = typer.Option(False, "--verbose", help="show COLMAP's log"),
 ) -> None:
     """Register a run with pycolmap (SIFT, matching, incremental mapping) and align it to poses.csv."""
-    from rich.console import Console
-
-    from nvsaug.dataset import DatasetError
-    from nvsaug.recon.pipeline import ReconConfig, ReconError, load_report, main
+    from nvsaug.recon.pipeline import ReconConfig, load_report, main
 
     conf = ReconConfig(matcher=matcher, max_images=max_images, enhance=enhance, use_priors=use_priors,
                        min_registered=min_registered, allow_split=allow_split, overlap=overlap,
                        loop_closure=loop_closure, max_image_size=max_image_size, max_num_features=max_num_features,
-                       refine_intrinsics=refine_intrinsics, align_max_error=align_max_error,
+                       refine_intrinsics=refine_intrinsics, intrinsics=intrinsics, camera_model=camera_model,
+                       align_max_error=align_max_error,
                        drop_bad_frames=drop_bad_frames, image_link=image_link, num_threads=threads, seed=seed,
                        verbose=verbose)
-    console = Console(stderr=True)
-    try:
-        main(conf, dataset, out)
-    except (ReconError, DatasetError) as e:
-        console.print(f"[red]recon failed:[/] {e}", highlight=False)
-        raise typer.Exit(2) from None
-    except ValueError as e:  # bad option values
-        raise typer.BadParameter(str(e)) from None
+    main(conf, dataset, out)  # errors: the one boundary in nvsaug.cli (one line, exit 2)
     r = load_report(out)
     a = r["alignment"]["residual_inliers"]
     typer.echo(f"registered {r['registered']}/{r['images_used']}  points {r['points']}  "

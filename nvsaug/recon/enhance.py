@@ -9,6 +9,7 @@
 from __future__ import annotations
 
 import numpy as np
+from nvsaug.errors import ConfigError
 
 METHODS = ("none", "clahe", "grayworld")
 
@@ -39,4 +40,4 @@ def enhance(rgb: np.ndarray, method: str, clip_limit: float = 2.0, tiles: int = 
         return clahe_luminance(rgb, clip_limit, tiles)
     if method == "grayworld":
         return gray_world(rgb)
-    raise ValueError(f"enhance must be one of {METHODS}, got {method!r}")
+    raise ConfigError(f"enhance must be one of {METHODS}, got {method!r}")

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from nvsaug.errors import NvsaugError
 from nvsaug.dataset import Poses, read_poses_csv
 from nvsaug.geometry import quat_angle_deg
 
@@ -23,7 +24,7 @@ def pose_errors(est: Poses, truth: Poses) -> dict:
     ti = truth.index()
     common = [i for i, n in enumerate(est.images) if n in ti]
     if not common:
-        raise ValueError("no image name in common between the estimated and the true poses")
+        raise NvsaugError("no image name in common between the estimated and the true poses")
     j = [ti[est.images[i]] for i in common]
     dp = np.linalg.norm(est.positions[common] - truth.positions[j], axis=1)
     da = quat_angle_deg(est.quats[common], truth.quats[j])

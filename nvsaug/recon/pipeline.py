@@ -40,9 +40,12 @@ from pathlib import Path
 
 import numpy as np
 
+from nvsaug.errors import ConfigError, NvsaugError
 from nvsaug.dataset import (Camera, Dataset, DatasetError, DatasetMeta, Poses, atomic_write_bytes,
-                            atomic_write_json, atomic_write_text, read_dataset, write_dataset_files)
+                            atomic_write_json, atomic_write_text, confined_path, read_dataset,
+                            write_dataset_files)
 from nvsaug.geometry import colmap_to_pose, matrix_to_quat, quat_angle_deg
+from nvsaug.camcheck import hfov_deg, problems
 from nvsaug.recon.align import AlignmentError, align_poses
 from nvsaug.recon.checks import check_frames
 from nvsaug.recon.enhance import METHODS, enhance
@@ -50,10 +53,11 @@ from nvsaug.recon.pairs import loop_pairs, sequential_pairs
 
 MATCHERS = ("sequential", "exhaustive", "auto")
 LINKS = ("symlink", "hardlink", "copy")
+AUTO_MODELS = ("SIMPLE_RADIAL", "RADIAL", "OPENCV")
 STATE_VERSION = 1
 
 
-class ReconError(ValueError):
+class ReconError(NvsaugError):
     """The run cannot be registered or aligned; the message says why and what to try."""
 
 
@@ -83,6 +87,11 @@ class ReconConfig:
     max_image_size: int = 1600            # SIFT on images downscaled to this longest side
     max_num_features: int = 8192
     refine_intrinsics: bool = False       # refine focal/distortion in BA (else the dataset's are fixed)
+    intrinsics: str = "dataset"           # dataset | auto: COLMAP's focal prior 1.2·max(w, h) + camera_model,
+    #                                       refined in BA; the estimate goes to the recon's dataset.json
+    camera_model: str = "RADIAL"          # auto: RADIAL (f, k1, k2) | SIMPLE_RADIAL (f, k) | OPENCV (fx, fy, k1, k2,
+    #                                       p1, p2). RADIAL: on a barrel lens (k1 −0.30, k2 0.09) SIMPLE_RADIAL's one
+    #                                       term trades against f (+19 %) and costs 2.5° of orientation; RADIAL +1 %, 0.17°
     max_reproj_error_px: float = 2.0      # fail above this mean reprojection error (wrong intrinsics)
     intrinsics_tolerance: float | None = 0.15  # fail when BA with free focal moves fx by more (None: off)
     align_max_error: float | None = None  # RANSAC inlier threshold, target units; None = from the data
@@ -98,15 +107,19 @@ class ReconConfig:
 
     def validate(self) -> None:
         if self.matcher not in MATCHERS:
-            raise ValueError(f"matcher must be one of {MATCHERS}, got {self.matcher!r}")
+            raise ConfigError(f"matcher must be one of {MATCHERS}, got {self.matcher!r}")
         if self.enhance not in METHODS:
-            raise ValueError(f"enhance must be one of {METHODS}, got {self.enhance!r}")
+            raise ConfigError(f"enhance must be one of {METHODS}, got {self.enhance!r}")
         if self.image_link not in LINKS:
-            raise ValueError(f"image_link must be one of {LINKS}, got {self.image_link!r}")
+            raise ConfigError(f"image_link must be one of {LINKS}, got {self.image_link!r}")
         if not 0.0 <= self.min_registered <= 1.0:
-            raise ValueError(f"min_registered must be in [0, 1], got {self.min_registered}")
+            raise ConfigError(f"min_registered must be in [0, 1], got {self.min_registered}")
         if self.max_images is not None and self.max_images < 2:
-            raise ValueError(f"max_images must be at least 2, got {self.max_images}")
+            raise ConfigError(f"max_images must be at least 2, got {self.max_images}")
+        if self.intrinsics not in ("dataset", "auto"):
+            raise ConfigError(f"--intrinsics must be dataset or auto, got {self.intrinsics!r}")
+        if self.camera_model not in AUTO_MODELS:
+            raise ConfigError(f"--camera-model must be one of {AUTO_MODELS}, got {self.camera_model!r}")
 
 
 # --------------------------------------------------------------------------------------------
@@ -115,7 +128,9 @@ class ReconConfig:
 
 
 def _digest(obj) -> str:
-    return hashlib.sha1(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:16]
+    from nvsaug.stage import digest
+
+    return digest(obj)[:16]
 
 
 def _images_digest(ds: Dataset, names: list[str]) -> str:
@@ -162,8 +177,13 @@ class _State:
         atomic_write_json(self.path, self.d)
 
 
-def _colmap_camera(cam: Camera) -> tuple[str, str]:
-    """COLMAP model name and parameter string (principal point shifted by +0.5 px)."""
+def _colmap_camera(cam: Camera, auto_model: str | None = None) -> tuple[str, str]:
+    """COLMAP model name and parameter string (principal point shifted by +0.5 px).
+
+    ``auto_model``: that model with no parameters, so COLMAP sets its prior from the image size.
+    """
+    if auto_model is not None:
+        return auto_model, ""
     base = [cam.fx, cam.fy, cam.cx + 0.5, cam.cy + 0.5]
     dist = list(cam.distortion) + [0.0] * (4 - len(cam.distortion))
     if any(abs(v) > 0 for v in dist):
@@ -172,12 +192,17 @@ def _colmap_camera(cam: Camera) -> tuple[str, str]:
 
 
 def _camera_from_colmap(cam, like: Camera) -> Camera:
+    """dataset.json camera of a COLMAP camera; radial models become OPENCV ``[k1, k2, 0, 0]`` (the same map)."""
     p = np.asarray(cam.params, dtype=np.float64)
     name = cam.model.name if hasattr(cam.model, "name") else str(cam.model)
+    w, h = int(getattr(cam, "width", like.width)), int(getattr(cam, "height", like.height))
+    if name in ("SIMPLE_PINHOLE", "SIMPLE_RADIAL", "RADIAL"):
+        k = (p[3:5].tolist() + [0.0, 0.0])[:2]
+        return Camera(w, h, p[0], p[0], p[1] - 0.5, p[2] - 0.5, k + [0.0, 0.0], "OPENCV" if any(k) else "PINHOLE")
     if name == "PINHOLE":
         return Camera(like.width, like.height, p[0], p[1], p[2] - 0.5, p[3] - 0.5, [0.0] * 4, like.model)
     if name == "OPENCV":
-        return Camera(like.width, like.height, p[0], p[1], p[2] - 0.5, p[3] - 0.5, p[4:8].tolist(), like.model)
+        return Camera(w, h, p[0], p[1], p[2] - 0.5, p[3] - 0.5, p[4:8].tolist(), "OPENCV")
     raise ReconError(f"unexpected COLMAP camera model {name}")
 
 
@@ -265,9 +290,14 @@ def _step_features(conf: ReconConfig, ds: Dataset, names: list[str], work: Path,
                    camera: Camera) -> tuple[str, dict]:
     import pycolmap
 
-    model, params = _colmap_camera(camera)
+    model, params = _colmap_camera(camera, conf.camera_model if conf.intrinsics == "auto" else None)
+    from nvsaug.dataset import file_digest
+    from nvsaug.mask import dataset_mask_path, read_dataset_mask
+
+    mask = dataset_mask_path(ds.root)  # static-overlay mask (nvsaug.mask): no features where it is 0
     fp = _digest(["features", state.get("prepare").get("fp"), names, conf.enhance, conf.clahe_clip,
-                  conf.clahe_tiles, conf.max_image_size, conf.max_num_features, model, params])
+                  conf.clahe_tiles, conf.max_image_size, conf.max_num_features, model, params,
+                  file_digest(mask) if mask else None])
     db = work / "database.db"
     if state.done("features", fp) and db.is_file():
         return fp, {"skipped": True}
@@ -286,6 +316,9 @@ def _step_features(conf: ReconConfig, ds: Dataset, names: list[str], work: Path,
     reader = pycolmap.ImageReaderOptions()
     reader.camera_model = model
     reader.camera_params = params
+    if mask is not None:
+        read_dataset_mask(ds.root, camera.width, camera.height)  # checks its size (MaskError naming the file)
+        reader.camera_mask_path = str(mask.resolve())
     ext = pycolmap.FeatureExtractionOptions()
     ext.num_threads = conf.num_threads
     ext.max_image_size = conf.max_image_size
@@ -300,7 +333,8 @@ def _step_features(conf: ReconConfig, ds: Dataset, names: list[str], work: Path,
     if n_img != len(names):
         raise ReconError(f"feature extraction read {n_img} of {len(names)} images from {img_dir}; "
                          "check that the images decode (run with --verbose for COLMAP's log)")
-    info = {"num_keypoints_mean": float(np.mean(kps)) if kps else 0.0, "num_keypoints_min": int(min(kps, default=0))}
+    info = {"num_keypoints_mean": float(np.mean(kps)) if kps else 0.0, "num_keypoints_min": int(min(kps, default=0)),
+            "mask": mask.name if mask else None}
     state.set("features", fp, **info)
     return fp, info
 
@@ -368,7 +402,7 @@ def _step_model(conf: ReconConfig, ds: Dataset, names: list[str], work: Path, st
 
     min_model = max(3, min(10, len(names) // 5))
     fp = _digest(["model", match_fp, conf.use_priors, [_poses_digest(ds), list(conf.prior_std_m)]
-                  if conf.use_priors else None, conf.refine_intrinsics, conf.seed, min_model])
+                  if conf.use_priors else None, conf.refine_intrinsics, conf.intrinsics, conf.seed, min_model])
     sparse = work / "sparse"
     if state.done("model", fp):
         models = [pycolmap.Reconstruction(str(sparse / k)) for k in state.get("model")["dirs"]]
@@ -390,11 +424,12 @@ def _step_model(conf: ReconConfig, ds: Dataset, names: list[str], work: Path, st
     opts.random_seed = conf.seed
     opts.min_model_size = min_model
     opts.multiple_models = True
-    opts.ba_refine_focal_length = conf.refine_intrinsics
-    opts.ba_refine_extra_params = conf.refine_intrinsics
+    refine = conf.refine_intrinsics or conf.intrinsics == "auto"
+    opts.ba_refine_focal_length = refine
+    opts.ba_refine_extra_params = refine
     opts.ba_refine_principal_point = False
-    opts.mapper.abs_pose_refine_focal_length = conf.refine_intrinsics
-    opts.mapper.abs_pose_refine_extra_params = conf.refine_intrinsics
+    opts.mapper.abs_pose_refine_focal_length = refine
+    opts.mapper.abs_pose_refine_extra_params = refine
     if conf.use_priors:
         opts.use_prior_position = True
         opts.use_robust_loss_on_prior_position = True
@@ -421,8 +456,8 @@ def _step_model(conf: ReconConfig, ds: Dataset, names: list[str], work: Path, st
 
 
 _ADVICE = ("try --enhance clahe (turbid water), --matcher exhaustive, a larger --overlap, --use-priors, "
-           "or check the intrinsics in dataset.json (fx, fy, cx, cy, distortion; --refine-intrinsics "
-           "estimates them)")
+           "or check the intrinsics in dataset.json (fx, fy, cx, cy, distortion; --intrinsics auto "
+           "estimates them with radial distortion)")
 
 
 def _check_model(conf: ReconConfig, models: list, names: list[str], ds: Dataset, stage: str,
@@ -486,7 +521,7 @@ def focal_check(rec) -> dict:
 
 
 def _check_intrinsics(conf: ReconConfig, rec, ds: Dataset) -> dict | None:
-    if conf.refine_intrinsics or conf.intrinsics_tolerance is None:
+    if conf.refine_intrinsics or conf.intrinsics == "auto" or conf.intrinsics_tolerance is None:
         return None
     fc = focal_check(rec)
     if abs(fc["ratio"] - 1.0) > conf.intrinsics_tolerance:
@@ -495,8 +530,39 @@ def _check_intrinsics(conf: ReconConfig, rec, ds: Dataset) -> dict | None:
             f"adjustment with a free focal length moves it to {fc['fx_refined']:.1f} px "
             f"({100 * (fc['ratio'] - 1):+.0f} %, tolerance {100 * conf.intrinsics_tolerance:.0f} %). Wrong "
             "intrinsics (fx, fy, cx, cy, or intrinsics of another resolution) give a distorted model; fix them "
-            "in dataset.json, or rerun with --refine-intrinsics")
+            "in dataset.json, or rerun with --refine-intrinsics or --intrinsics auto")
     return fc
+
+
+def _check_camera(conf: ReconConfig, ds: Dataset, names: list[str]) -> None:
+    """Plausibility of dataset.json's camera (:mod:`nvsaug.camcheck`), before SfM; the frame size is checked
+    against it by :func:`nvsaug.recon.checks.check_frames`."""
+    if conf.intrinsics == "auto" or not names:
+        return
+    bad = problems(ds.meta.camera)
+    if bad:
+        raise ReconError(f"{ds.root / 'dataset.json'}: implausible camera intrinsics: {'; '.join(bad)}. Fix 'camera' "
+                         "(or re-ingest with --intrinsics FILE calibrated for these frames), or rerun with "
+                         "--intrinsics auto to estimate them")
+
+
+def position_sigmas(ds: Dataset, names: list[str], default: tuple[float, float, float]):
+    """Alignment position sigmas: per image ``(usbl_std_x, usbl_std_y, default z)`` from sensors.csv when ingest
+    wrote them (message covariance), else ``default``. Returns ``(sigmas, where from)``."""
+    p = ds.sensors_path()
+    if p.is_file():
+        from nvsaug.dataset import read_sensors_csv
+
+        cols = read_sensors_csv(p)
+        if "usbl_std_x" in cols and "usbl_std_y" in cols:
+            row = {n: i for i, n in enumerate(cols["image"])}
+            if all(n in row for n in names):
+                i = [row[n] for n in names]
+                sx, sy = cols["usbl_std_x"][i], cols["usbl_std_y"][i]
+                if np.all(np.isfinite(sx) & (sx > 0) & np.isfinite(sy) & (sy > 0)):
+                    return (np.column_stack([sx, sy, np.full(len(i), float(default[2]))]),
+                            f"{p.name} usbl_std_x, usbl_std_y (per image); z {default[2]:g}")
+    return tuple(default), f"prior_std_m {list(default)}"
 
 
 def _model_poses(rec) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -511,26 +577,17 @@ def _model_poses(rec) -> dict[str, tuple[np.ndarray, np.ndarray]]:
 
 
 def _ply_bytes(xyz: np.ndarray, rgb: np.ndarray) -> bytes:
-    n = len(xyz)
-    header = ("ply\nformat binary_little_endian 1.0\ncomment nvsaug recon sparse points, world frame\n"
-              f"element vertex {n}\nproperty float x\nproperty float y\nproperty float z\n"
-              "property uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n").encode()
-    arr = np.zeros(n, dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("r", "u1"), ("g", "u1"), ("b", "u1")])
-    if n:
-        arr["x"], arr["y"], arr["z"] = xyz[:, 0], xyz[:, 1], xyz[:, 2]
-        arr["r"], arr["g"], arr["b"] = rgb[:, 0], rgb[:, 1], rgb[:, 2]
-    return header + arr.tobytes()
+    from nvsaug.ply import ply_bytes
+
+    return ply_bytes(xyz, rgb, "nvsaug recon sparse points, world frame")
 
 
 def read_points_ply(path: Path | str) -> tuple[np.ndarray, np.ndarray]:
-    """Read ``points3D.ply`` as written here: (xyz float64 (N,3), rgb uint8 (N,3))."""
-    data = Path(path).read_bytes()
-    end = data.index(b"end_header\n") + len(b"end_header\n")
-    n = next(int(ln.split()[2]) for ln in data[:end].decode().splitlines() if ln.startswith("element vertex"))
-    arr = np.frombuffer(data[end:], count=n,
-                        dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("r", "u1"), ("g", "u1"), ("b", "u1")])
-    return (np.stack([arr["x"], arr["y"], arr["z"]], 1).astype(np.float64),
-            np.stack([arr["r"], arr["g"], arr["b"]], 1).astype(np.uint8))
+    """Read ``points3D.ply``: (xyz float64 (N,3), rgb uint8 (N,3)) (:func:`nvsaug.ply.read_ply`)."""
+    from nvsaug.ply import read_ply
+
+    xyz, rgb = read_ply(path)
+    return xyz, (rgb if rgb is not None else np.zeros((len(xyz), 3), np.uint8))
 
 
 def _link(src: Path, dst: Path, how: str) -> None:
@@ -547,12 +604,9 @@ def _link(src: Path, dst: Path, how: str) -> None:
 
 
 def _replace_dir(staged: Path, final: Path) -> None:
-    old = final.with_name(f".{final.name}.old")
-    shutil.rmtree(old, ignore_errors=True)
-    if final.exists():
-        os.replace(final, old)
-    os.replace(staged, final)
-    shutil.rmtree(old, ignore_errors=True)
+    from nvsaug.stage import swap_in
+
+    swap_in(staged, final)
 
 
 # --------------------------------------------------------------------------------------------
@@ -587,6 +641,7 @@ def main(conf: ReconConfig, dataset: Path, out: Path) -> Path:
         return r
 
     names_all = select_images(ds, conf.max_images)
+    _check_camera(conf, ds, names_all)
     names, steps["prepare"] = timed("prepare", _step_prepare, conf, ds, names_all, state)
     feat_fp, steps["features"] = timed("features", _step_features, conf, ds, names, work, state, ds.meta.camera)
     match_fp, steps["matches"] = timed("matches", _step_matches, conf, ds, names, work, state, feat_fp)
@@ -625,7 +680,8 @@ def main(conf: ReconConfig, dataset: Path, out: Path) -> Path:
     try:
         qs = np.array([mpose[n][1] for n in reg]) if conf.align_orientations else None
         qt = ds.poses.quats[[idx[n] for n in reg]] if conf.align_orientations else None
-        ali = align_poses(reg, src, tgt, qs, qt, conf.align_max_error, tuple(conf.prior_std_m),
+        sigma, weights_from = position_sigmas(ds, reg, conf.prior_std_m)
+        ali = align_poses(reg, src, tgt, qs, qt, conf.align_max_error, sigma,
                           conf.orientation_std_deg, 3, conf.min_align_inlier_fraction, conf.seed)
     except AlignmentError as e:
         raise ReconError(f"{ds.root}: alignment to poses.csv failed: {e}") from None
@@ -656,13 +712,22 @@ def main(conf: ReconConfig, dataset: Path, out: Path) -> Path:
         (staging / "sparse").mkdir(parents=True)
         rec.write(str(staging / "sparse"))
         camera = ds.meta.camera
-        if conf.refine_intrinsics:
+        if conf.refine_intrinsics or conf.intrinsics == "auto":
             camera = _camera_from_colmap(next(iter(rec.cameras.values())), ds.meta.camera)
+        cm = next(iter(rec.cameras.values()))
+        intr = {"mode": conf.intrinsics, "refined": conf.refine_intrinsics or conf.intrinsics == "auto",
+                "colmap_model": cm.model.name if hasattr(cm.model, "name") else str(cm.model),
+                "colmap_params": [float(v) for v in cm.params], "camera": asdict(camera),
+                "hfov_deg": hfov_deg(camera), "given": asdict(ds.meta.camera)}
         dsdir = staging / "dataset"
         for n in reg:
-            _link(ds.image_path(n), dsdir / "images" / n, conf.image_link)
+            _link(ds.image_path(n), confined_path(dsdir / "images", n), conf.image_link)
         if ds.sensors_path().is_file():
             shutil.copy2(ds.sensors_path(), dsdir / "sensors.csv")
+        from nvsaug.mask import dataset_mask_path
+
+        if dataset_mask_path(ds.root) is not None:  # the field's training skips masked pixels too
+            shutil.copy2(dataset_mask_path(ds.root), dsdir / dataset_mask_path(ds.root).name)
         out_poses = Poses(reg, ds.poses.t_ns[[idx[n] for n in reg]], np.array([wpose[n][0] for n in reg]),
                           np.array([wpose[n][1] for n in reg]))
         meta = DatasetMeta(
@@ -670,7 +735,7 @@ def main(conf: ReconConfig, dataset: Path, out: Path) -> Path:
             world_frame=ds.meta.world_frame,
             provenance={**ds.meta.provenance, "stage": "recon", "source_dataset": str(ds.root.resolve()),
                         "source_name": ds.meta.name, "image_link": conf.image_link,
-                        "alignment_rmse": ali.stats(ali.inliers)["rmse"],
+                        "alignment_rmse": ali.stats(ali.inliers)["rmse"], "intrinsics": conf.intrinsics,
                         "registered": f"{len(reg)}/{len(names)}"})
         write_dataset_files(dsdir, meta, out_poses)
         pts = rec.points3D
@@ -697,6 +762,8 @@ def main(conf: ReconConfig, dataset: Path, out: Path) -> Path:
             "mean_observations_per_image": float(rec.compute_mean_observations_per_reg_image()),
             "mean_reprojection_error_px": float(rec.compute_mean_reprojection_error()),
             "intrinsics_check": fcheck,
+            "intrinsics": intr,
+            "alignment_weights": weights_from,
             "warnings": warnings,
             "matcher": steps["matches"].get("matcher", _resolve_matcher(conf, len(names))),
             "num_pairs": steps["matches"].get("num_pairs"),
@@ -720,6 +787,11 @@ def main(conf: ReconConfig, dataset: Path, out: Path) -> Path:
         atomic_write_json(report_path, report)
     finally:
         shutil.rmtree(staging, ignore_errors=True)
+    if intr["refined"]:
+        c = intr["camera"]
+        _say(conf, f"[bold]recon[/] intrinsics estimate ({intr['colmap_model']}): fx {c['fx']:.1f} fy {c['fy']:.1f} "
+                   f"cx {c['cx']:.1f} cy {c['cy']:.1f} px, distortion {[round(v, 4) for v in c['distortion']]}, "
+                   f"{intr['hfov_deg']:.1f}° horizontal FOV → {out / 'dataset' / 'dataset.json'}")
     _say(conf, f"[bold]recon[/] {len(reg)}/{len(names)} registered, {report['points']} points, "
                f"{report['mean_reprojection_error_px']:.2f} px, alignment RMSE "
                f"{ajson['residual_inliers']['rmse']:.3g} ({ali.num_inliers} inliers) → {out}")

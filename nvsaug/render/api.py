@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from nvsaug.errors import ConfigError
 from nvsaug.dataset import Camera, DatasetError, file_digest
 from nvsaug.render.config import FieldConfig, preset  # noqa: F401  (re-exported)
 
@@ -37,13 +38,30 @@ class FieldRenderer:
 
     accepts_render_options = True   # render(..., fine_samples=, coarse_stride=) (render-views passes them)
 
-    def __init__(self, model, camera: Camera, digest: str, field_dir: Path, image_names: list[str], device):
+    def __init__(self, model, camera: Camera, digest: str, field_dir: Path, image_names: list[str], device,
+                 train_poses: np.ndarray | None = None):
         self.model = model
         self.camera = camera
         self.digest = digest
         self.field_dir = field_dir
         self.image_names = image_names
         self.device = device
+        self.train_poses = train_poses        # (N,4,4) world camera-to-world of the training images, or None
+        self._views = None
+
+    def training_views(self):
+        """Depth maps of the training views for the trust score (:mod:`nvsaug.render.trust`), rendered once."""
+        from nvsaug.render.trust import TrainingViews, TrustConfig
+
+        if self._views is None and self.train_poses is not None and len(self.train_poses):
+            self._views = TrainingViews(self, self.train_poses, self.camera, TrustConfig())
+        return self._views
+
+    def trust(self, T_wc: np.ndarray, camera: Camera, out: "RenderOutput") -> dict:
+        """Per-image ``trust`` (0–1) of render ``out`` at ``T_wc`` and its cues (:func:`nvsaug.render.trust.view_trust`)."""
+        from nvsaug.render.trust import view_trust
+
+        return view_trust(self.training_views(), T_wc, camera, out)
 
     @property
     def box(self):
@@ -69,7 +87,7 @@ class FieldRenderer:
         if T_wc.shape != (4, 4) or not np.all(np.isfinite(T_wc)):
             raise ValueError(f"render: T_wc must be a finite 4x4 camera-to-world matrix, got shape {T_wc.shape}")
         if appearance is not None and not 0 <= int(appearance) < len(self.image_names):
-            raise ValueError(f"render: appearance index {appearance} out of range 0..{len(self.image_names) - 1}")
+            raise ConfigError(f"render: appearance index {appearance} out of range 0..{len(self.image_names) - 1}")
         box = self.model.box
         dirs = camera_dirs_grid(camera)
         norm = np.linalg.norm(dirs, axis=-1, keepdims=True)
@@ -83,7 +101,7 @@ class FieldRenderer:
             if stride is None:
                 stride = 2 if min(camera.width, camera.height) >= 128 else 1
             if fine_samples is not None and int(fine_samples) < 2:
-                raise ValueError(f"render: fine_samples must be ≥ 2, got {fine_samples}")
+                raise ConfigError(f"render: fine_samples must be ≥ 2, got {fine_samples}")
             r = self.model.render_image(R, c, dc, zs, appearance, chunk=chunk, coarse_stride=int(stride),
                                         fine_samples=None if fine_samples is None else int(fine_samples))
         f = lambda t: np.ascontiguousarray(t.float().cpu().numpy(), dtype=np.float32)  # noqa: E731
@@ -96,6 +114,7 @@ def load_field(field_dir: Path | str, device: str = "auto", checkpoint: Path | s
     a checkpoint/snapshot file of this FIELD)."""
     import torch
 
+    from nvsaug.files import torch_load
     from nvsaug.render.scene import SceneBox
     from nvsaug.render.trainer import CKPT_DIR, FINAL, FieldModel, resolve_device
 
@@ -113,15 +132,24 @@ def load_field(field_dir: Path | str, device: str = "auto", checkpoint: Path | s
             raise DatasetError(ck, "no field.pt and no checkpoints: train the field first (`nvsaug train-field`)")
         ck = cks[-1]
     dev = resolve_device(device)
-    st = torch.load(ck, map_location=dev, weights_only=False)
+    fix = "retrain it with `nvsaug train-field` (fields load without pickles)"
+    st = torch_load(ck, dev, "field checkpoint", fix)
+    if not {"config", "n_images", "box", "model"} <= set(st):
+        raise DatasetError(ck, f"not an nvsaug field checkpoint (keys {sorted(st)[:6]}); {fix}")
     conf = FieldConfig.from_dict(st["config"])
     if dev.type != "cpu":
         conf.use_fused = False
     model = FieldModel(conf, int(st["n_images"]), SceneBox.from_dict(st["box"])).to(dev)
-    model.load_state_dict(st["model"])
+    sd = dict(st["model"])
+    sd.setdefault("grid.seen", torch.ones_like(model.grid.seen))   # fields written before the seen mask
+    model.load_state_dict(sd)
     model.eval()
     cam = Camera.from_dict(meta["source_camera"], cfg_path)
-    return FieldRenderer(model, cam, file_digest(ck), field_dir, list(meta["images"]), dev)
+    tp = meta.get("train_poses")
+    tp = np.asarray(tp, dtype=np.float64).reshape(-1, 4, 4) if tp else None
+    if tp is not None and not np.all(np.isfinite(tp)):
+        raise DatasetError(cfg_path, "train_poses holds non-finite values; retrain the field")
+    return FieldRenderer(model, cam, file_digest(ck), field_dir, list(meta["images"]), dev, tp)
 
 
 def train_field(conf: FieldConfig, recon_or_dataset: Path, out: Path, resume: bool = False,

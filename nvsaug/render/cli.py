@@ -15,6 +15,7 @@ def train_field_cmd(
     iters: Optional[int] = typer.Option(None, "--iters", help="train for this many iterations (deterministic)"),
     preset_name: str = typer.Option("cpu-fast", "--preset", help="cpu-fast | cpu-quality | gpu"),
     resume: bool = typer.Option(False, "--resume", help="continue from the latest checkpoint in --out"),
+    overwrite: bool = typer.Option(False, "--overwrite", help="replace an --out trained from other inputs/options"),
     seed: int = typer.Option(0, "--seed"),
     device: str = typer.Option("auto", "--device", help="auto | cpu | cuda"),
     robust: Optional[bool] = typer.Option(None, "--robust/--no-robust", help="RobustNeRF loss (transient masking)"),
@@ -26,14 +27,15 @@ def train_field_cmd(
     quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
 ) -> None:
     """Train a field; writes FIELD/{config.json, checkpoints/, field.pt, train_log.jsonl, eval.json}."""
-    from nvsaug.render.api import train_field
     from nvsaug.render.config import preset
+    from nvsaug.render.trainer import FINAL
+    from nvsaug.stages import train_field
 
     if minutes is not None and iters is not None:
         raise typer.BadParameter("give either --minutes or --iters, not both")
     conf = preset(preset_name, seed=seed, device=device, robust=robust, water_medium=water, distortion_weight=distortion,
                   image_max_width=max_width, threads=threads, minutes=minutes, max_iters=iters)
-    final = train_field(conf, recon, out, resume=resume, progress=not quiet)
+    final = train_field(conf, recon, out, resume=resume, overwrite=overwrite, progress=not quiet) / FINAL
     import json
 
     ev = out / "eval.json"

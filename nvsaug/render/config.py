@@ -11,6 +11,7 @@ Presets (``--preset``):
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, fields, replace
+from nvsaug.errors import ConfigError
 
 
 @dataclass
@@ -32,6 +33,7 @@ class FieldConfig:
     bounds_percentile: float = 1.0   # robust bounds of the sparse points (percent cut on each side)
     bounds_margin: float = 0.1       # fraction added to the bounding box half-size
     default_far_m: float = 5.0       # without sparse points: cameras' box grown by this many metres
+    camera_margin_m: float = 0.75    # with sparse points: the box holds the cameras ± this (posegen's moves)
     near_m: float = 0.05
     far_normalised: float = 1000.0   # far end of rays in normalised units (contraction maps ∞ → |x|=2)
     # --- sampling ----------------------------------------------------------------------------
@@ -46,6 +48,9 @@ class FieldConfig:
     termination_T: float = 1e-3      # early ray termination when transmittance falls below this
     # --- medium (SeaThru-NeRF style) -------------------------------------------------------------
     water_medium: bool = False
+    medium_lr: float = 1e-2          # Adam lr of the medium's 9 parameters (decayed like the field's)
+    medium_init_sigma: float = 0.1   # σ_attn = σ_bs at the start, 1/m; c_bs starts at the data's veiling light
+    medium_start: int = 100          # the medium's parameters are frozen before this step
     # --- training ----------------------------------------------------------------------------------
     rays_per_batch: int = 2048
     max_iters: int = 2000
@@ -62,6 +67,15 @@ class FieldConfig:
     # spread 0.017. But on benchmarks/field.py's basin (novel poses vs true renders) 5e-4 costs ≈ 3 dB
     # (29.75 vs 32.78 dB at 5 min): it squeezes the water's volumetric haze onto surfaces.
     distortion_weight: float = 0.0
+    # sparse-point priors (nvsaug.render.priors; RECON inputs only): a share of each batch are rays through
+    # keypoints, trained to put their weight within ±depth_band_rel of the point's range; free-space points on
+    # [near, (1 − free_space_margin)·t*] are trained to hold no object density
+    depth_weight: float = 0.02
+    depth_band_rel: float = 0.05
+    depth_rays_share: float = 0.125
+    free_space_weight: float = 0.05
+    free_space_margin: float = 0.15
+    free_space_step_m: float = 0.05
     robust: bool = False
     patch_size: int = 8
     robust_quantile: float = 0.8
@@ -89,7 +103,7 @@ class FieldConfig:
         known = {f.name for f in fields(FieldConfig)}
         unknown = set(d) - known
         if unknown:
-            raise ValueError(f"FieldConfig: unknown option(s) {sorted(unknown)}; known: {sorted(known)}")
+            raise ConfigError(f"FieldConfig: unknown option(s) {sorted(unknown)}; known: {sorted(known)}")
         return FieldConfig(**d)
 
 
@@ -107,6 +121,6 @@ PRESETS: dict[str, dict] = {
 def preset(name: str, **overrides) -> FieldConfig:
     """``FieldConfig`` of a named preset, with ``overrides`` applied (``None`` values are ignored)."""
     if name not in PRESETS:
-        raise ValueError(f"unknown preset {name!r}; choose one of {sorted(PRESETS)}")
+        raise ConfigError(f"unknown preset {name!r}; choose one of {sorted(PRESETS)}")
     conf = replace(FieldConfig(), preset=name, **PRESETS[name])
     return replace(conf, **{k: v for k, v in overrides.items() if v is not None})

@@ -16,6 +16,7 @@ import math
 
 import torch
 from torch import nn
+from nvsaug.errors import ConfigError
 
 PRIMES = (1, 2654435761, 805459861)
 
@@ -126,7 +127,7 @@ class HashGrid(nn.Module):
 def sh_encode(d: torch.Tensor, degree: int = 4) -> torch.Tensor:
     """Real spherical harmonics of unit directions ``d`` (…,3), degrees ``0..degree−1`` → ``degree²`` values."""
     if not 1 <= degree <= 4:
-        raise ValueError(f"sh_degree must be 1..4, got {degree}")
+        raise ConfigError(f"sh_degree must be 1..4, got {degree}")
     x, y, z = d[..., 0], d[..., 1], d[..., 2]
     out = [torch.full_like(x, 0.28209479177387814)]
     if degree > 1:

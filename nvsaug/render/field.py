@@ -20,6 +20,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from nvsaug.errors import ConfigError
 from nvsaug.render.config import FieldConfig
 from nvsaug.render.encoding import HashGrid, sh_encode
 
@@ -44,7 +45,7 @@ def inference_mode(device: torch.device, dtype: str) -> str:
     ``dtype``: ``auto`` (bf16 where the hardware has it), ``bfloat16`` (force) or ``float32``.
     """
     if dtype not in ("auto", "bfloat16", "float32"):
-        raise ValueError(f"inference_dtype must be auto, bfloat16 or float32, got {dtype!r}")
+        raise ConfigError(f"inference_dtype must be auto, bfloat16 or float32, got {dtype!r}")
     if torch.is_grad_enabled() or dtype == "float32":
         return "fp32"
     if device.type == "cpu":

@@ -49,6 +49,23 @@ def distortion_loss(weights: torch.Tensor, t0: torch.Tensor, t1: torch.Tensor) -
     return (inter + intra).mean()
 
 
+def keypoint_depth_loss(weights: torch.Tensor, t0: torch.Tensor, t1: torch.Tensor, t_star: torch.Tensor,
+                        band_rel: float = 0.05) -> torch.Tensor:
+    """Mean over keypoint rays of ``1 − Σ_i w_i (1 − φ_i)``, ``φ_i = min(((m_i − t*)/(b·t*))², 1)``: the share of
+    the ray's object weight that is not in the band ``t* (1 ± b)`` around the keypoint's range (weight in front
+    of it, behind it, or missing opacity). ``weights`` (R,K) on intervals ``[t0, t1)``, ``t_star`` (R,)."""
+    m = 0.5 * (t0 + t1)
+    ts = t_star[:, None]
+    phi = (((m - ts) / (band_rel * ts).clamp_min(1e-6)) ** 2).clamp(max=1.0)
+    return (1.0 - (weights * (1.0 - phi)).sum(1)).mean()
+
+
+def free_space_loss(sigma: torch.Tensor, delta: float) -> torch.Tensor:
+    """Mean opacity ``1 − e^{−σ δ}`` of object density ``σ`` (per normalised unit) sampled on segments that a
+    training view saw through (camera → just before its keypoint), for a step ``δ`` (normalised units)."""
+    return (-torch.expm1(-sigma.float() * delta)).mean()
+
+
 def psnr(mse_value: float) -> float:
     import math
 

@@ -42,6 +42,42 @@ class OccupancyGrid(torch.nn.Module):
         self.decay = float(decay)
         self.register_buffer("values", torch.zeros(self.G**3))
         self.register_buffer("occupied", torch.ones(self.G**3, dtype=torch.bool))
+        # cells inside at least one training camera's frustum: nothing else was observed, so nothing else may
+        # hold density (a camera moved behind the run's cameras must not look into unconstrained hash noise)
+        self.register_buffer("seen", torch.ones(self.G**3, dtype=torch.bool))
+
+    def cell_centres(self) -> torch.Tensor:
+        """Normalised-world centres (G³,3) of the cells (inverse contraction of the contracted-cube centres)."""
+        G, dev = self.G, self.values.device
+        idx = torch.arange(G**3, device=dev)
+        ijk = torch.stack([idx // (G * G), (idx // G) % G, idx % G], -1).float()
+        c = (ijk + 0.5) / G * 4.0 - 2.0                                  # contracted coordinates in (−2, 2)
+        n = c.abs().amax(-1, keepdim=True).clamp_min(1e-9)
+        return torch.where(n <= 1, c, c / (n * (2 - n).clamp_min(1e-3)))
+
+    @torch.no_grad()
+    def mark_seen(self, R_wc: torch.Tensor, centres_n: torch.Tensor, fx: float, fy: float, cx: float, cy: float,
+                  width: int, height: int, margin_px: float = 2.0) -> float:
+        """``seen`` = cells whose centre projects into at least one camera (camera-to-world ``R_wc`` (N,3,3),
+        normalised centres (N,3), pinhole intrinsics), in front of it; returns the seen share."""
+        x = self.cell_centres()
+        # a cell counts when any part of it may be in view: its bounding-sphere radius (normalised world; a
+        # contracted cell is stretched by 1/(2 − n)²) widens the image and the near plane
+        n = x.abs().amax(-1).clamp_min(1e-9)
+        rad = (2.0 / self.G) * 3 ** 0.5 * n.clamp_min(1.0) ** 2          # ‖x‖∞ = 1/(2 − m): d‖x‖/dm = ‖x‖²
+        seen = torch.zeros(self.G**3, dtype=torch.bool, device=x.device)
+        for R, c in zip(R_wc, centres_n):
+            xc = (x - c) @ R                                              # Rᵀ(x − c) for row vectors
+            z = xc[:, 2]
+            zc = z.clamp_min(1e-6)
+            u = fx * xc[:, 0] / zc + cx
+            v = fy * xc[:, 1] / zc + cy
+            mu = margin_px + fx * rad / zc
+            mv = margin_px + fy * rad / zc
+            seen |= (z > -rad) & (u >= -mu) & (u <= width - 1 + mu) & (v >= -mv) & (v <= height - 1 + mv)
+        self.seen.copy_(seen)
+        self.occupied &= seen
+        return float(seen.float().mean())
 
     def cell_index(self, x: torch.Tensor) -> torch.Tensor:
         """Flat cell index of normalised-world points (…,3)."""
@@ -77,7 +113,7 @@ class OccupancyGrid(torch.nn.Module):
         self.values.mul_(self.decay)
         self.values[idx] = torch.maximum(self.values[idx], sig.float())
         thr = min(self.threshold / dt_min, float(self.values.mean()))
-        self.occupied.copy_(self.values > thr)
+        self.occupied.copy_((self.values > thr) & self.seen)
 
 
 def _march_torch(grid: OccupancyGrid, o: torch.Tensor, d: torch.Tensor, mids: torch.Tensor, s0: int, s1: int):

@@ -76,8 +76,9 @@ def read_ply_points(path: Path | str) -> np.ndarray:
 
 
 def scene_box(cam_centres: np.ndarray, points: np.ndarray | None, percentile: float = 1.0,
-              margin: float = 0.1, default_far_m: float = 5.0) -> SceneBox:
-    """Cube around the robust bounds of ``points`` (``percentile`` cut per side) and the camera centres.
+              margin: float = 0.1, default_far_m: float = 5.0, camera_margin_m: float = 0.0) -> SceneBox:
+    """Cube around the robust bounds of ``points`` (``percentile`` cut per side) and the camera centres grown by
+    ``camera_margin_m`` (so that views moved off the run's path stay in the uncontracted box).
 
     Without points the cameras' bounding box is grown by ``default_far_m`` on every side.
     """
@@ -85,7 +86,8 @@ def scene_box(cam_centres: np.ndarray, points: np.ndarray | None, percentile: fl
     if points is not None and len(points) >= 8:
         lo = np.percentile(points, percentile, axis=0)
         hi = np.percentile(points, 100 - percentile, axis=0)
-        lo, hi = np.minimum(lo, cams.min(0)), np.maximum(hi, cams.max(0))
+        lo = np.minimum(lo, cams.min(0) - camera_margin_m)
+        hi = np.maximum(hi, cams.max(0) + camera_margin_m)
     else:
         lo, hi = cams.min(0) - default_far_m, cams.max(0) + default_far_m
     centre = (lo + hi) / 2

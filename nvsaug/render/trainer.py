@@ -17,7 +17,6 @@ schedules the learning rate by elapsed time instead).
 
 from __future__ import annotations
 
-import io
 import json
 import math
 import time
@@ -27,13 +26,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from nvsaug.dataset import Camera, DatasetError, atomic_write_bytes, atomic_write_json, read_dataset
+from nvsaug.dataset import Camera, DatasetError, atomic_write_json, read_dataset
 from nvsaug.render.config import FieldConfig
 from nvsaug.render.field import Field
-from nvsaug.render.losses import RobustLoss, distortion_loss, psnr
+from nvsaug.render.losses import RobustLoss, distortion_loss, free_space_loss, keypoint_depth_loss, psnr
+from nvsaug.render.priors import DepthObservations, estimate_veiling_light, read_keypoint_depths
 from nvsaug.render.renderer import RayBundle, coarse_pass, render_rays
 from nvsaug.render.sampler import OccupancyGrid, block_directions, candidate_edges, pixel_blocks, shared_coarse
-from nvsaug.render.scene import SceneBox, camera_dirs_grid, read_ply_points, scene_box
+from nvsaug.render.scene import SceneBox, camera_dirs, camera_dirs_grid, read_ply_points, scene_box
 
 CKPT_DIR = "checkpoints"
 SNAP_DIR = "snapshots"
@@ -78,6 +78,11 @@ class TrainData:
     train_idx: np.ndarray
     eval_idx: np.ndarray
     box: SceneBox
+    depth_obs: DepthObservations | None = None   # keypoint depths of the training images (RECON inputs)
+    depth_dirs_cam: torch.Tensor | None = None    # (M,3) unit camera-frame directions of their pixels
+    depth_z_scale: torch.Tensor | None = None     # (M,)
+    valid_pix: torch.Tensor | None = None         # static-overlay mask (nvsaug.mask): flat v·W + u of the pixels
+    valid_patch: torch.Tensor | None = None       # that may be sampled, and of patch corners whose patch is clear
 
 
 def choose_split(ds, conf: FieldConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -122,16 +127,46 @@ def load_data(recon_or_dataset: Path, conf: FieldConfig, device: torch.device, b
     T = ds.poses.matrices()
     if box is None:
         pts = read_ply_points(ply) if ply is not None else None
-        box = scene_box(T[:, :3, 3], pts, conf.bounds_percentile, conf.bounds_margin, conf.default_far_m)
+        box = scene_box(T[:, :3, 3], pts, conf.bounds_percentile, conf.bounds_margin, conf.default_far_m,
+                        conf.camera_margin_m)
     dirs = camera_dirs_grid(cam)
     norm = np.linalg.norm(dirs, axis=-1, keepdims=True)
     tr, ev = choose_split(ds, conf)
+    valid_pix = valid_patch = None
+    from nvsaug.mask import MASK_NAME, read_dataset_mask
+
+    keep = read_dataset_mask(ds_root, src.width, src.height)
+    if keep is not None:  # a training pixel is used only when none of its source pixels is masked
+        if (W, H) != (src.width, src.height):
+            keep = cv2.resize(keep.astype(np.float32), (W, H), interpolation=cv2.INTER_AREA) > 0.999
+        p = min(conf.patch_size, H, W)
+        c = np.pad((~keep).astype(np.int64).cumsum(0).cumsum(1), ((1, 0), (1, 0)))
+        vv, uu = np.nonzero((c[p:, p:] - c[:-p, p:] - c[p:, :-p] + c[:-p, :-p]) == 0)
+        if not keep.any() or (conf.robust and len(vv) == 0):
+            raise DatasetError(ds_root / MASK_NAME, f"leaves no {'pixel' if not keep.any() else f'{p}x{p} patch'} "
+                               "to train on; fix the mask (0 = masked, 255 = use) or delete it")
+        valid_pix = torch.from_numpy(np.flatnonzero(keep.ravel())).to(device)
+        valid_patch = torch.from_numpy(vv * W + uu).to(device)
+    obs, obs_dirs, obs_zs = None, None, None
+    sparse = Path(recon_or_dataset) / "sparse"
+    if (conf.depth_weight > 0 or conf.free_space_weight > 0) and sparse.is_dir():
+        obs = read_keypoint_depths(sparse, list(ds.poses.images), T, cam, box.centre, box.scale, device=device)
+        if obs is not None:
+            keep = torch.as_tensor(np.isin(obs.image.cpu().numpy(), tr), device=obs.image.device)
+            obs = DepthObservations(obs.image[keep], obs.u[keep], obs.v[keep], obs.t[keep])
+            dc = camera_dirs(cam, obs.u.cpu().numpy(), obs.v.cpu().numpy())
+            nrm = np.linalg.norm(dc, axis=-1, keepdims=True)
+            obs_dirs = torch.from_numpy(dc / nrm).float().to(device)
+            obs_zs = torch.from_numpy(1.0 / nrm[:, 0]).float().to(device)
+            if len(obs) == 0:
+                obs = obs_dirs = obs_zs = None
     return TrainData(
         names=list(ds.poses.images), images=torch.from_numpy(np.stack(imgs)), camera=cam, source_camera=src,
         R_wc=torch.from_numpy(T[:, :3, :3]).float().to(device),
         centres_n=torch.from_numpy((T[:, :3, 3] - box.centre) / box.scale).float().to(device), T_wc=T,
         dirs_cam=torch.from_numpy(dirs / norm).float().to(device), z_scale=torch.from_numpy(1.0 / norm[..., 0]).float().to(device),
-        train_idx=tr, eval_idx=ev, box=box)
+        train_idx=tr, eval_idx=ev, box=box, depth_obs=obs, depth_dirs_cam=obs_dirs, depth_z_scale=obs_zs,
+        valid_pix=valid_pix, valid_patch=valid_patch)
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -223,9 +258,9 @@ def _step_gen(seed: int, step: int, device) -> torch.Generator:
 
 
 def _save(path: Path, obj: dict) -> None:
-    buf = io.BytesIO()
-    torch.save(obj, buf)
-    atomic_write_bytes(path, buf.getvalue())
+    from nvsaug.files import torch_save_atomic
+
+    torch_save_atomic(obj, path)
 
 
 class Trainer:
@@ -234,7 +269,24 @@ class Trainer:
         torch.manual_seed(conf.seed)
         self.model = FieldModel(conf, len(data.names), data.box).to(device)
         self.model.trained_images[torch.as_tensor(data.train_idx, dtype=torch.long)] = True
-        self.opt = torch.optim.Adam(self.model.parameters(), lr=conf.lr, eps=1e-15, betas=(0.9, 0.99))
+        tr = torch.as_tensor(data.train_idx, dtype=torch.long, device=device)
+        cam = data.camera
+        self.seen_share = self.model.grid.mark_seen(data.R_wc[tr], data.centres_n[tr], cam.fx, cam.fy, cam.cx, cam.cy,
+                                                    cam.width, cam.height)
+        f = self.model.field
+        medium = [f.medium_attn, f.medium_bs, f.medium_colour] if conf.water_medium else []
+        if conf.water_medium:
+            with torch.no_grad():
+                b_inf = torch.as_tensor(estimate_veiling_light(data.images, data.depth_obs), device=device)
+                f.medium_colour.copy_(torch.logit(b_inf.float().clamp(0.02, 0.98)))
+                s0 = torch.tensor(float(conf.medium_init_sigma), device=device)
+                f.medium_attn.fill_(float(torch.log(torch.expm1(s0))))
+                f.medium_bs.fill_(float(torch.log(torch.expm1(s0))))
+        ids = {id(p) for p in medium}
+        groups = [{"params": [p for p in self.model.parameters() if id(p) not in ids], "lr": conf.lr, "base_lr": conf.lr}]
+        if medium:
+            groups.append({"params": medium, "lr": conf.medium_lr, "base_lr": conf.medium_lr, "medium": True})
+        self.opt = torch.optim.Adam(groups, lr=conf.lr, eps=1e-15, betas=(0.9, 0.99))
         self.robust = RobustLoss(conf.patch_size, conf.robust_quantile, conf.robust_patch_inlier).to(device)
         self.step = 0
         self.elapsed = 0.0
@@ -261,8 +313,12 @@ class Trainer:
             p = min(c.patch_size, H, W)
             n = max(1, c.rays_per_batch // (p * p))
             img = tr[torch.randint(0, len(tr), (n,), generator=gen, device=self.device)]
-            v0 = torch.randint(0, H - p + 1, (n,), generator=gen, device=self.device)
-            u0 = torch.randint(0, W - p + 1, (n,), generator=gen, device=self.device)
+            if d.valid_patch is not None:  # static-overlay mask: only patches without a masked pixel
+                k = d.valid_patch[torch.randint(0, len(d.valid_patch), (n,), generator=gen, device=self.device)]
+                v0, u0 = k // W, k % W
+            else:
+                v0 = torch.randint(0, H - p + 1, (n,), generator=gen, device=self.device)
+                u0 = torch.randint(0, W - p + 1, (n,), generator=gen, device=self.device)
             dv, du = torch.meshgrid(torch.arange(p, device=self.device), torch.arange(p, device=self.device), indexing="ij")
             v = (v0[:, None, None] + dv[None]).reshape(-1)
             u = (u0[:, None, None] + du[None]).reshape(-1)
@@ -270,12 +326,39 @@ class Trainer:
         else:
             n = c.rays_per_batch
             img = tr[torch.randint(0, len(tr), (n,), generator=gen, device=self.device)]
-            v = torch.randint(0, H, (n,), generator=gen, device=self.device)
-            u = torch.randint(0, W, (n,), generator=gen, device=self.device)
+            if d.valid_pix is not None:  # static-overlay mask: only unmasked pixels
+                k = d.valid_pix[torch.randint(0, len(d.valid_pix), (n,), generator=gen, device=self.device)]
+                v, u = k // W, k % W
+            else:
+                v = torch.randint(0, H, (n,), generator=gen, device=self.device)
+                u = torch.randint(0, W, (n,), generator=gen, device=self.device)
         dirs = torch.einsum("nij,nj->ni", d.R_wc[img], d.dirs_cam[v, u])
         rays = RayBundle(d.centres_n[img], dirs.contiguous(), d.z_scale[v, u], img)
         target = self.images_f[img, v, u].float() / 255.0
         return rays, target
+
+    def sample_depth_rays(self, gen: torch.Generator) -> tuple[RayBundle, torch.Tensor, torch.Tensor] | None:
+        """Rays through ``depth_rays_share·rays_per_batch`` random keypoints: (rays, target rgb, t*)."""
+        c, d = self.conf, self.data
+        if d.depth_obs is None:
+            return None
+        n = max(1, int(c.rays_per_batch * c.depth_rays_share))
+        k = torch.randint(0, len(d.depth_obs), (n,), generator=gen, device=self.device)
+        img = d.depth_obs.image[k]
+        dirs = torch.einsum("nij,nj->ni", d.R_wc[img], d.depth_dirs_cam[k])
+        rays = RayBundle(d.centres_n[img], dirs.contiguous(), d.depth_z_scale[k], img)
+        H, W = d.images.shape[1:3]
+        vi = d.depth_obs.v[k].round().long().clamp(0, H - 1)
+        ui = d.depth_obs.u[k].round().long().clamp(0, W - 1)
+        return rays, self.images_f[img, vi, ui].float() / 255.0, d.depth_obs.t[k]
+
+    def free_space_points(self, rays: RayBundle, t_star: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
+        """One uniform point per keypoint ray on ``[near, (1 − margin)·t*]`` (normalised world)."""
+        c = self.conf
+        near = c.near_m / self.data.box.scale
+        hi = ((1 - c.free_space_margin) * t_star).clamp_min(near)
+        t = near + torch.rand(t_star.shape, generator=gen, device=self.device) * (hi - near)
+        return rays.origins + rays.dirs * t[:, None]
 
     def lr_at(self, frac: float) -> float:
         c = self.conf
@@ -291,7 +374,15 @@ class Trainer:
             self.model.grid.update(self.model.density_u, gen, all_cells=warm, dt_min=self.model.dt_min)
         use_robust = c.robust and self.step >= c.robust_start
         rays, target = self.sample_batch(gen, patches=c.robust)
-        out = self.model.render(rays, gen)
+        dep = self.sample_depth_rays(gen) if (c.depth_weight > 0 or c.free_space_weight > 0) else None
+        n_main = rays.origins.shape[0]
+        if dep is not None:
+            drays, dtarget, t_star = dep
+            rays = RayBundle(torch.cat([rays.origins, drays.origins]), torch.cat([rays.dirs, drays.dirs]),
+                             torch.cat([rays.z_scale, drays.z_scale]), torch.cat([rays.image_idx, drays.image_idx]))
+        full = self.model.render(rays, gen)
+        out = {k: (v[:n_main] if torch.is_tensor(v) and v.dim() and v.shape[0] == rays.origins.shape[0] else v)
+               for k, v in full.items()}
         if use_robust:
             loss, w = self.robust(out["rgb"], target)
             inlier = float(w.mean())
@@ -300,14 +391,25 @@ class Trainer:
             inlier = 1.0
         if c.distortion_weight > 0:
             loss = loss + c.distortion_weight * distortion_loss(out["weights"], out["t0"], out["t1"])
+        depth_l = free_l = 0.0
+        if dep is not None:
+            loss = loss + ((full["rgb"][n_main:] - dtarget) ** 2).mean() * (len(t_star) / n_main)
+            if c.depth_weight > 0:
+                dl = keypoint_depth_loss(full["weights"][n_main:], full["t0"][n_main:], full["t1"][n_main:], t_star,
+                                         c.depth_band_rel)
+                loss, depth_l = loss + c.depth_weight * dl, float(dl.detach())
+            if c.free_space_weight > 0:
+                sig = self.model.field.density(self.free_space_points(drays, t_star, gen))
+                fl = free_space_loss(sig, c.free_space_step_m / self.data.box.scale)
+                loss, free_l = loss + c.free_space_weight * fl, float(fl.detach())
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
         self.opt.step()
         with torch.no_grad():
             mse_v = float(((out["rgb"] - target) ** 2).mean())
         self.step += 1
-        return {"loss": float(loss.detach()), "psnr": psnr(mse_v), "n_coarse": out["n_coarse"], "n_fine": out["n_fine"],
-                "inlier": inlier}
+        return {"loss": float(loss.detach()), "psnr": psnr(mse_v), "n_coarse": full["n_coarse"],
+                "n_fine": full["n_fine"], "inlier": inlier, "depth_loss": depth_l, "free_space_loss": free_l}
 
     @torch.no_grad()
     def evaluate(self, max_width: int | None = None, metrics=("psnr",)) -> dict:
@@ -355,6 +457,8 @@ def train_field(conf: FieldConfig, recon_or_dataset: Path, out: Path, resume: bo
     Skips the work if ``out/field.pt`` exists and has reached ``conf.max_iters`` (with ``--iters``);
     ``resume`` continues from the latest checkpoint (or the final one, to train further).
     """
+    from nvsaug.files import torch_load
+
     out = Path(out)
     final = out / FINAL
     out.mkdir(parents=True, exist_ok=True)
@@ -366,10 +470,10 @@ def train_field(conf: FieldConfig, recon_or_dataset: Path, out: Path, resume: bo
         ck = _latest_checkpoint(out)
         cands = [p for p in (ck, final if final.is_file() else None) if p is not None]
         if cands:
-            states = [torch.load(p, map_location=device, weights_only=False) for p in cands]
+            states = [torch_load(p, device, "field checkpoint", "start without --resume") for p in cands]
             start_state = max(states, key=lambda s: s["step"])
     elif final.is_file() and conf.minutes is None:
-        st = torch.load(final, map_location="cpu", weights_only=False)
+        st = torch_load(final, "cpu", "field checkpoint", "remove it or pick another --out")
         if st["step"] >= conf.max_iters and st["config"] == {**conf.to_dict(), "device": st["config"]["device"]}:
             return final
     box = SceneBox.from_dict(start_state["box"]) if start_state else None
@@ -384,7 +488,9 @@ def train_field(conf: FieldConfig, recon_or_dataset: Path, out: Path, resume: bo
     atomic_write_json(out / "config.json", {
         "config": conf.to_dict(), "box": data.box.to_dict(), "source_camera": data.source_camera.__dict__,
         "train_camera": data.camera.__dict__, "images": data.names, "train": [data.names[i] for i in data.train_idx],
-        "eval": [data.names[i] for i in data.eval_idx], "input": str(recon_or_dataset), "fused_kernel":
+        "eval": [data.names[i] for i in data.eval_idx],
+        "train_poses": [np.round(data.T_wc[i], 9).tolist() for i in data.train_idx],
+        "input": str(recon_or_dataset), "fused_kernel":
         bool(trainer.model.field.grid.fused_active)})
     _run(trainer, out, progress)
     return final
@@ -410,7 +516,8 @@ def _run(trainer: Trainer, out: Path, progress: bool) -> None:
                 break
             frac = trainer.elapsed / budget if budget is not None else trainer.step / max(1, c.max_iters)
             for g in trainer.opt.param_groups:
-                g["lr"] = trainer.lr_at(frac)
+                frozen = g.get("medium") and trainer.step < c.medium_start
+                g["lr"] = 0.0 if frozen else trainer.lr_at(frac) * g.get("base_lr", c.lr) / c.lr
             t0 = time.perf_counter()
             stats = trainer.train_step()
             trainer.elapsed += time.perf_counter() - t0

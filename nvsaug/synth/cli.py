@@ -18,26 +18,41 @@ def synth(
     height: int = typer.Option(240, help="image height (px)"),
     fps: float = typer.Option(10.0, help="camera rate (Hz)"),
     format: str = typer.Option("ros1", "--format", help="ros1 (.bag) | ros2 (sqlite3) | mcap | csv"),
+    transients: bool = typer.Option(False, "--transients", help="fish, drifting particles and a tether in the "
+                                    "frames (not in the ground truth): what the robust loss must ignore"),
+    lever_arm: str = typer.Option("0,0,0", "--lever-arm", help="camera centre in the body frame x,y,z (m, FLU; the "
+                                  "USBL locates the body origin); bags carry it in /tf_static"),
+    overlay: bool = typer.Option(False, "--overlay", help="a burned-in clock (date/time text, top-left) and a "
+                                 "fixed occluder (vehicle part, tether stub) in every frame, not in the ground "
+                                 "truth: what nvsaug ingest's static-overlay mask must find"),
+    lens: str = typer.Option("none", "--lens", help="none | barrel: frames with a real lens's radial distortion, "
+                             "logged with a calibration that does not match (and camera_calibration.yaml)"),
 ) -> None:
     """Write a synthetic underwater mapping run (bag or csv folder) plus its ground truth."""
     import json
 
-    from nvsaug.synth import SynthConfig, SynthError, is_complete, main
+    from nvsaug.synth import SynthConfig, is_complete, main
 
-    try:
-        conf = SynthConfig(scene=scene, seconds=seconds, turbidity=turbidity, depth=depth, seed=seed,
-                           width=width, height=height, fps=fps, format=format)
-    except ValueError as e:
-        raise typer.BadParameter(str(e)) from None
+    conf = SynthConfig(scene=scene, seconds=seconds, turbidity=turbidity, depth=depth, seed=seed,
+                       width=width, height=height, fps=fps, format=format, lever_arm=_xyz(lever_arm), lens=lens,
+                       transients=transients, overlay=overlay)
     skipped = is_complete(out, conf)
-    try:
-        path = main(conf, out)
-    except SynthError as e:
-        typer.echo(f"error: {e}", err=True)
-        raise typer.Exit(2) from None
+    path = main(conf, out)
     run = json.loads((path / "run.json").read_text())
     what = "already complete, skipped" if skipped else f"written in {run['elapsed_s']} s"
     typer.echo(f"{path}: {run['frames']} frames, {run['format']} log '{run['log']}', {what}")
+
+
+def _xyz(text: str) -> tuple[float, float, float]:
+    from nvsaug.errors import ConfigError
+
+    try:
+        v = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        v = ()
+    if len(v) != 3:
+        raise ConfigError(f"--lever-arm {text!r}: expected x,y,z in metres, e.g. 0.2,0,-0.05")
+    return v
 
 
 def register(app: typer.Typer) -> None:

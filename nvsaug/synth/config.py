@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
+from nvsaug.errors import ConfigError
 
 FORMATS = ("ros1", "ros2", "mcap", "csv")
 
@@ -56,25 +57,39 @@ class SynthConfig:
     jpeg_quality: int = 90
     noise_sigma: float = 0.012  # image sensor noise (1σ, fraction of full scale)
     drift: float = 0.08  # amplitude of the per-frame brightness drift (fraction)
+    transients: bool = False  # fish, drifting particles and a tether in the frames (nvsaug.synth.transients)
+    overlay: bool = False  # burned-in clock text + a fixed occluder (vehicle part, tether stub) in every frame
+    #   (nvsaug.synth.overlay); not in the ground truth
     t0_ns: int = 1_700_000_000_000_000_000
     sensors: SensorConfig = field(default_factory=SensorConfig)
+    lever_arm: tuple[float, float, float] = (0.0, 0.0, 0.0)  # camera centre in the body (FLU) frame, m; the
+    #   USBL locates the body origin. Bags carry it in /tf_static (base_link → camera_link → camera_optical_frame)
+    lens: str = "none"  # none | barrel: frames through a real lens's radial distortion, logged with a calibration
+    #   that does not match (nvsaug.synth.lens); the true lens is in run.json "camera"
 
     def __post_init__(self):
         from nvsaug.synth.scene import SCENES
         from nvsaug.synth.water import WATERS
 
         if self.scene not in SCENES:
-            raise ValueError(f"scene must be one of {SCENES}, got {self.scene!r}")
+            raise ConfigError(f"scene must be one of {SCENES}, got {self.scene!r}")
         if self.turbidity not in WATERS:
-            raise ValueError(f"turbidity must be one of {tuple(WATERS)}, got {self.turbidity!r}")
+            raise ConfigError(f"turbidity must be one of {tuple(WATERS)}, got {self.turbidity!r}")
         if self.format not in FORMATS:
-            raise ValueError(f"format must be one of {FORMATS}, got {self.format!r}")
+            raise ConfigError(f"format must be one of {FORMATS}, got {self.format!r}")
         if not self.seconds > 0:
-            raise ValueError(f"seconds must be > 0, got {self.seconds}")
+            raise ConfigError(f"seconds must be > 0, got {self.seconds}")
         if self.width < 16 or self.height < 16:
-            raise ValueError(f"image size must be at least 16x16, got {self.width}x{self.height}")
+            raise ConfigError(f"image size must be at least 16x16, got {self.width}x{self.height}")
         if self.depth is not None and self.depth >= 0:
-            raise ValueError(f"depth is world z (negative below the surface), got {self.depth}")
+            raise ConfigError(f"depth is world z (negative below the surface), got {self.depth}")
+        if len(self.lever_arm) != 3 or max(abs(float(v)) for v in self.lever_arm) > 2.0:
+            raise ConfigError(f"lever_arm must be x,y,z in metres (|v| <= 2), got {self.lever_arm}")
+        if self.lens != "none":
+            from nvsaug.synth.lens import LENSES
+
+            if self.lens not in LENSES:
+                raise ConfigError(f"lens must be none or one of {tuple(LENSES)}, got {self.lens!r}")
 
     def mean_depth(self) -> float:
         return self.depth if self.depth is not None else DEFAULT_DEPTH[self.scene]

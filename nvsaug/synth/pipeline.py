@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from nvsaug.errors import NvsaugError
 from nvsaug import __version__
 from nvsaug.dataset import Poses, atomic_write_json, write_poses_csv
 from nvsaug.geometry import DEFAULT_T_BODY_CAMERA, T_to_pose, body_to_camera_pose, pose_to_T
@@ -33,7 +34,7 @@ SENSOR_PAD_S = 1.0
 RUN_SCHEMA = "nvsaug.synth.run/1"
 
 
-class SynthError(ValueError):
+class SynthError(NvsaugError):
     """A synth output folder that cannot be written (exists with other content, ...)."""
 
 
@@ -126,7 +127,19 @@ def main(conf: SynthConfig, out: Path | str, progress: bool = True) -> Path:
         scene = build_scene(conf.scene)
         water = get_water(conf.turbidity)
         camera = default_camera(conf.width, conf.height, conf.hfov_deg)
-        T_bc = DEFAULT_T_BODY_CAMERA
+        render_cam, distort, log_camera = camera, None, camera
+        if conf.lens != "none":  # true lens in the frames, a calibration that does not match in the log
+            from dataclasses import replace
+
+            from nvsaug.synth.lens import LENSES, Distorter, mismatched_calibration
+
+            camera = replace(camera, distortion=list(LENSES[conf.lens]), model="OPENCV")
+            distort = Distorter(camera)
+            render_cam = distort.canvas
+            log_camera = replace(camera, fx=camera.fx * 10, fy=camera.fy * 10, distortion=[0.0] * 4, model="PINHOLE")
+            mismatched_calibration(tmp / "camera_calibration.yaml", camera)
+        T_bc = DEFAULT_T_BODY_CAMERA.copy()
+        T_bc[:3, 3] = np.asarray(conf.lever_arm, dtype=np.float64)
         rng_traj, rng_sens, rng_img, rng_drift = (np.random.default_rng(s)
                                                   for s in np.random.SeedSequence(conf.seed).spawn(4))
         traj = Trajectory(scene, conf.mean_depth(), rng_traj, t_start=-SENSOR_PAD_S)
@@ -148,7 +161,7 @@ def main(conf: SynthConfig, out: Path | str, progress: bool = True) -> Path:
                 events.append((int(s.recv_ns[i]), kind, int(s.t_ns[i]), s.values[i]))
         events.sort(key=lambda e: (e[0], e[1]))
         sigmas = {"compass_yaw_deg": sc.compass_yaw_sigma_deg, "compass_tilt_deg": sc.compass_tilt_sigma_deg}
-        writer = open_writer(tmp, conf.format, camera, sigmas)
+        writer = open_writer(tmp, conf.format, log_camera, sigmas, T_body_camera=T_bc)
         ei = 0
 
         def flush_until(recv: int | None):
@@ -164,13 +177,30 @@ def main(conf: SynthConfig, out: Path | str, progress: bool = True) -> Path:
                 ei += 1
 
         visible = []
+        trans = None
+        if conf.transients:
+            from nvsaug.synth.transients import TransientConfig, Transients
+
+            trans = Transients(conf.width, conf.height, len(t_cam), np.random.default_rng([conf.seed, 7]),
+                               TransientConfig(fps=conf.fps))
+        ovl = None
+        if conf.overlay:
+            from nvsaug.synth.overlay import Overlay
+
+            ovl, rng_ovl = Overlay(conf.width, conf.height), np.random.default_rng([conf.seed, 11])
         try:
-            with Renderer(scene, camera, water_Kd=water.Kd) as rend:
+            with Renderer(scene, render_cam, water_Kd=water.Kd) as rend:
                 for k in tqdm(range(len(t_cam)), desc=f"synth {conf.scene}", unit="frame", disable=not progress,
                               leave=False):
                     J, z = rend.render(T_wc[k])
+                    if distort is not None:
+                        J, z = distort(J, z)
                     visible.append(float(np.isfinite(z).mean()))
                     rgb = form_image(J, z, water, gains[k], conf.noise_sigma, rng_img)
+                    if trans is not None:
+                        rgb = np.round(trans.apply(rgb.astype(np.float32) / 255.0, k) * 255.0).astype(np.uint8)
+                    if ovl is not None:
+                        rgb = ovl.burn_clock(ovl.occlude(rgb, gains[k], conf.noise_sigma, rng_ovl), int(t_cam[k]))
                     flush_until(int(cam_recv[k]))
                     writer.frame(int(t_cam[k]), int(cam_recv[k]), encode_jpeg(rgb, conf.jpeg_quality))
             flush_until(None)
@@ -216,6 +246,12 @@ def main(conf: SynthConfig, out: Path | str, progress: bool = True) -> Path:
             "mean_visible_fraction": float(np.mean(visible)),
             "gt": "gt_camera_poses.csv",
             "mesh": "scene.ply",
+            **({"lens": conf.lens, "calibration_file": "camera_calibration.yaml",
+                "logged_camera": {"fx": log_camera.fx, "fy": log_camera.fy, "distortion": log_camera.distortion}}
+               if conf.lens != "none" else {}),
+            **({"overlay": {"clock": "top-left box, YYYY-MM-DD HH:MM:SS.cc", "occluder": "vehicle part bottom-right, "
+                            "tether stub from the top edge", "regions": "nvsaug.synth.overlay.overlay_regions"}}
+               if conf.overlay else {}),
             "elapsed_s": round(time.perf_counter() - t_wall, 2),
         }
         atomic_write_json(tmp / "run.json", run)

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from nvsaug.errors import ConfigError
 from nvsaug.synth import textures as tx
 
 SCENES = ("basin", "pillar")
@@ -246,7 +247,7 @@ def build_scene(name: str) -> Scene:
         return basin_scene()
     if name == "pillar":
         return pillar_scene()
-    raise ValueError(f"unknown scene {name!r}; choose one of {SCENES}")
+    raise ConfigError(f"unknown scene {name!r}; choose one of {SCENES}")
 
 
 def scene_trimesh(scene: Scene, structure_only: bool = False):

@@ -12,6 +12,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 
 import numpy as np
+from nvsaug.errors import ConfigError
 
 
 @dataclass(frozen=True)
@@ -40,7 +41,7 @@ WATERS = {
 
 def get_water(name: str) -> Water:
     if name not in WATERS:
-        raise ValueError(f"unknown turbidity {name!r}; choose one of {tuple(WATERS)}")
+        raise ConfigError(f"unknown turbidity {name!r}; choose one of {tuple(WATERS)}")
     return WATERS[name]
 
 

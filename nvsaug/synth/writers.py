@@ -7,7 +7,8 @@
 
 Every writer takes messages in increasing receive time: ``frame(t_ns, recv_ns, jpeg)``,
 ``usbl(t_ns, recv_ns, xyz)``, ``altimeter(t_ns, recv_ns, range)``, ``compass(t_ns, recv_ns, q)``;
-``header.stamp`` = the sample time ``t_ns``.
+``header.stamp`` = the sample time ``t_ns``. Bags also get one ``/tf_static`` message (the camera mounting,
+REP-103 frames ``base_link`` → ``camera_link`` → ``camera_optical_frame``, the images' frame_id).
 """
 
 from __future__ import annotations
@@ -21,8 +22,9 @@ import numpy as np
 from nvsaug.dataset import Camera
 from nvsaug.synth.config import LOG_NAMES, TOPICS
 
-FRAME_IDS = {"image": "camera", "camera_info": "camera", "usbl": "world", "altimeter": "altimeter",
+FRAME_IDS = {"image": "camera_optical_frame", "camera_info": "camera_optical_frame", "usbl": "world", "altimeter": "altimeter",
              "compass": "base_link"}
+TF_TYPE = "tf2_msgs/msg/TFMessage"
 MSGTYPES = {
     "image": "sensor_msgs/msg/CompressedImage",
     "camera_info": "sensor_msgs/msg/CameraInfo",
@@ -43,12 +45,16 @@ class LogWriter:
 class BagWriter(LogWriter):
     """ROS1 / ROS2 (sqlite3, mcap) bag with standard messages, serialised by rosbags' typestores."""
 
-    def __init__(self, root: Path, fmt: str, camera: Camera, sensor_sigmas: dict[str, float]):
-        from rosbags.typesys import Stores, get_typestore
+    def __init__(self, root: Path, fmt: str, camera: Camera, sensor_sigmas: dict[str, float],
+                 T_body_camera: np.ndarray | None = None):
+        from rosbags.typesys import Stores, get_typestore, get_types_from_msg
 
         self.fmt = fmt
         self.ros1 = fmt == "ros1"
         self.ts = get_typestore(Stores.ROS1_NOETIC if self.ros1 else Stores.ROS2_HUMBLE)
+        if TF_TYPE not in self.ts.types:  # the Noetic store lacks tf2_msgs
+            self.ts.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", TF_TYPE))
+        self.T_bc = T_body_camera
         path = root / LOG_NAMES[fmt]
         if self.ros1:
             from rosbags.rosbag1 import Writer
@@ -61,6 +67,8 @@ class BagWriter(LogWriter):
             self.w = Writer(path, version=9, storage_plugin=plugin)
         self.w.open()
         self.conns = {k: self.w.add_connection(TOPICS[k], MSGTYPES[k], typestore=self.ts) for k in TOPICS}
+        self.tf_conn = self.w.add_connection("/tf_static", TF_TYPE, typestore=self.ts) if T_body_camera is not None \
+            else None
         self.seq = {k: 0 for k in TOPICS}
         self.camera = camera
         self.sig = sensor_sigmas
@@ -84,7 +92,33 @@ class BagWriter(LogWriter):
             return self.Header(seq=self.seq[kind], stamp=stamp, frame_id=FRAME_IDS[kind])
         return self.Header(stamp=stamp, frame_id=FRAME_IDS[kind])
 
+    def _tf_static(self, recv_ns: int) -> None:
+        """/tf_static (once, before the first message): base_link → camera_link (lever arm, mounting rotation)
+        → camera_optical_frame (REP-103 optical rotation)."""
+        from nvsaug.geometry import DEFAULT_T_BODY_CAMERA, matrix_to_quat
+
+        R_LINK_OPTICAL = DEFAULT_T_BODY_CAMERA[:3, :3]  # camera_link (x fwd, y left, z up) → optical axes
+        self.tf_conn, conn = None, self.tf_conn
+        T = self.ts.types
+        R_link = self.T_bc[:3, :3] @ R_LINK_OPTICAL.T
+        trs = []
+        for parent, child, R, t in (("base_link", "camera_link", R_link, self.T_bc[:3, 3]),
+                                    ("camera_link", FRAME_IDS["image"], R_LINK_OPTICAL, np.zeros(3))):
+            q = matrix_to_quat(R)
+            stamp = self.Time(sec=int(recv_ns // 1_000_000_000), nanosec=int(recv_ns % 1_000_000_000))
+            hdr = self.Header(seq=0, stamp=stamp, frame_id=parent) if self.ros1 else self.Header(stamp=stamp,
+                                                                                                  frame_id=parent)
+            trs.append(T["geometry_msgs/msg/TransformStamped"](
+                header=hdr, child_frame_id=child, transform=T["geometry_msgs/msg/Transform"](
+                    translation=self.Vector3(x=float(t[0]), y=float(t[1]), z=float(t[2])),
+                    rotation=self.Quaternion(x=float(q[1]), y=float(q[2]), z=float(q[3]), w=float(q[0])))))
+        msg = T[TF_TYPE](transforms=trs)
+        data = self.ts.serialize_ros1(msg, TF_TYPE) if self.ros1 else self.ts.serialize_cdr(msg, TF_TYPE)
+        self.w.write(conn, int(recv_ns), data)
+
     def _write(self, kind: str, recv_ns: int, msg) -> None:
+        if self.tf_conn is not None:
+            self._tf_static(recv_ns)
         mt = MSGTYPES[kind]
         data = self.ts.serialize_ros1(msg, mt) if self.ros1 else self.ts.serialize_cdr(msg, mt)
         self.w.write(self.conns[kind], int(recv_ns), data)
@@ -168,7 +202,9 @@ class CsvWriter(LogWriter):
             f.close()
 
 
-def open_writer(root: Path, fmt: str, camera: Camera, sensor_sigmas: dict[str, float]) -> LogWriter:
+def open_writer(root: Path, fmt: str, camera: Camera, sensor_sigmas: dict[str, float],
+                T_body_camera: np.ndarray | None = None) -> LogWriter:
+    """``T_body_camera`` (bags): written to /tf_static; CSV runs carry it in run.json only."""
     if fmt == "csv":
         return CsvWriter(root, camera)
-    return BagWriter(root, fmt, camera, sensor_sigmas)
+    return BagWriter(root, fmt, camera, sensor_sigmas, T_body_camera)

@@ -10,35 +10,18 @@
 
 from __future__ import annotations
 
-import io
 from pathlib import Path
 
 import torch
 
-from nvsaug.dataset import atomic_write_bytes
+from nvsaug.device import resolve_device  # noqa: F401 - re-exported: the one meaning of --device auto
+from nvsaug.files import CheckpointError, torch_load, torch_save_atomic
 from nvsaug.trainers.config import PoseTrainConfig
 from nvsaug.trainers.data import PositionNormalizer
 
 FORMAT = "nvsaug-pose/1"
 MODEL_FILE = "model.pt"
 LAST_FILE = "checkpoint_last.pt"
-
-
-def resolve_device(device: str = "auto") -> torch.device:
-    """``auto`` → CUDA if available, else MPS if available, else CPU; otherwise ``torch.device(device)``."""
-    if device == "auto":
-        if torch.cuda.is_available():
-            return torch.device("cuda")
-        if getattr(torch.backends, "mps", None) is not None and torch.backends.mps.is_available():
-            return torch.device("mps")
-        return torch.device("cpu")
-    return torch.device(device)
-
-
-def torch_save_atomic(obj, path: Path | str) -> Path:
-    buf = io.BytesIO()
-    torch.save(obj, buf)
-    return atomic_write_bytes(path, buf.getvalue())
 
 
 def save_model(path: Path | str, model, conf: PoseTrainConfig, norm: PositionNormalizer, epoch: int,
@@ -54,15 +37,10 @@ def read_checkpoint(path: Path | str) -> dict:
     path = Path(path)
     if path.is_dir():
         path = path / MODEL_FILE
-    if not path.is_file():
-        raise ValueError(f"{path}: model file not found; train one with `nvsaug train-pose ... --out MODEL`")
-    try:
-        ck = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as e:  # noqa: BLE001 - any unpickling error is a bad file
-        raise ValueError(f"{path}: cannot read the checkpoint ({e}); retrain or pick another file") from None
-    if not isinstance(ck, dict) or ck.get("format") != FORMAT:
-        raise ValueError(f"{path}: not an nvsaug pose model (format {ck.get('format') if isinstance(ck, dict) else None!r},"
-                         f" expected {FORMAT!r})")
+    ck = torch_load(path, "cpu", "pose model", "train one with `nvsaug train-pose ... --out MODEL`")
+    if ck.get("format") != FORMAT:
+        raise CheckpointError(f"{path}: not an nvsaug pose model (format {ck.get('format')!r}, expected {FORMAT!r}); "
+                              "retrain with `nvsaug train-pose`")
     return ck
 
 

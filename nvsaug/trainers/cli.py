@@ -45,16 +45,12 @@ def train_pose(
 
     if threads:
         torch.set_num_threads(threads)
-    try:
-        conf = named_config(config, arch=arch, backbone=backbone, colour=colour, loss=loss, beta=beta, d=d,
-                            approx_angle=approx_angle, epochs=epochs, batch_size=batch_size, image_size=image_size,
-                            lr=lr, weight_decay=weight_decay, optimizer=optimizer, dropout=dropout,
-                            patience=patience, jitter=jitter, seed=seed,
-                            pretrained=str(pretrained) if pretrained else None)
-        path = train_mod.main(conf, train, val, out, device=device, resume=resume, grid=grid)
-    except ValueError as e:
-        typer.echo(f"error: {e}", err=True)
-        raise typer.Exit(2) from None
+    conf = named_config(config, arch=arch, backbone=backbone, colour=colour, loss=loss, beta=beta, d=d,
+                        approx_angle=approx_angle, epochs=epochs, batch_size=batch_size, image_size=image_size,
+                        lr=lr, weight_decay=weight_decay, optimizer=optimizer, dropout=dropout,
+                        patience=patience, jitter=jitter, seed=seed,
+                        pretrained=str(pretrained) if pretrained else None)
+    path = train_mod.main(conf, train, val, out, device=device, resume=resume, grid=grid)
     import json
 
     s = json.loads((path / train_mod.SUMMARY_FILE).read_text())
@@ -82,12 +78,8 @@ def eval_pose(
 
     if threads:
         torch.set_num_threads(threads)
-    try:
-        path = evaluate.main(model, dataset, out, mc_samples=mc_samples, device=device, batch_size=batch_size,
-                             d=d, split=split)
-    except ValueError as e:
-        typer.echo(f"error: {e}", err=True)
-        raise typer.Exit(2) from None
+    path = evaluate.main(model, dataset, out, mc_samples=mc_samples, device=device, batch_size=batch_size,
+                         d=d, split=split)
     m = evaluate.read_metrics(path)
     typer.echo(f"{m['n_images']} images: median {m['median_pos_err_m']:.3f} m, {m['median_ang_err_deg']:.2f}°, "
                f"L = {m['L_m']:.3f} m (d = {m['d_m']:g} m); {m.get('inference_ms_per_image_batch1', float('nan')):.1f} "

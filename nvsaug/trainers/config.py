@@ -21,6 +21,7 @@ Any field can be overridden (``--backbone resnet18`` etc.).
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field, fields, replace
+from nvsaug.errors import ConfigError
 
 ARCHS = ("cnn", "lstm")
 BACKBONES = ("googlenet", "resnet18", "resnet34", "resnet50")
@@ -67,15 +68,15 @@ class PoseTrainConfig:
                   ("loss", ("beta", "d", "learned"))]
         for key, allowed in checks:
             if getattr(self, key) not in allowed:
-                raise ValueError(f"config field '{key}' must be one of {allowed}, got {getattr(self, key)!r}")
+                raise ConfigError(f"config field '{key}' must be one of {allowed}, got {getattr(self, key)!r}")
         if not 0.0 <= self.dropout < 1.0:
-            raise ValueError(f"dropout must be in [0, 1), got {self.dropout}")
+            raise ConfigError(f"dropout must be in [0, 1), got {self.dropout}")
         if self.image_size < 16:
-            raise ValueError(f"image_size must be >= 16, got {self.image_size}")
+            raise ConfigError(f"image_size must be >= 16, got {self.image_size}")
         if self.batch_size < 1 or self.epochs < 0:
-            raise ValueError("batch_size must be >= 1 and epochs >= 0")
+            raise ConfigError("batch_size must be >= 1 and epochs >= 0")
         if self.arch == "lstm" and self.feature_dim != 2048:
-            raise ValueError("the LSTM head reshapes the 2048 feature to 32×64: feature_dim must be 2048")
+            raise ConfigError("the LSTM head reshapes the 2048 feature to 32×64: feature_dim must be 2048")
         return self
 
     def to_dict(self) -> dict:
@@ -86,7 +87,7 @@ class PoseTrainConfig:
         known = {f.name for f in fields(PoseTrainConfig)}
         unknown = set(d) - known
         if unknown:
-            raise ValueError(f"unknown config field(s) {sorted(unknown)}; known: {sorted(known)}")
+            raise ConfigError(f"unknown config field(s) {sorted(unknown)}; known: {sorted(known)}")
         return PoseTrainConfig(**d).validate()
 
 
@@ -104,6 +105,6 @@ def named_config(name: str, **overrides) -> PoseTrainConfig:
     """``C1``…``C6`` (case-insensitive) or ``custom``, with ``None``-valued overrides ignored."""
     key = name.upper()
     if key != "CUSTOM" and key not in NAMED_CONFIGS:
-        raise ValueError(f"unknown config {name!r}; choose one of {sorted(NAMED_CONFIGS)} or 'custom'")
+        raise ConfigError(f"unknown config {name!r}; choose one of {sorted(NAMED_CONFIGS)} or 'custom'")
     base = PoseTrainConfig(name=key if key != "CUSTOM" else "custom", **NAMED_CONFIGS.get(key, {}))
     return replace(base, **{k: v for k, v in overrides.items() if v is not None}).validate()

@@ -73,6 +73,8 @@ def load_images(paths: list[Path], size: int, progress: bool = False) -> np.ndar
     """(N, size, size, 3) uint8 RGB, each image rescaled directly (no crop)."""
     import cv2
 
+    from nvsaug.files import decode_image
+
     out = np.empty((len(paths), size, size, 3), np.uint8)
     it = paths
     if progress and len(paths) > 50:
@@ -80,9 +82,7 @@ def load_images(paths: list[Path], size: int, progress: bool = False) -> np.ndar
 
         it = tqdm(paths, desc=f"load images {size}²", unit="img", leave=False)
     for i, p in enumerate(it):
-        img = cv2.imread(str(p), cv2.IMREAD_COLOR)
-        if img is None:
-            raise DatasetError(p, "cannot decode image (corrupt or not an image); re-export the frame")
+        img = decode_image(p)  # size limit from the header first; ImageError names the file
         out[i] = cv2.cvtColor(cv2.resize(img, (size, size), interpolation=cv2.INTER_AREA), cv2.COLOR_BGR2RGB)
     return out
 

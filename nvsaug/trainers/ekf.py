@@ -39,6 +39,7 @@ from typing import Callable, Iterable
 import numpy as np
 from scipy.stats import chi2
 
+from nvsaug.errors import ConfigError
 from nvsaug.geometry import (
     quat_canonical,
     quat_conjugate,
@@ -499,7 +500,7 @@ def grid_search(meas: FrameMeasurements, base: EKFConfig, grid: dict[str, Iterab
     keys = list(grid)
     for k in keys:
         if not hasattr(base, k):
-            raise ValueError(f"grid_search: EKFConfig has no field {k!r}")
+            raise ConfigError(f"grid_search: EKFConfig has no field {k!r}")
     combos: list[dict] = [{}]
     for k in keys:
         combos = [{**c, k: float(v)} for c in combos for v in grid[k]]

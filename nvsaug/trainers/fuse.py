@@ -33,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+from nvsaug.errors import ConfigError, NvsaugError
 from nvsaug.dataset import (
     Dataset,
     DatasetError,
@@ -87,11 +88,11 @@ class FuseConfig:
 
     def validate(self) -> "FuseConfig":
         if self.mc_samples < 0:
-            raise ValueError(f"mc_samples must be >= 0, got {self.mc_samples}")
+            raise ConfigError(f"mc_samples must be >= 0, got {self.mc_samples}")
         if self.compass_std_deg <= 0 or self.altimeter_std_m <= 0:
-            raise ValueError("compass and altimeter std must be > 0 (they are the sensors' 1σ)")
+            raise ConfigError("compass and altimeter std must be > 0 (they are the sensors' 1σ)")
         if self.tune_metric not in TUNE_METRICS:
-            raise ValueError(f"tune_metric must be one of {TUNE_METRICS}, got {self.tune_metric!r}")
+            raise ConfigError(f"tune_metric must be one of {TUNE_METRICS}, got {self.tune_metric!r}")
         return self
 
     def to_dict(self) -> dict:
@@ -202,9 +203,11 @@ def read_sensors(ds: Dataset, conf: FuseConfig) -> SensorReadings:
 # --------------------------------------------------------------------------------------------
 
 
-def _file_key(p: Path) -> list:
-    st = p.stat()
-    return [str(p.resolve()), st.st_size, st.st_mtime_ns]
+def _file_key(p: Path) -> str:
+    """The file's content digest (:mod:`nvsaug.stage`), not its path or modification time."""
+    from nvsaug.stage import digest, manifest
+
+    return digest(manifest(p))
 
 
 def _model_file(model: Path) -> Path:
@@ -213,7 +216,7 @@ def _model_file(model: Path) -> Path:
     model = Path(model)
     f = model / MODEL_FILE if model.is_dir() else model
     if not f.is_file():
-        raise ValueError(f"{f}: model file not found; train one with `nvsaug train-pose ... --out MODEL`")
+        raise NvsaugError(f"{f}: model file not found; train one with `nvsaug train-pose ... --out MODEL`")
     return f
 
 

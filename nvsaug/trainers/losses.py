@@ -20,6 +20,7 @@ import math
 
 import torch
 from torch import nn
+from nvsaug.errors import ConfigError
 
 _EPS = 1e-30
 LOSSES = ("beta", "d", "learned")
@@ -80,7 +81,7 @@ class PoseLoss(nn.Module):
                  s_p_init: float = 0.0, s_q_init: float = -3.0):
         super().__init__()
         if kind not in LOSSES:
-            raise ValueError(f"loss must be one of {LOSSES}, got {kind!r}")
+            raise ConfigError(f"loss must be one of {LOSSES}, got {kind!r}")
         self.kind, self.beta, self.d, self.approx_angle = kind, float(beta), float(d), bool(approx_angle)
         if kind == "learned":
             self.s_p = nn.Parameter(torch.tensor(float(s_p_init)))

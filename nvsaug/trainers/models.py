@@ -20,6 +20,7 @@ import torch
 import torchvision
 from torch import nn
 
+from nvsaug.errors import ConfigError, NvsaugError
 from nvsaug.trainers.config import PoseTrainConfig
 
 #: ImageNet statistics; grayscale uses their channel means.
@@ -42,7 +43,7 @@ def build_backbone(name: str) -> tuple[nn.Module, int]:
     elif name in ("resnet18", "resnet34", "resnet50"):
         net = getattr(torchvision.models, name)(weights=None)
     else:
-        raise ValueError(f"unknown backbone {name!r}")
+        raise ConfigError(f"unknown backbone {name!r}")
     dim = net.fc.in_features
     net.fc = nn.Identity()
     return net, dim
@@ -56,8 +57,10 @@ def load_backbone_weights(net: nn.Module, path: Path | str) -> dict:
     """
     path = Path(path)
     if not path.is_file():
-        raise ValueError(f"{path}: pretrained weights file not found (give a torchvision state dict .pth)")
-    sd = torch.load(path, map_location="cpu", weights_only=True)
+        raise NvsaugError(f"{path}: pretrained weights file not found (give a torchvision state dict .pth)")
+    from nvsaug.files import torch_load
+
+    sd = torch_load(path, "cpu", "pretrained weights file", "give a torchvision state dict .pth")
     if isinstance(sd, dict) and not any(isinstance(v, torch.Tensor) for v in sd.values()):
         for key in ("state_dict", "model"):
             if key in sd:
@@ -69,7 +72,7 @@ def load_backbone_weights(net: nn.Module, path: Path | str) -> dict:
     own = net.state_dict()
     matched = {k: v for k, v in sd.items() if k in own and own[k].shape == v.shape}
     if not matched:
-        raise ValueError(f"{path}: no tensor matches the backbone's keys/shapes; is it the right architecture?")
+        raise NvsaugError(f"{path}: no tensor matches the backbone's keys/shapes; is it the right architecture?")
     net.load_state_dict(matched, strict=False)
     return {"loaded": len(matched), "skipped": head + sorted(set(sd) - set(matched)),
             "missing": sorted(set(own) - set(matched))}

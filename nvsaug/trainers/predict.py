@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from nvsaug.errors import ConfigError
 from nvsaug.dataset import Dataset
 from nvsaug.geometry import quat_canonical, quat_conjugate, quat_multiply, quat_to_rotvec
 
@@ -91,7 +92,7 @@ def predict(model_dir: Path, dataset: Dataset, mc_samples: int = 0, device: str 
     from nvsaug.trainers.data import load_images
 
     if mc_samples < 0:
-        raise ValueError(f"mc_samples must be >= 0, got {mc_samples}")
+        raise ConfigError(f"mc_samples must be >= 0, got {mc_samples}")
     dev = resolve_device(device)
     model, conf, norm = load_model(model_dir, dev)
     poses = dataset.poses

@@ -25,8 +25,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from nvsaug.errors import ConfigError
 from nvsaug.dataset import atomic_write_json, atomic_write_text
-from nvsaug.trainers.checkpoint import LAST_FILE, MODEL_FILE, resolve_device, save_model, torch_save_atomic
+from nvsaug.files import CheckpointError, torch_load, torch_save_atomic
+from nvsaug.trainers.checkpoint import LAST_FILE, MODEL_FILE, resolve_device, save_model
 from nvsaug.trainers.config import PoseTrainConfig
 from nvsaug.trainers.data import PoseSamples, PoseTensorDataset, PositionNormalizer, load_images, load_samples, to_input_tensor
 from nvsaug.trainers.losses import PoseLoss, position_error, quat_angle_rad_torch
@@ -126,9 +128,10 @@ def train_one(conf: PoseTrainConfig, train: PoseSamples, val: PoseSamples | None
     best_val: dict = {}
     last = out / LAST_FILE
     if resume and last.is_file():
-        ck = torch.load(last, map_location="cpu", weights_only=False)
-        if ck["config"] != conf.to_dict():
-            raise ValueError(f"{last}: --resume with a different configuration; use a new --out or the same options")
+        ck = torch_load(last, "cpu", "training checkpoint", "start without --resume or use a new --out")
+        if ck.get("config") != conf.to_dict():
+            raise CheckpointError(f"{last}: --resume with a different configuration; use a new --out or the same "
+                                  "options")
         model.load_state_dict(ck["model"])
         loss_fn.load_state_dict(ck["loss"])
         opt.load_state_dict(ck["optimizer"])
@@ -224,7 +227,7 @@ def main(conf: PoseTrainConfig, train: list[str | Path], val: str | Path | None,
     and the one with the lowest validation ``L_m`` is copied to ``out``. Returns ``out``."""
     out = Path(out)
     if not train:
-        raise ValueError("no training dataset given (--train PATH[:split] ...)")
+        raise ConfigError("no training dataset given (--train PATH[:split] ...)")
     tr = load_samples(list(train))
     va = load_samples([val]) if val else None
     cache: dict = {}
@@ -232,7 +235,7 @@ def main(conf: PoseTrainConfig, train: list[str | Path], val: str | Path | None,
         train_one(conf, tr, va, out, device, resume, progress, cache)
         return out
     if va is None:
-        raise ValueError("--grid needs a validation set (--val PATH[:split])")
+        raise ConfigError("--grid needs a validation set (--val PATH[:split])")
     results = []
     for c in grid_configs(conf):
         tag = f"lr{c.lr:g}_wd{c.weight_decay:g}" + (f"_beta{c.beta:g}" if c.loss == "beta" else "")

@@ -22,9 +22,9 @@ N = 8
 
 
 def tree(root: Path) -> dict[str, bytes]:
-    """Every file of a render-views output except the timing report."""
+    """Every file of a render-views output except the timing report and the stage marker."""
     return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*"))
-            if p.is_file() and p.name != "report.json"}
+            if p.is_file() and p.name not in ("report.json", ".nvsaug-stage.json")}
 
 
 @pytest.fixture(scope="module")
@@ -116,7 +116,10 @@ def test_resume_after_sigkill(baseline, toy_field, field_poses, tmp_path):
            "--out", str(out), "--width", str(W), "--height", str(H)]
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    done = out / ".render_views" / "done"
+    from nvsaug.stage import staging_path
+    from nvsaug.stages import render_views as run
+
+    done = staging_path(out) / ".render_views" / "done"  # the command builds in its staging folder
     t0 = time.time()
     while time.time() - t0 < 60 and proc.poll() is None:
         if done.is_dir() and len(list(done.glob("*.json"))) >= 2:
@@ -126,9 +129,10 @@ def test_resume_after_sigkill(baseline, toy_field, field_poses, tmp_path):
     proc.wait()
     n_done = len(list(done.glob("*.json")))
     assert 2 <= n_done < N, "the run was not killed mid-way"
-    assert not (out / "dataset.json").exists()
-    main(RenderViewsConfig(width=W, height=H), out, RendererSpec("field", str(field)), poses_csv=field_poses,
-         progress=False)
+    assert not out.exists()
+    run(RenderViewsConfig(width=W, height=H), out, RendererSpec("field", str(field)), poses_csv=field_poses,
+        progress=False)  # the command's stage function resumes from the staging folder
+    assert json.loads((out / ".render_views" / "report.json").read_text())["resumed_from"] == n_done
     assert tree(out) == tree(baseline)
 
 

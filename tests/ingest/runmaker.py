@@ -92,15 +92,60 @@ class _Msgs:
         self.ts = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
         self.T = self.ts.types
 
-    def header(self, t_ns):
+    def header(self, t_ns, frame="rov"):
         Time = self.T["builtin_interfaces/msg/Time"]
         st = Time(sec=int(t_ns // 1_000_000_000), nanosec=int(t_ns % 1_000_000_000))
         H = self.T["std_msgs/msg/Header"]
-        return H(seq=0, stamp=st, frame_id="rov") if self.ros1 else H(stamp=st, frame_id="rov")
+        return H(seq=0, stamp=st, frame_id=frame) if self.ros1 else H(stamp=st, frame_id=frame)
 
-    def compressed(self, t, data):
-        return self.T["sensor_msgs/msg/CompressedImage"](header=self.header(t), format="jpeg",
+    def compressed(self, t, data, frame="rov"):
+        return self.T["sensor_msgs/msg/CompressedImage"](header=self.header(t, frame), format="jpeg",
                                                           data=np.frombuffer(data, np.uint8))
+
+    def tf(self, t, edges):
+        """TFMessage of ``(parent, child, xyz, q_wxyz)`` edges."""
+        from rosbags.typesys import get_types_from_msg
+
+        if "tf2_msgs/msg/TFMessage" not in self.T:
+            self.ts.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage"))
+        V, Q = self.T["geometry_msgs/msg/Vector3"], self.T["geometry_msgs/msg/Quaternion"]
+        trs = [self.T["geometry_msgs/msg/TransformStamped"](
+            header=self.header(t, parent), child_frame_id=child, transform=self.T["geometry_msgs/msg/Transform"](
+                translation=V(x=float(xyz[0]), y=float(xyz[1]), z=float(xyz[2])),
+                rotation=Q(w=float(q[0]), x=float(q[1]), y=float(q[2]), z=float(q[3]))))
+            for parent, child, xyz, q in edges]
+        return self.T["tf2_msgs/msg/TFMessage"](transforms=trs)
+
+    def _cov6(self, std):
+        c = np.zeros(36)
+        c[0], c[7], c[14] = std[0] ** 2, std[1] ** 2, 0.01
+        return c
+
+    def posecov(self, t, x, y, std, q=(1.0, 0.0, 0.0, 0.0)):
+        P, Q = self.T["geometry_msgs/msg/Point"], self.T["geometry_msgs/msg/Quaternion"]
+        pose = self.T["geometry_msgs/msg/Pose"](position=P(x=float(x), y=float(y), z=0.0),
+                                                orientation=Q(w=q[0], x=q[1], y=q[2], z=q[3]))
+        pc = self.T["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=self._cov6(std))
+        return self.T["geometry_msgs/msg/PoseWithCovarianceStamped"](header=self.header(t, "map"), pose=pc)
+
+    def odom(self, t, x, y, std, child):
+        pc = self.posecov(t, x, y, std).pose
+        V = self.T["geometry_msgs/msg/Vector3"]
+        tw = self.T["geometry_msgs/msg/TwistWithCovariance"](
+            twist=self.T["geometry_msgs/msg/Twist"](linear=V(x=0.0, y=0.0, z=0.0), angular=V(x=0.0, y=0.0, z=0.0)),
+            covariance=np.zeros(36))
+        return self.T["nav_msgs/msg/Odometry"](header=self.header(t, "odom"), child_frame_id=child, pose=pc, twist=tw)
+
+    def navsat(self, t, lat, lon, alt, std, status=0):
+        st = self.T["sensor_msgs/msg/NavSatStatus"](status=status, service=1)
+        cov = np.diag([std[0] ** 2, std[1] ** 2, 1.0]).reshape(-1)
+        return self.T["sensor_msgs/msg/NavSatFix"](header=self.header(t, "gps"), status=st, latitude=float(lat),
+                                                   longitude=float(lon), altitude=float(alt), position_covariance=cov,
+                                                   position_covariance_type=2)
+
+    def pressure(self, t, pa):
+        return self.T["sensor_msgs/msg/FluidPressure"](header=self.header(t, "depth"), fluid_pressure=float(pa),
+                                                       variance=0.0)
 
     def image(self, t, rgb):
         h, w = rgb.shape[:2]
@@ -157,22 +202,39 @@ def _messages(s, m: _Msgs):
 
     tp = s["topics"]
     img = s["image"]
+    if s.get("tf_static"):
+        out.append((int(img["t"][0]) - 1, "/tf_static", "tf2_msgs/msg/TFMessage", m.tf(int(img["t"][0]), s["tf_static"])))
     for bt, t, d in zip(recv(img["t"]), img["t"], img["data"]):
         if s["raw_image"]:
             rgb = cv2.cvtColor(cv2.imdecode(np.frombuffer(d, np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
             out.append((bt, tp["image"], "sensor_msgs/msg/Image", m.image(t, rgb)))
         else:
-            out.append((bt, tp["image"], "sensor_msgs/msg/CompressedImage", m.compressed(t, d)))
+            out.append((bt, tp["image"], "sensor_msgs/msg/CompressedImage",
+                        m.compressed(t, d, s.get("image_frame", "rov"))))
     if tp.get("camera_info"):
         for t in img["t"][::10]:
             out.append((t + lat, tp["camera_info"], "sensor_msgs/msg/CameraInfo", m.camera_info(t, s["camera"])))
-    for bt, t, (x, y) in zip(recv(s["usbl"]["t"]), s["usbl"]["t"], s["usbl"]["xy"]):
-        if s.get("usbl_pose"):
+    kind = s.get("usbl_msg", "pose" if s.get("usbl_pose") else "point")
+    u = s["usbl"]
+    std = u.get("std", np.full((len(u["t"]), 2), 0.05))
+    for i, (bt, t, (x, y)) in enumerate(zip(recv(u["t"]), u["t"], u["xy"])):
+        if kind == "pose":
             out.append((bt, tp["usbl"], "geometry_msgs/msg/PoseStamped", m.pose(t, x, y)))
+        elif kind == "posecov":
+            out.append((bt, tp["usbl"], "geometry_msgs/msg/PoseWithCovarianceStamped", m.posecov(t, x, y, std[i])))
+        elif kind == "odom":
+            out.append((bt, tp["usbl"], "nav_msgs/msg/Odometry", m.odom(t, x, y, std[i], s.get("odom_child", "base_link"))))
+        elif kind == "navsat":
+            lat, lon = u["latlon"][i]
+            out.append((bt, tp["usbl"], "sensor_msgs/msg/NavSatFix", m.navsat(t, lat, lon, 0.0, std[i])))
         else:
             out.append((bt, tp["usbl"], "geometry_msgs/msg/PointStamped", m.point(t, x, y)))
-    for bt, t, r in zip(recv(s["altimeter"]["t"]), s["altimeter"]["t"], s["altimeter"]["range"]):
-        out.append((bt, tp["altimeter"], "sensor_msgs/msg/Range", m.range(t, r)))
+    if tp.get("altimeter"):
+        for bt, t, r in zip(recv(s["altimeter"]["t"]), s["altimeter"]["t"], s["altimeter"]["range"]):
+            out.append((bt, tp["altimeter"], "sensor_msgs/msg/Range", m.range(t, r)))
+    if s.get("pressure"):
+        for bt, t, pa in zip(recv(s["pressure"]["t"]), s["pressure"]["t"], s["pressure"]["pa"]):
+            out.append((bt, "/depth/pressure", "sensor_msgs/msg/FluidPressure", m.pressure(t, pa)))
     for bt, t, q in zip(recv(s["compass"]["t"]), s["compass"]["t"], s["compass"]["q"]):
         out.append((bt, tp["compass"], "sensor_msgs/msg/Imu", m.imu(t, q)))
     for extra in s.get("extra_topics", []):  # (topic, sensor) duplicates of a stream on another topic

@@ -111,6 +111,14 @@ def test_main_writes_csv_report_and_skips(tmp_path):
     mtime = out.stat().st_mtime_ns
     main(conf, ds, out, mesh=mesh)
     assert out.stat().st_mtime_ns == mtime                               # same arguments: skipped
+    copy = tmp_path / "elsewhere" / "copy.ply"
+    copy.parent.mkdir()
+    copy.write_bytes(mesh.read_bytes())
+    main(conf, ds, out, mesh=copy)
+    assert out.stat().st_mtime_ns == mtime                               # the same content elsewhere: skipped
+    pillar_mesh().apply_translation([0.0, 0.0, -1.0]).export(mesh)     # new content, same path
+    main(conf, ds, out, mesh=mesh)
+    assert out.stat().st_mtime_ns != mtime                               # recomputed
     with pytest.raises(ValueError, match="nothing to vary"):
         PosegenConfig()
     with pytest.raises(DatasetError, match="mesh file not found"):

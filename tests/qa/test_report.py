@@ -207,14 +207,10 @@ def test_tolerant_inputs(qa_scene, tmp_path):
 
 
 def test_cli_writes_the_report(qa_scene, tmp_path):
-    import typer
     from typer.testing import CliRunner
 
-    from nvsaug.qa.cli import register
+    from nvsaug.cli import app
 
-    app = typer.Typer()
-    register(app)
-    app.command("noop")(lambda: None)   # keep typer in multi-command mode
     r = CliRunner().invoke(app, ["qa", str(qa_scene["real"]), str(qa_scene["gen"]), "--recon",
                                  str(qa_scene["recon"]), "--out", str(tmp_path / "rep"), "--max-images", "12"])
     assert r.exit_code == 0, r.output
@@ -223,4 +219,4 @@ def test_cli_writes_the_report(qa_scene, tmp_path):
     assert rep["image_statistics"]["datasets"]["real"]["images"] == 12
     r = CliRunner().invoke(app, ["qa", str(tmp_path), "--out", str(tmp_path / "x")])
     flat = " ".join(re.sub(r"[│╭╮╰╯─]", " ", r.output).split())
-    assert r.exit_code != 0 and "not a dataset folder" in flat
+    assert r.exit_code == 2 and "not a dataset folder" in flat and len(r.output.strip().splitlines()) == 1

@@ -17,6 +17,7 @@ TOPICS = {
     "/usbl/position": "geometry_msgs/msg/PointStamped",
     "/altimeter": "sensor_msgs/msg/Range",
     "/compass/imu": "sensor_msgs/msg/Imu",
+    "/tf_static": "tf2_msgs/msg/TFMessage",
 }
 
 
@@ -29,7 +30,8 @@ def read_bag(path: Path) -> dict[str, list]:
         types = {c.topic: c.msgtype for c in r.connections}
         for con, t, raw in r.messages():
             m = r.deserialize(raw, con.msgtype)
-            out.setdefault(con.topic, []).append((m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec, t, m))
+            st = m.header.stamp if hasattr(m, "header") else m.transforms[0].header.stamp  # TFMessage: no header
+            out.setdefault(con.topic, []).append((st.sec * 1_000_000_000 + st.nanosec, t, m))
     out["__types__"] = types  # type: ignore[assignment]
     return out
 
@@ -151,3 +153,19 @@ def test_scene_mesh_is_world_frame(basin):
     m = trimesh.load(root / "scene.ply", process=False)
     assert m.bounds[0][2] == pytest.approx(run["seabed_z"], abs=1e-6)  # floor at the seabed
     assert len(m.faces) > 1000 and m.visual.vertex_colors.shape[0] == len(m.vertices)
+
+
+def test_tf_static_carries_the_mounting(basin):
+    """One /tf_static message: base_link → camera_link → camera_optical_frame (the images' frame_id) composes
+    to run.json's T_body_camera (REP-103 optical axes)."""
+    from nvsaug.ingest.tf import TfTree, camera_in_body, transform_to_T
+
+    _, run, bag = basin
+    (_, _, msg), = bag["/tf_static"]
+    tree = TfTree()
+    for tr in msg.transforms:
+        tree.add(tr.header.frame_id, tr.child_frame_id, transform_to_T(tr.transform), True, "/tf_static")
+    frame = bag["/camera/image/compressed"][0][2].header.frame_id
+    T, chain, warn = camera_in_body(tree, "base_link", frame)
+    assert chain == ["base_link", "camera_link", "camera_optical_frame"] and not warn
+    np.testing.assert_allclose(T, run["T_body_camera"], atol=1e-12)

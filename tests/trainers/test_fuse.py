@@ -198,7 +198,7 @@ def test_fuse_end_to_end_tiny_model_and_cli(fuse_data, tmp_path):
     assert b["predict_plain_s_per_image"] > 0 and b["fuse_over_eval_pose"] > 0
     assert "fuse / eval-pose" in r.output
     r = CliRunner().invoke(app, ["fuse", str(model), str(ds / "nope"), "--out", str(out)])
-    assert r.exit_code != 0 and "dataset.json" in str(r.exception)
+    assert r.exit_code == 2 and "dataset.json" in r.output and len(r.output.strip().splitlines()) == 1
 
 
 def test_bad_sensors_file_is_named(fuse_data, tmp_path):

@@ -1,0 +1,132 @@
+"""How far a rendered view can be trusted: per-image cues and the ``trust`` score (0–1, higher is better).
+
+Cues of one render (depth ``d`` along the optical axis, accumulation ``a``, depth spread ``σ_d``):
+
+* ``confidence`` = ``mean_p[a(p) · 1(a(p) ≥ a_min ∧ σ_d(p) ≤ ρ·d(p))]``: the opaque, sharply localised share of
+  the image (``a_min = 0.5``, ``ρ = 0.1``); ``accumulation`` = mean ``a``; ``neg_depth_spread`` = −median
+  ``σ_d/d`` over opaque pixels.
+* multi-view ``support``: on a grid of pixels, the surface point ``X = c + R·(K⁻¹[u,v,1]ᵀ·d)`` of every opaque
+  pixel is *supported* when at least ``min_views`` training cameras j saw it, i.e. it projects into image j in
+  front of the camera, is not occluded there (``z_j(X) ≤ (1 + τ)·D_j(u_j, v_j)`` with ``D_j`` the field's own
+  depth map of training view j, which must be opaque), from a comparable distance
+  (``1/r ≤ ‖X − c_j‖ / ‖X − c‖ ≤ r``) and angle (``∠(X − c, X − c_j) ≤ θ_max``). A fog wall (a camera inside
+  density that the training views saw from metres away) and surfaces that no training view saw well are not
+  supported. ``support`` = supported pixels / max(opaque pixels, ``min_opaque``·pixels): a view that renders
+  little structure cannot be confirmed either.
+* ``trust`` = ``support`` (chosen by measurement in ``benchmarks/field.py``, moved-* cases).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from nvsaug.dataset import Camera
+
+
+@dataclass(frozen=True)
+class TrustConfig:
+    grid_w: int = 32                 #: sampled pixels per row of the judged view
+    grid_h: int = 24
+    train_width: int = 64            #: width of the training views' depth maps
+    min_accumulation: float = 0.5    #: a_min: a pixel carries a surface
+    spread_rel: float = 0.1          #: ρ of ``confidence``
+    occlusion_tol: float = 0.08      #: τ: relative depth tolerance of the visibility test
+    max_distance_ratio: float = 2.0  #: r
+    max_angle_deg: float = 40.0      #: θ_max
+    min_views: int = 2
+    min_opaque: float = 0.5          #: support's denominator is at least this share of the sampled pixels
+    max_views: int = 300             #: training views used (evenly spaced over the run)
+
+
+def image_confidence(out, min_accumulation: float = 0.5, spread_rel: float = 0.1) -> dict:
+    """``confidence``, ``accumulation``, ``depth_spread`` and ``neg_depth_spread`` of a render (see module doc)."""
+    depth = np.asarray(out.depth, np.float32)
+    acc = np.clip(np.asarray(out.accumulation, np.float32), 0.0, 1.0)
+    std = np.asarray(out.depth_std, np.float32)
+    valid = (acc >= min_accumulation) & np.isfinite(depth) & (depth > 0)
+    rel = np.where(valid, np.nan_to_num(std, nan=np.inf) / np.where(valid, depth, 1.0), np.inf)
+    sharp = valid & (rel <= spread_rel)
+    spread = float(np.median(rel[valid])) if valid.any() else float("nan")
+    return {"confidence": float(np.mean(acc * sharp)), "accumulation": float(acc.mean()), "depth_spread": spread,
+            "neg_depth_spread": -spread if np.isfinite(spread) else float("nan")}
+
+
+def _grid(camera: Camera, nx: int, ny: int) -> tuple[np.ndarray, np.ndarray]:
+    u = (np.arange(nx) + 0.5) * camera.width / nx - 0.5
+    v = (np.arange(ny) + 0.5) * camera.height / ny - 0.5
+    return np.meshgrid(u, v)
+
+
+class TrainingViews:
+    """Depth maps of the training cameras, rendered once by the field at ``train_width``, for the visibility test."""
+
+    def __init__(self, renderer, T_wc: np.ndarray, camera: Camera, conf: TrustConfig):
+        self.conf = conf
+        w = min(conf.train_width, camera.width)
+        h = max(1, int(round(camera.height * w / camera.width)))
+        self.camera = camera.scaled(w, h)
+        T_wc = np.asarray(T_wc, np.float64).reshape(-1, 4, 4)
+        self.T_wc = T_wc[np.unique(np.linspace(0, len(T_wc) - 1, min(len(T_wc), conf.max_views)).round().astype(int))]
+        depths = []
+        for T in self.T_wc:
+            r = renderer.render(T, self.camera)
+            d = np.where(np.asarray(r.accumulation) >= conf.min_accumulation, np.asarray(r.depth), 0.0)
+            depths.append(d.astype(np.float32))
+        self.depth = np.stack(depths) if depths else np.zeros((0, h, w), np.float32)
+
+    def support_counts(self, X: np.ndarray, c_new: np.ndarray) -> np.ndarray:
+        """Number of training views that see each world point ``X`` (P,3) unoccluded, from a comparable distance
+        and angle to the judged camera centre ``c_new``."""
+        conf, cam = self.conf, self.camera
+        R = self.T_wc[:, :3, :3]
+        C = self.T_wc[:, :3, 3]
+        xc = np.einsum("nji,npj->npi", R, X[None, :, :] - C[:, None, :])        # Rᵀ(X − c_j): (N,P,3)
+        z = xc[..., 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = cam.fx * xc[..., 0] / z + cam.cx
+            v = cam.fy * xc[..., 1] / z + cam.cy
+        ui, vi = np.round(u), np.round(v)
+        inside = (z > 1e-3) & (ui >= 0) & (ui < cam.width) & (vi >= 0) & (vi < cam.height)
+        ui = np.where(inside, ui, 0).astype(np.int64)
+        vi = np.where(inside, vi, 0).astype(np.int64)
+        D = self.depth[np.arange(len(C))[:, None], vi, ui]
+        visible = inside & (D > 0) & (z <= (1 + conf.occlusion_tol) * D)
+        r_new = np.linalg.norm(X - c_new, axis=-1)                                # (P,)
+        to_j = X[None] - C[:, None]                                               # (N,P,3)
+        r_j = np.linalg.norm(to_j, axis=-1)
+        ratio = r_j / np.maximum(r_new, 1e-9)[None]
+        comparable = (ratio <= conf.max_distance_ratio) & (ratio >= 1.0 / conf.max_distance_ratio)
+        cosang = np.einsum("npi,pi->np", to_j, X - c_new) / np.maximum(r_j * r_new[None], 1e-12)
+        close_angle = cosang >= np.cos(np.radians(conf.max_angle_deg))
+        return (visible & comparable & close_angle).sum(0)
+
+
+def view_support(views: TrainingViews, T_wc: np.ndarray, camera: Camera, out) -> dict:
+    """``support`` of a render at ``T_wc`` (see module doc), with ``opaque_share`` of the sampled pixels."""
+    conf = views.conf
+    uu, vv = _grid(camera, conf.grid_w, conf.grid_h)
+    H, W = camera.height, camera.width
+    ui = np.clip(np.round(uu).astype(int), 0, W - 1)
+    vi = np.clip(np.round(vv).astype(int), 0, H - 1)
+    depth = np.asarray(out.depth, np.float64)[vi, ui]
+    acc = np.asarray(out.accumulation, np.float64)[vi, ui]
+    opaque = (acc >= conf.min_accumulation) & np.isfinite(depth) & (depth > 0)
+    n = opaque.size
+    if not opaque.any():
+        return {"support": 0.0, "opaque_share": 0.0}
+    T_wc = np.asarray(T_wc, np.float64)
+    rays = np.stack([(uu - camera.cx) / camera.fx, (vv - camera.cy) / camera.fy, np.ones_like(uu)], -1)[opaque]
+    X = (rays * depth[opaque][:, None]) @ T_wc[:3, :3].T + T_wc[:3, 3]
+    counts = views.support_counts(X, T_wc[:3, 3])
+    supported = int((counts >= conf.min_views).sum())
+    return {"support": supported / max(int(opaque.sum()), conf.min_opaque * n), "opaque_share": float(opaque.mean())}
+
+
+def view_trust(views: TrainingViews | None, T_wc: np.ndarray, camera: Camera, out) -> dict:
+    """``trust`` and the cues it is made of; ``trust`` is NaN when the field has no training poses."""
+    if views is None:
+        return {"trust": float("nan"), "support": float("nan"), "opaque_share": float("nan")}
+    s = view_support(views, T_wc, camera, out)
+    return {"trust": float(np.clip(s["support"], 0.0, 1.0)), **s}

@@ -1,0 +1,174 @@
+"""The one stage runtime: fingerprint, skip finished work, build in staging, write the marker last.
+
+A stage declares its config (a JSON-able dict) and its input paths. :func:`fingerprint` digests the
+config plus the *content* of the inputs: a file by its sha256, a folder by a manifest of its files'
+relative names, sizes and sha256 (names starting with ``.`` — markers, internal caches — are left out).
+
+:func:`run` then applies one rule for every stage:
+
+- ``OUT/`` holds a finished run (marker :data:`MARKER`) with the same fingerprint → return at once;
+- ``OUT/`` is absent or empty → build;
+- ``OUT/`` holds anything else → refuse, unless ``overwrite``, which rebuilds and replaces it.
+
+The build goes to a staging folder beside ``OUT`` (``.OUT.stage/OUT``), the marker is written into it last,
+and the folder is swapped in (:func:`swap_in`). A resumable stage keeps its staging folder across an
+interrupted run with the same fingerprint, so its internal caches (render-views' per-image records)
+survive; any other staging folder is cleared first.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import time
+from pathlib import Path
+from typing import Callable, Iterable
+
+from nvsaug.dataset import DatasetError, atomic_write_json
+
+MARKER = ".nvsaug-stage.json"
+_digests: dict[tuple[str, int, int], str] = {}  # (path, size, mtime_ns) → sha256, within one process
+
+
+class StageError(DatasetError):
+    """An output folder that holds something else than this stage's finished run."""
+
+
+def _file_sha256(p: Path) -> str:
+    st = p.stat()
+    key = (str(p.resolve()), st.st_size, st.st_mtime_ns)
+    if key not in _digests:
+        h = hashlib.sha256()
+        with open(p, "rb") as f:
+            for chunk in iter(lambda: f.read(1 << 20), b""):
+                h.update(chunk)
+        _digests[key] = h.hexdigest()
+    return _digests[key]
+
+
+def manifest(path: Path | str) -> list[tuple[str, int, str]]:
+    """``[(relative name, size, sha256)]`` of a file or of every non-hidden file under a folder."""
+    path = Path(path)
+    if path.is_file():  # a file by its content alone (its name is the caller's business)
+        return [("", path.stat().st_size, _file_sha256(path))]
+    if not path.is_dir():
+        return []
+    out = []
+    for root, dirs, files in os.walk(path, followlinks=True):
+        dirs[:] = sorted(d for d in dirs if not d.startswith("."))
+        for name in sorted(files):
+            if name.startswith("."):
+                continue
+            p = Path(root) / name
+            out.append((p.relative_to(path).as_posix(), p.stat().st_size, _file_sha256(p)))
+    return out
+
+
+def digest(obj) -> str:
+    """sha256 (hex) of a JSON-able object (sorted keys): the one digest of configs."""
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def input_digests(inputs: dict[str, Path | str | Iterable[Path | str] | None]) -> dict[str, str | None]:
+    """Per input: the digest of its content manifest (a path, a list of paths, or None)."""
+    parts = {}
+    for key, val in sorted(inputs.items()):
+        if val is None:
+            parts[key] = None
+        elif isinstance(val, (str, Path)):
+            parts[key] = digest(manifest(val) if Path(val).exists() else "absent")
+        else:
+            parts[key] = digest([manifest(v) if Path(v).exists() else "absent" for v in val])
+    return parts
+
+
+def fingerprint(config: dict, inputs: dict[str, Path | str | Iterable[Path | str] | None]) -> str:
+    """Digest of ``config`` and of the content of every input (a path, a list of paths, or None)."""
+    return digest({"config": config, "inputs": input_digests(inputs)})
+
+
+def read_marker(out: Path | str) -> dict | None:
+    p = Path(out) / MARKER
+    try:
+        return json.loads(p.read_text()) if p.is_file() else None
+    except (json.JSONDecodeError, OSError):
+        return None
+
+
+def is_finished(out: Path | str, fp: str) -> bool:
+    m = read_marker(out)
+    return m is not None and m.get("fingerprint") == fp
+
+
+def swap_in(staged: Path | str, final: Path | str) -> Path:
+    """Replace ``final`` by the folder ``staged`` (rename; the previous ``final`` is removed)."""
+    staged, final = Path(staged), Path(final)
+    old = final.with_name(f".{final.name}.old")
+    shutil.rmtree(old, ignore_errors=True)
+    if final.exists() or final.is_symlink():
+        os.replace(final, old)
+    os.replace(staged, final)
+    shutil.rmtree(old, ignore_errors=True)
+    return final
+
+
+def staging_path(out: Path | str) -> Path:
+    """``OUT/../.OUT.stage/OUT``: the build folder keeps OUT's name (datasets are named after their folder)."""
+    out = Path(out)
+    return out.parent / f".{out.name}.stage" / out.name
+
+
+def mark(out: Path | str, name: str, fp: str, config: dict, inputs: dict, seconds: float | None = None) -> Path:
+    """Write the marker of a finished run of stage ``name`` into ``out`` (the last file a stage writes)."""
+    def show(v):
+        return None if v is None else str(v) if isinstance(v, (str, Path)) else [str(x) for x in v]
+
+    return atomic_write_json(Path(out) / MARKER, {
+        "stage": name, "fingerprint": fp, "config": config, "inputs": {k: show(v) for k, v in inputs.items()},
+        "input_digests": input_digests(inputs),
+        "seconds": None if seconds is None else round(seconds, 3), "finished": time.time()})
+
+
+def run(name: str, out: Path | str, config: dict, inputs: dict, build: Callable[[Path], object],
+        overwrite: bool = False, resumable: bool = False, force: bool = False) -> Path:
+    """Run stage ``name`` into ``out`` under the one rule (module docstring); → ``out``.
+
+    ``build(dst)`` writes the stage's results into ``dst`` (absent, or for a ``resumable`` stage the
+    partial folder of an interrupted run with the same fingerprint). ``force`` rebuilds a finished run."""
+    out = Path(out)
+    fp = fingerprint(config, inputs)
+    if is_finished(out, fp) and not force:
+        return out
+    if out.exists() and not (overwrite or force) and (not out.is_dir() or any(out.iterdir())):
+        prev = read_marker(out)
+        what = (f"a {prev.get('stage')} run with other inputs or options" if prev else
+                "files that are not a finished nvsaug stage output")
+        raise StageError(out, f"holds {what}; use a new --out or pass --overwrite to replace it")
+    stage_dir = staging_path(out)
+    pending = stage_dir.parent / "pending.json"  # beside the build folder: the build sees only its own files
+    keep = False
+    if resumable and pending.is_file():
+        try:
+            keep = json.loads(pending.read_text()).get("fingerprint") == fp
+        except (json.JSONDecodeError, OSError):
+            keep = False
+    if not keep:
+        shutil.rmtree(stage_dir.parent, ignore_errors=True)
+    stage_dir.parent.mkdir(parents=True, exist_ok=True)
+    if resumable:
+        atomic_write_json(pending, {"stage": name, "fingerprint": fp})
+    t0 = time.time()
+    try:
+        build(stage_dir)
+    except BaseException:
+        if not resumable:  # a resumable stage keeps its partial work for the next run
+            shutil.rmtree(stage_dir.parent, ignore_errors=True)
+        raise
+    if not stage_dir.is_dir():
+        raise StageError(stage_dir, f"stage {name} wrote no output folder")
+    mark(stage_dir, name, fp, config, inputs, time.time() - t0)
+    swap_in(stage_dir, out)
+    shutil.rmtree(stage_dir.parent, ignore_errors=True)
+    return out

@@ -1,0 +1,124 @@
+"""Sparse-point priors (keypoint depth + free space) and the per-image trust score, on the analytic toy scene."""
+
+import numpy as np
+import torch
+
+from nvsaug.geometry import look_at
+from nvsaug.render import toyscene
+from nvsaug.render.priors import DepthObservations, estimate_veiling_light
+from nvsaug.render.scene import camera_dirs
+from nvsaug.render.trainer import Trainer, load_data
+from tests.render.conftest import TINY_FIELD, tiny_conf
+
+
+def _keypoints(data, per_image: int, seed: int):
+    """Exact keypoint depths of the toy scene at random pixels of the training images (what recon's tracks give)."""
+    rng = np.random.default_rng(seed)
+    cam = data.camera
+    img, us, vs, ts = [], [], [], []
+    for j in data.train_idx:
+        u = rng.uniform(0, cam.width - 1, per_image)
+        v = rng.uniform(0, cam.height - 1, per_image)
+        d = camera_dirs(cam, u, v)
+        d = d / np.linalg.norm(d, axis=-1, keepdims=True) @ data.T_wc[j, :3, :3].T
+        _, t = toyscene.cast(np.broadcast_to(data.T_wc[j, :3, 3], d.shape), d)
+        img += [j] * per_image
+        us.append(u)
+        vs.append(v)
+        ts.append(t / data.box.scale)
+    f = lambda a, dt=torch.float32: torch.as_tensor(np.concatenate(a) if isinstance(a, list) and  # noqa: E731
+                                                     isinstance(a[0], np.ndarray) else np.asarray(a), dtype=dt)
+    return DepthObservations(f(img, torch.long), f(us), f(vs), f(ts))
+
+
+def _attach(data, obs):
+    dc = camera_dirs(data.camera, obs.u.numpy(), obs.v.numpy())
+    n = np.linalg.norm(dc, axis=-1, keepdims=True)
+    data.depth_obs = obs
+    data.depth_dirs_cam = torch.from_numpy(dc / n).float()
+    data.depth_z_scale = torch.from_numpy(1 / n[:, 0]).float()
+
+
+def _free_space_opacity(trainer, obs, margin: float = 0.15, step_m: float = 0.05, per_ray: int = 16) -> np.ndarray:
+    """Opacity ``1 − e^{−σ δ}`` of 5 cm steps at points on the camera → (1 − margin)·t* segments of ``obs``."""
+    d = trainer.data
+    near = trainer.conf.near_m / d.box.scale
+    dirs = torch.einsum("nij,nj->ni", d.R_wc[obs.image], torch.nn.functional.normalize(
+        torch.from_numpy(camera_dirs(d.camera, obs.u.numpy(), obs.v.numpy())).float(), dim=-1))
+    s = torch.linspace(0.02, 1.0, per_ray)
+    t = near + s[None] * ((1 - margin) * obs.t[:, None] - near)
+    x = d.centres_n[obs.image][:, None] + dirs[:, None] * t[..., None]
+    with torch.no_grad():
+        sig = trainer.model.field.density(x.reshape(-1, 3))
+    return (1 - torch.exp(-sig * step_m / d.box.scale)).numpy()
+
+
+def _train(toy_scene, steps: int, **kw):
+    conf = tiny_conf(**{**TINY_FIELD, "max_iters": steps, **kw})
+    data = load_data(toy_scene, conf, torch.device("cpu"))
+    if kw.get("free_space_weight", 0) > 0 or kw.get("depth_weight", 0) > 0:
+        _attach(data, _keypoints(data, 96, seed=1))
+    tr = Trainer(conf, data, torch.device("cpu"))
+    for _ in range(steps):
+        tr.train_step()
+    return tr
+
+
+def test_free_space_segments_hold_no_density(toy_scene):
+    """Density sampled between the training cameras and the surfaces they saw stays below 1 % opacity per 5 cm
+    (95th percentile) with the priors; without them the same segments hold more."""
+    with_priors = _train(toy_scene, 300, depth_weight=0.05, free_space_weight=0.2)
+    without = _train(toy_scene, 300, depth_weight=0.0, free_space_weight=0.0)
+    probe = _keypoints(with_priors.data, 24, seed=7)     # other pixels than those trained on
+    op_p = _free_space_opacity(with_priors, probe)
+    op_0 = _free_space_opacity(without, probe)
+    assert np.quantile(op_p, 0.95) < 0.01, np.quantile(op_p, 0.95)
+    assert op_p.mean() < op_0.mean(), (op_p.mean(), op_0.mean())
+
+
+def test_keypoint_depth_loss_rewards_the_band():
+    from nvsaug.render.losses import keypoint_depth_loss
+
+    edges = torch.linspace(0.1, 3.0, 291, dtype=torch.float64)
+    t0, t1 = edges[None, :-1], edges[None, 1:]
+    m = 0.5 * (t0 + t1)
+    at = torch.where((m - 2.0).abs() < 0.021, 1.0, 0.0).double()
+    front = torch.where((m - 1.0).abs() < 0.05, 1.0, 0.0)
+    ts = torch.tensor([2.0], dtype=torch.float64)
+    assert keypoint_depth_loss(at / at.sum(), t0, t1, ts) < 0.2
+    assert keypoint_depth_loss(front / front.sum(), t0, t1, ts) > 0.99
+    assert keypoint_depth_loss(torch.zeros_like(at), t0, t1, ts) == 1.0   # no opacity at a seen surface
+
+
+def test_veiling_light_from_open_water_pixels():
+    """Images of open water (colour B) with a textured object where the keypoints are: B∞ is B, not the object."""
+    rng = np.random.default_rng(0)
+    B = np.array([15, 66, 77], np.uint8)
+    imgs = np.tile(B, (4, 48, 64, 1))
+    imgs[:, 10:30, 20:44] = rng.integers(100, 255, (4, 20, 24, 3))
+    u = torch.tensor([25.0, 30, 38] * 4)
+    v = torch.tensor([15.0, 20, 25] * 4)
+    obs = DepthObservations(torch.arange(4).repeat_interleave(3), u, v, torch.ones(12))
+    est = estimate_veiling_light(torch.from_numpy(imgs), obs)
+    assert np.allclose(est, B / 255.0, atol=2 / 255), est
+
+
+def test_trust_low_for_unobserved_view(tiny_field):
+    """A view near a training camera is supported; one looking up at the ceiling, which no training view (all look
+    down at the sphere) saw, is not."""
+    from nvsaug.render.api import load_field
+
+    r = load_field(tiny_field, device="cpu")
+    cam = r.camera
+    T_train = r.train_poses
+    assert T_train is not None and len(T_train)
+    near = T_train[0].copy()
+    near[:3, 3] += 0.03
+    c = T_train[0][:3, 3]
+    away = look_at(c, c + np.array([0.05, 0.0, 1.0]))   # straight up: the ceiling
+    t_near = r.trust(near, cam, r.render(near, cam))
+    t_away = r.trust(away, cam, r.render(away, cam))
+    print("trust near", t_near, "away", t_away)
+    assert t_near["trust"] > 0.35, t_near
+    assert t_away["trust"] < 0.15, t_away
+    assert t_near["trust"] > t_away["trust"] + 0.3
