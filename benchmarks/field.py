@@ -411,13 +411,11 @@ def _spearman(a, b) -> float:
     return float(spearmanr(a[ok], b[ok]).statistic)
 
 
-def score_views(field_dir: Path, ckpt: Path | None, poses: np.ndarray, camera, truth: np.ndarray,
-                truth_depth: np.ndarray) -> dict:
-    """Per-view PSNR / SSIM / cues of renders at field-frame ``poses`` against the truth, and their summary."""
-    from nvsaug.render.api import load_field
+def score_views(r, poses: np.ndarray, camera, truth: np.ndarray, truth_depth: np.ndarray) -> dict:
+    """Per-view PSNR / SSIM / cues of renders by field renderer ``r`` at field-frame ``poses`` against the truth,
+    and their summary."""
     from nvsaug.render.trust import image_confidence
 
-    r = load_field(field_dir, device="cpu", checkpoint=ckpt)
     views = []
     for T, gt, gd in zip(poses, truth, truth_depth):
         out = r.render(T, camera)
@@ -498,8 +496,11 @@ def moved_case(name: str, minutes: float, threads: int, fresh: bool, eval_width:
         for m, ck in marks:
             if ck is not None and not ck.is_file():
                 continue
-            hv = score_views(field_dir, ck, to_field(T_gt[held]), cam, truth_h, truth_hd * s)
-            mv = score_views(field_dir, ck, to_field(T_mv), cam, truth, truth_d)
+            from nvsaug.render.api import load_field
+
+            r = load_field(field_dir, device="cpu", checkpoint=ck)
+            hv = score_views(r, to_field(T_gt[held]), cam, truth_h, truth_hd * s)
+            mv = score_views(r, to_field(T_mv), cam, truth, truth_d)
             res["at"][m if isinstance(m, str) else f"{m:g}"] = {"heldout_psnr": hv["summary"]["psnr_mean"], "moved": mv["summary"],
                                    "moved_views": mv["views"]}
         row["variants"][v] = res

@@ -4,6 +4,9 @@ Cases
     basin-clear            synthetic 20 s clear basin run, ingested at 5 Hz (100 frames), sequential matching
     basin-clear-60s        the same scene and seed over 60 s (300 frames, ≈ 115 USBL fixes): the alignment floor
                            (the USBL's mean error over the run, see nvsaug.recon.evaluate) falls like 1/√fixes
+    basin-overlay          the clear basin with a burned-in clock and a fixed occluder (synth --overlay), ingested
+                           with its detected static-overlay mask (images_mask.png: no SIFT features there)
+    basin-overlay-nomask   the same run ingested with --mask none: features on the overlay match across frames
     basin-sea              the same trajectory in sea turbidity, no enhancement
     basin-sea+clahe        sea turbidity, CLAHE on luminance before feature extraction
     basin-sea+grayworld    sea turbidity, gray-world white balance before feature extraction
@@ -33,10 +36,11 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
 ROOT = Path(__file__).resolve().parent
 OUT = ROOT / "out"
 FOX = ROOT.parent.parent / "shared" / "data" / "fox" / "transforms.json"
-CASES = ["basin-clear", "basin-clear-60s", "basin-sea", "basin-sea+clahe", "basin-sea+grayworld", "fox"]
+CASES = ["basin-clear", "basin-clear-60s", "basin-overlay", "basin-overlay-nomask", "basin-sea", "basin-sea+clahe", "basin-sea+grayworld", "fox"]
 
 
-def synth_dataset(turbidity: str, seconds: float = 20.0) -> tuple[Path, Path]:
+def synth_dataset(turbidity: str, seconds: float = 20.0, overlay: bool = False,
+                  mask: str = "auto") -> tuple[Path, Path]:
     """(ingested dataset, gt_camera_poses.csv) of a synthetic basin run (seed 0, 320x240)."""
     from nvsaug.ingest import IngestConfig
     from nvsaug.ingest import main as ingest
@@ -44,9 +48,11 @@ def synth_dataset(turbidity: str, seconds: float = 20.0) -> tuple[Path, Path]:
     from nvsaug.synth import main as synth
 
     cache = OUT / "cache"
+    tag = f"basin_{turbidity}_{seconds:g}s" + ("_overlay" if overlay else "")
     run = synth(SynthConfig(scene="basin", seconds=seconds, turbidity=turbidity, seed=0, width=320, height=240,
-                            format="ros1"), cache / f"basin_{turbidity}_{seconds:g}s_run", progress=False)
-    ds = ingest(IngestConfig(), run, cache / f"basin_{turbidity}_{seconds:g}s_ds", quiet=True)
+                            format="ros1", overlay=overlay), cache / f"{tag}_run", progress=False)
+    ds = ingest(IngestConfig(mask=mask), run, cache / (f"{tag}_ds" + ("" if mask == "auto" else f"_mask_{mask}")),
+                quiet=True)
     return Path(ds), Path(run) / "gt_camera_poses.csv"
 
 
@@ -69,9 +75,10 @@ def run_case(name: str, threads: int, keep: bool) -> dict:
         conf = ReconConfig(max_image_size=1024, max_num_features=4096, num_threads=threads)
         extra["frames_missing_image"] = missing
     else:
-        turb = "clear" if name.startswith("basin-clear") else "sea"
+        turb = "sea" if name.startswith("basin-sea") else "clear"
         t0 = time.perf_counter()
-        ds, truth = synth_dataset(turb, seconds=60.0 if name.endswith("-60s") else 20.0)
+        ds, truth = synth_dataset(turb, seconds=60.0 if name.endswith("-60s") else 20.0,
+                                  overlay="overlay" in name, mask="none" if name.endswith("-nomask") else "auto")
         extra["synth_ingest_s"] = round(time.perf_counter() - t0, 1)
         enh = name.split("+")[1] if "+" in name else "none"
         conf = ReconConfig(matcher="sequential", enhance=enh, num_threads=threads)

@@ -9,6 +9,7 @@
       poses.csv      image,t_ns,x,y,z,qw,qx,qy,qz   camera-to-world ground truth (ENU world, OpenCV camera)
       sensors.csv    optional raw readings at frame times
       splits/        optional train.txt / val.txt / test.txt, one image name per line
+      images_mask.png optional static-overlay mask for every image (0 = masked, 255 = use; nvsaug.mask)
 
 Writers write to a temporary name and rename; readers validate and raise :class:`DatasetError`
 naming the file, row and column at fault and what was expected.

@@ -163,7 +163,8 @@ def run(name: str, out: Path | str, config: dict, inputs: dict, build: Callable[
     try:
         build(stage_dir)
     except BaseException:
-        if not resumable:  # a resumable stage keeps its partial work for the next run
+        # a resumable stage keeps its partial work for the next run; a build that wrote nothing leaves nothing
+        if not resumable or not (stage_dir.is_dir() and any(stage_dir.iterdir())):
             shutil.rmtree(stage_dir.parent, ignore_errors=True)
         raise
     if not stage_dir.is_dir():

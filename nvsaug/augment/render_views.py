@@ -35,7 +35,6 @@ on every node).
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import shutil
@@ -48,11 +47,12 @@ import numpy as np
 
 from nvsaug.errors import ConfigError, NvsaugError
 from nvsaug.dataset import (
-    Camera, DatasetError, DatasetMeta, atomic_write_bytes, confined_path, encode_image, atomic_write_json, atomic_write_text,
+    Camera, DatasetError, DatasetMeta, atomic_write_bytes, confined_path, encode_image, file_digest, atomic_write_json, atomic_write_text,
     poses_to_csv, read_dataset, read_poses_csv, write_dataset_files,
 )
 from nvsaug.geometry import DEFAULT_T_BODY_CAMERA
 from nvsaug.render.trust import image_confidence
+from nvsaug.stage import digest as stage_digest
 
 STATE_DIR = ".render_views"
 STAT_COLUMNS = ("confidence", "accumulation", "depth_spread", "trust", "support")
@@ -289,10 +289,6 @@ def _run_ray(jobs, spec_or_renderer, camera, params, address: str, workers: int,
 # --------------------------------------------------------------------------------------------
 
 
-def _digest_text(text: str) -> str:
-    return hashlib.sha256(text.encode()).hexdigest()
-
-
 def _clean_partials(out: Path) -> int:
     """Remove temp files left by a killed run (atomic writes use ``.<name>.*.tmp``)."""
     n = 0
@@ -338,12 +334,12 @@ def main(conf: RenderViewsConfig, out: Path, renderer: RendererSpec | Renderer, 
     args = {"render": conf.result_params(), "renderer_digest": local.digest,
             "renderer_kind": spec.kind if spec else type(local).__name__}
     if poses_csv is not None:
-        args["poses_sha256"] = _digest_text(Path(poses_csv).read_text())
+        args["poses_sha256"] = file_digest(Path(poses_csv))
     else:
-        args["source_poses_sha256"] = _digest_text((Path(source) / "poses.csv").read_text())
+        args["source_poses_sha256"] = file_digest(Path(source) / "poses.csv")
         args["posegen"] = posegen.to_dict()
         args["structure"] = getattr(structure, "digest", None) or "renderer"
-    args_hash = _digest_text(json.dumps(args, sort_keys=True, default=str))[:16]
+    args_hash = stage_digest(args)[:16]
 
     plan_json = state / "plan.json"
     prev = json.loads(plan_json.read_text()) if plan_json.is_file() else None

@@ -268,8 +268,17 @@ def load_renderer(field_arg: Any):
 
 
 def render(renderer, T_wc: np.ndarray, camera) -> dict[str, np.ndarray | None]:
-    """Call ``renderer.render(T_wc, camera)``; return rgb float32 [0, 1] and optional depth/accumulation."""
-    out = renderer.render(np.asarray(T_wc, dtype=np.float64), camera)
+    """Call ``renderer.render(T_wc, camera)``; return rgb float32 [0, 1] and optional depth/accumulation.
+
+    A field renders with render-views' default options (``RenderViewsConfig.fine_samples`` / ``coarse_stride``), so
+    QA measures the images it judges."""
+    opts = {}
+    if getattr(renderer, "accepts_render_options", False):
+        from nvsaug.augment.render_views import RenderViewsConfig
+
+        d = RenderViewsConfig()
+        opts = {"fine_samples": d.fine_samples, "coarse_stride": d.coarse_stride}
+    out = renderer.render(np.asarray(T_wc, dtype=np.float64), camera, **opts)
     get = (lambda k: out.get(k)) if isinstance(out, dict) else (lambda k: getattr(out, k, None))
     rgb = get("rgb")
     if rgb is None:

@@ -62,13 +62,16 @@ def _check_pair(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return a, b
 
 
+def psnr_from_mse(mse: float, cap_db: float = PSNR_CAP_DB) -> float:
+    """``10·log10(1/MSE)`` for images in [0, 1], at most ``cap_db`` (the value of identical images): the one PSNR."""
+    mse = float(mse)
+    return float(cap_db) if mse <= 0.0 else float(min(cap_db, 10.0 * np.log10(1.0 / mse)))
+
+
 def psnr(a: np.ndarray, b: np.ndarray, cap_db: float = PSNR_CAP_DB) -> float:
     """``10·log10(1/MSE)`` over all pixels and channels; ``cap_db`` when the images are identical."""
     a, b = _check_pair(a, b)
-    mse = float(np.mean((a.astype(np.float64) - b.astype(np.float64)) ** 2))
-    if mse <= 0.0:
-        return float(cap_db)
-    return float(min(cap_db, 10.0 * np.log10(1.0 / mse)))
+    return psnr_from_mse(np.mean((a.astype(np.float64) - b.astype(np.float64)) ** 2), cap_db)
 
 
 def ssim(a: np.ndarray, b: np.ndarray) -> float:

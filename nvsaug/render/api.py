@@ -116,7 +116,9 @@ def load_field(field_dir: Path | str, device: str = "auto", checkpoint: Path | s
 
     from nvsaug.files import torch_load
     from nvsaug.render.scene import SceneBox
-    from nvsaug.render.trainer import CKPT_DIR, FINAL, FieldModel, resolve_device
+    from nvsaug.device import resolve_device
+    from nvsaug.render.model import FieldModel
+    from nvsaug.render.trainer import CKPT_DIR, FINAL
 
     field_dir = Path(field_dir)
     cfg_path = field_dir / "config.json"

@@ -19,7 +19,11 @@ def train_field_cmd(
     seed: int = typer.Option(0, "--seed"),
     device: str = typer.Option("auto", "--device", help="auto | cpu | cuda"),
     robust: Optional[bool] = typer.Option(None, "--robust/--no-robust", help="RobustNeRF loss (transient masking)"),
-    water: Optional[bool] = typer.Option(None, "--water/--no-water", help="SeaThru-style water medium"),
+    water: Optional[bool] = typer.Option(None, "--water/--no-water", help="SeaThru-style water medium (default on underwater; --no-water: plain field)"),
+    depth_weight: Optional[float] = typer.Option(None, "--depth-weight", help="keypoint-depth prior weight (RECON "
+                                                 "inputs; default 0.02, 0 = off)"),
+    free_space_weight: Optional[float] = typer.Option(None, "--free-space-weight", help="free-space prior weight "
+                                                      "(RECON inputs; default 0.05, 0 = off)"),
     distortion: Optional[float] = typer.Option(None, "--distortion", help="distortion-loss weight (mip-NeRF 360; "
                                                "0 = off, the default; 5e-4 sharpens depth but blurs haze)"),
     max_width: Optional[int] = typer.Option(None, "--max-width", help="train on images downscaled to this width"),
@@ -34,6 +38,7 @@ def train_field_cmd(
     if minutes is not None and iters is not None:
         raise typer.BadParameter("give either --minutes or --iters, not both")
     conf = preset(preset_name, seed=seed, device=device, robust=robust, water_medium=water, distortion_weight=distortion,
+                  depth_weight=depth_weight, free_space_weight=free_space_weight,
                   image_max_width=max_width, threads=threads, minutes=minutes, max_iters=iters)
     final = train_field(conf, recon, out, resume=resume, overwrite=overwrite, progress=not quiet) / FINAL
     import json

@@ -47,7 +47,7 @@ class FieldConfig:
     fine_samples: int = 32           # resampled samples per ray (the trained/rendered ones)
     termination_T: float = 1e-3      # early ray termination when transmittance falls below this
     # --- medium (SeaThru-NeRF style) -------------------------------------------------------------
-    water_medium: bool = False
+    water_medium: bool = True        # the default underwater (--no-water: plain field + background colour)
     medium_lr: float = 1e-2          # Adam lr of the medium's 9 parameters (decayed like the field's)
     medium_init_sigma: float = 0.1   # σ_attn = σ_bs at the start, 1/m; c_bs starts at the data's veiling light
     medium_start: int = 100          # the medium's parameters are frozen before this step

@@ -118,7 +118,7 @@ class HashGrid(nn.Module):
         if self.fused_active and x.dtype == self.table.dtype and not (x.requires_grad and torch.is_grad_enabled()):
             return _FusedHashEncode.apply(x.contiguous(), self.table, self.res, self._ext, contract)
         if contract:
-            from nvsaug.render.field import contract as _contract
+            from nvsaug.render.contraction import contract as _contract
 
             x = (_contract(x) + 2.0) * 0.25
         return hash_encode_torch(x, self.table, self.res)

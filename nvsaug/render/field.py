@@ -22,13 +22,8 @@ from torch.nn import functional as F
 
 from nvsaug.errors import ConfigError
 from nvsaug.render.config import FieldConfig
+from nvsaug.render.contraction import contract  # noqa: F401 - re-exported
 from nvsaug.render.encoding import HashGrid, sh_encode
-
-
-def contract(x: torch.Tensor) -> torch.Tensor:
-    """L∞ scene contraction ([−1,1]³ unchanged, ∞ ↦ ‖·‖∞ = 2)."""
-    n = x.abs().amax(dim=-1, keepdim=True).clamp_min(1e-9)
-    return torch.where(n <= 1, x, (2 - 1 / n) * x / n)
 
 
 @lru_cache(maxsize=None)

@@ -25,7 +25,7 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-from nvsaug.render.field import contract
+from nvsaug.render.contraction import contract
 
 
 def mse(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -66,10 +66,11 @@ def free_space_loss(sigma: torch.Tensor, delta: float) -> torch.Tensor:
     return (-torch.expm1(-sigma.float() * delta)).mean()
 
 
-def psnr(mse_value: float) -> float:
-    import math
+def psnr(mse_value: float, cap_db: float = 120.0) -> float:
+    """PSNR (dB) of an MSE of [0, 1] images, capped at ``cap_db`` (:func:`nvsaug.qa.metrics.psnr_from_mse`)."""
+    from nvsaug.qa.metrics import psnr_from_mse
 
-    return -10.0 * math.log10(max(mse_value, 1e-12))
+    return psnr_from_mse(mse_value, cap_db)
 
 
 class RobustLoss(torch.nn.Module):

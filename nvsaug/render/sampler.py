@@ -20,7 +20,7 @@ import math
 
 import torch
 
-from nvsaug.render.field import contract
+from nvsaug.render.contraction import contract, uncontract
 
 
 def candidate_edges(near: float, far: float, n_inner: int, n_outer: int = 32) -> torch.Tensor:
@@ -51,9 +51,7 @@ class OccupancyGrid(torch.nn.Module):
         G, dev = self.G, self.values.device
         idx = torch.arange(G**3, device=dev)
         ijk = torch.stack([idx // (G * G), (idx // G) % G, idx % G], -1).float()
-        c = (ijk + 0.5) / G * 4.0 - 2.0                                  # contracted coordinates in (−2, 2)
-        n = c.abs().amax(-1, keepdim=True).clamp_min(1e-9)
-        return torch.where(n <= 1, c, c / (n * (2 - n).clamp_min(1e-3)))
+        return uncontract((ijk + 0.5) / G * 4.0 - 2.0)                  # contracted coordinates in (−2, 2)
 
     @torch.no_grad()
     def mark_seen(self, R_wc: torch.Tensor, centres_n: torch.Tensor, fx: float, fy: float, cx: float, cy: float,

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from nvsaug.dataset import Camera, DatasetError
+from nvsaug.dataset import Camera
 
 
 @dataclass
@@ -34,44 +34,10 @@ class SceneBox:
 
 
 def read_ply_points(path: Path | str) -> np.ndarray:
-    """Vertex positions (N,3) of an ASCII or binary little/big-endian PLY (``x, y, z`` properties)."""
-    path = Path(path)
-    data = path.read_bytes()
-    end = data.find(b"end_header")
-    if not data.startswith(b"ply") or end < 0:
-        raise DatasetError(path, "not a PLY file (missing 'ply' magic or 'end_header')")
-    header = data[:end].decode("ascii", "replace").splitlines()
-    body_start = data.index(b"\n", end) + 1
-    fmt, n_vertex, props, in_vertex = "ascii", 0, [], False
-    types = {"char": "i1", "uchar": "u1", "int8": "i1", "uint8": "u1", "short": "i2", "ushort": "u2",
-             "int16": "i2", "uint16": "u2", "int": "i4", "uint": "u4", "int32": "i4", "uint32": "u4",
-             "float": "f4", "float32": "f4", "double": "f8", "float64": "f8"}
-    for line in header:
-        tok = line.split()
-        if not tok:
-            continue
-        if tok[0] == "format":
-            fmt = tok[1]
-        elif tok[0] == "element":
-            in_vertex = tok[1] == "vertex"
-            if in_vertex:
-                n_vertex = int(tok[2])
-        elif tok[0] == "property" and in_vertex:
-            if tok[1] == "list":
-                raise DatasetError(path, "list properties in the vertex element are not supported")
-            props.append((tok[2], types[tok[1]]))
-    names = [p[0] for p in props]
-    if not all(c in names for c in "xyz"):
-        raise DatasetError(path, f"vertex element lacks x, y, z properties (has {names})")
-    if fmt == "ascii":
-        rows = data[body_start:].decode("ascii").split("\n")[:n_vertex]
-        arr = np.array([[float(v) for v in r.split()[:len(names)]] for r in rows if r.strip()]).reshape(-1, len(names))
-        pts = arr[:, [names.index(c) for c in "xyz"]]
-    else:
-        end_ch = "<" if fmt == "binary_little_endian" else ">"
-        dt = np.dtype([(n, end_ch + t) for n, t in props])
-        arr = np.frombuffer(data, dtype=dt, count=n_vertex, offset=body_start)
-        pts = np.stack([arr[c].astype(np.float64) for c in "xyz"], axis=-1)
+    """Finite vertex positions (N,3) of a PLY (:func:`nvsaug.ply.read_ply`, the one PLY reader)."""
+    from nvsaug.ply import read_ply
+
+    pts = read_ply(path)[0]
     return pts[np.all(np.isfinite(pts), axis=1)]
 
 
