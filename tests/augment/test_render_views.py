@@ -68,6 +68,12 @@ def test_field_render_dataset_validates(baseline, toy_field, field_poses):
     _, extra = read_poses_csv(baseline / "poses.csv", keep_extra=True)
     conf = np.array(extra["confidence"], float)
     assert np.all((conf >= 0) & (conf <= 1))
+    # trust is the field's multi-view support of each render, recomputable from the field
+    trust = np.array(extra["trust"], float)
+    assert np.all((trust >= 0) & (trust <= 1))
+    T3 = ds.poses.matrices()[3]
+    o3 = r.render(T3, r.camera.scaled(W, H), fine_samples=24)
+    assert trust[3] == pytest.approx(r.trust(T3, r.camera.scaled(W, H), o3)["trust"], abs=0.05)
     # the stored depth is the field's depth in mm where opaque (rendered with render-views' settings)
     rc = RenderViewsConfig(width=W, height=H)
     assert prov["render"]["fine_samples"] == rc.fine_samples == 24
@@ -184,6 +190,21 @@ def test_ray_local_actors_load_once(baseline, toy_field, field_poses, tmp_path):
     for n in a.poses.images:
         ia, ib = a.load_image(n).astype(int), b.load_image(n).astype(int)
         assert np.abs(ia - ib).max() <= 1
+
+
+def test_min_trust_drops_or_flags_low_trust_views(baseline, toy_field, field_poses, tmp_path):
+    _, field = toy_field
+    _, extra = read_poses_csv(baseline / "poses.csv", keep_extra=True)
+    trust = np.array(extra["trust"], float)
+    thr = float(np.median(trust)) + 1e-6
+    n_low = int((trust < thr).sum())
+    assert 0 < n_low < len(trust)
+    drop = main(RenderViewsConfig(width=W, height=H, min_trust=thr), tmp_path / "drop", RendererSpec("field", str(field)),
+                poses_csv=field_poses, progress=False)
+    dd = read_dataset(drop)
+    assert len(dd.poses) == len(trust) - n_low and dd.meta.provenance["counts"]["dropped_low_confidence"] == n_low
+    _, ex = read_poses_csv(drop / "poses.csv", keep_extra=True)
+    assert np.all(np.array(ex["trust"], float) >= thr)
 
 
 def test_mesh_confidence_drop_and_flag_and_workers(pillar, tmp_path):
