@@ -116,8 +116,10 @@ def view_support(views: TrainingViews, T_wc: np.ndarray, camera: Camera, out) ->
     n = opaque.size
     if not opaque.any():
         return {"support": 0.0, "opaque_share": 0.0}
+    from nvsaug.render.scene import camera_dirs
+
     T_wc = np.asarray(T_wc, np.float64)
-    rays = np.stack([(uu - camera.cx) / camera.fx, (vv - camera.cy) / camera.fy, np.ones_like(uu)], -1)[opaque]
+    rays = camera_dirs(camera, uu, vv)[opaque]          # z = 1 directions: X = c + R·(ray·depth)
     X = (rays * depth[opaque][:, None]) @ T_wc[:3, :3].T + T_wc[:3, 3]
     counts = views.support_counts(X, T_wc[:3, 3])
     supported = int((counts >= conf.min_views).sum())
