@@ -8,13 +8,20 @@ Cases
     basin        synthetic 20 s clear basin run (320x240, seed 0; ``nvsaug.synth``) → ``nvsaug.ingest`` (5 Hz,
                  100 frames) → ``nvsaug.recon`` (sequential matching) → ``train_field`` on RECON for
                  ``--minutes`` of training time (a snapshot at half time). Held-out frames (every 8th) are
-                 rendered at their true poses, mapped into the RECON frame by the similarity fitted to all
-                 camera centres (the fit's residual is reported), and compared with noise-free true renders
-                 (``nvsaug.synth.render_true_views``) at ``--eval-width`` (PSNR, SSIM from skimage).
+                 rendered at their RECON poses and compared with noise-free true renders at their true poses
+                 (``nvsaug.synth.render_true_views``) at ``--eval-width`` (PSNR, SSIM from skimage); the
+                 similarity fitted to all camera centres is reported with its residual.
     fox          the real instant-ngp fox (50 of 67 frames present; ``nvsaug.exports.import_transforms``),
                  trained on its transforms.json poses at 1/``--fox-downscale`` resolution; held-out real views
                  (every 8th) at that resolution. Scene box = the cameras' bounding box (the fox sits inside the
                  camera ring; what lies beyond is contracted).
+    moved-*      poses moved out of the mapped volume (``moved_poses``: depth U(−0.75, 0.75) m, standoff
+                 U(−0.6, 0.6) m, orientation kept) on a basin (clear), pillar (clear), turbid (basin in sea
+                 water) and transients (clear basin with ``synth --transients`` in the mapping frames) run. Each
+                 moved pose is mapped into RECON through its source frame (``via_source``) and scored against a
+                 noise-free true render; every variant in ``--variants`` (``VARIANTS``) is trained on the same
+                 RECON. Reported: held-out PSNR, moved mean / median / min / share < 20 dB, fog walls, the trust
+                 score's Spearman ρ against PSNR and the precision / recall of ``trust ≥ 0.5``.
 
 Usage: ``python benchmarks/field.py [--cases throughput,basin,fox] [--minutes 10] [--threads 2]``;
 a smoke run: ``--cases throughput,basin --minutes 0.5 --quick``. Prints a table and writes
@@ -41,7 +48,7 @@ OUT = ROOT / "out"
 CACHE = OUT / "field_cache"
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 FOX = DATA / "fox" / "transforms.json"
-CASES = ["throughput", "basin", "fox", "moved-basin", "moved-pillar", "moved-turbid"]
+CASES = ["throughput", "basin", "fox", "moved-basin", "moved-pillar", "moved-turbid", "moved-transients"]
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -195,6 +202,31 @@ def _umeyama(src: np.ndarray, dst: np.ndarray) -> tuple[float, np.ndarray, np.nd
     return s, R, md - s * R @ ms
 
 
+def _mean_rotation(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
+    """The rotation ``R`` minimising Σ‖R Ra_i − Rb_i‖²_F (chordal mean of Rb_i Ra_iᵀ)."""
+    U, _, Vt = np.linalg.svd(np.einsum("nij,nkj->ik", Rb, Ra))
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    return U @ D @ Vt
+
+
+def via_source(T_target: np.ndarray, src: np.ndarray, T_gt: np.ndarray, T_rec: np.ndarray, s: float,
+               R: np.ndarray) -> np.ndarray:
+    """True-frame poses ``T_target`` as the field sees them, through each one's source frame ``src``:
+    ``R_f = R_rec,k R_gt,kᵀ R_target`` and ``p_f = p_rec,k + s R (p_target − p_gt,k)``.
+
+    A pose generated from frame k keeps k's reconstructed orientation (and any small error SfM left in it, which
+    the field was trained with), and its offset is carried by the world → RECON similarity (s, R). Mapping every
+    pose through one global similarity instead charges the field for SfM's per-frame rotation error (0.4–0.7°
+    median on the pillar run, 3–4 px), which no field can remove."""
+    from nvsaug.geometry import make_T
+
+    out = []
+    for T, k in zip(T_target, src):
+        Rf = T_rec[k, :3, :3] @ T_gt[k, :3, :3].T @ T[:3, :3]
+        out.append(make_T(Rf, T_rec[k, :3, 3] + s * R @ (T[:3, 3] - T_gt[k, :3, 3])))
+    return np.stack(out)
+
+
 # ----------------------------------------------------------------------------------------------------------
 # (b) synthetic basin
 # ----------------------------------------------------------------------------------------------------------
@@ -244,7 +276,6 @@ def basin_truth_frame(rec_dir: Path, run_dir: Path):
 
 
 def basin_case(minutes: float, threads: int, fresh: bool, eval_width: int, preset_name: str) -> dict:
-    from nvsaug.geometry import make_T
     from nvsaug.render.config import preset
     from nvsaug.synth import render_true_views
 
@@ -262,7 +293,7 @@ def basin_case(minutes: float, threads: int, fresh: bool, eval_width: int, prese
     H = int(round(W * rec.meta.camera.height / rec.meta.camera.width))
     cam = rec.meta.camera.scaled(W, H)
     truth = render_true_views("basin", T_gt[held], W, H, "clear").astype(np.float32) / 255.0
-    poses = np.stack([make_T(R @ T_gt[i, :3, :3], s * R @ T_gt[i, :3, 3] + t) for i in held])
+    poses = T_rec[held]     # the poses the field was trained in; truth at the true poses (see ``via_source``)
     row = {"case": "basin", "status": "ok", "images": len(rec.poses), "train_images": len(cfg["train"]),
            "heldout": len(held), "eval_size": f"{W}x{H}", "train_size": f"{cfg['train_camera']['width']}x"
            f"{cfg['train_camera']['height']}", "preset": preset_name, "minutes": minutes,
@@ -330,12 +361,16 @@ MOVED_SCENES = {
     "moved-basin": dict(scene="basin", turbidity="clear", enhance="none"),
     "moved-pillar": dict(scene="pillar", turbidity="clear", enhance="none"),
     "moved-turbid": dict(scene="basin", turbidity="sea", enhance="clahe"),
+    # fish, marine snow and a tether in the mapping frames (``synth --transients``); truth stays clean
+    "moved-transients": dict(scene="basin", turbidity="clear", enhance="none", transients=True),
 }
 #: field variants compared on every moved case (FieldConfig overrides)
 VARIANTS = {
-    "plain": dict(water_medium=False, depth_weight=0.0, free_space_weight=0.0),
-    "water": dict(water_medium=True, depth_weight=0.0, free_space_weight=0.0),
-    "water-fs": dict(water_medium=True),
+    "plain": dict(water_medium=False, depth_weight=0.0, free_space_weight=0.0, lamp=False),
+    "water": dict(water_medium=True, depth_weight=0.0, free_space_weight=0.0, lamp=False),
+    "water-fs": dict(water_medium=True, lamp=False),
+    "water-fs-lamp": dict(water_medium=True, lamp=True),                 # the defaults
+    "water-fs-lamp-robust": dict(water_medium=True, lamp=True, robust=True),
 }
 
 
@@ -349,7 +384,7 @@ def scene_recon(name: str, threads: int, fresh: bool, seconds: float = 20.0) -> 
     from nvsaug.synth import main as synth
 
     sc = MOVED_SCENES[name]
-    tag = f"{sc['scene']}_{sc['turbidity']}_{seconds:g}s"
+    tag = f"{sc['scene']}_{sc['turbidity']}_{seconds:g}s" + ("_transients" if sc.get("transients") else "")
     run_dir, ds_dir, rec_dir = (CACHE / f"{tag}_{k}" for k in ("run", "ds", "recon"))
     if fresh:
         for p in (run_dir, ds_dir, rec_dir):
@@ -358,7 +393,7 @@ def scene_recon(name: str, threads: int, fresh: bool, seconds: float = 20.0) -> 
     if done and (run_dir / "gt_camera_poses.csv").is_file() and (run_dir / "scene.ply").is_file():
         return rec_dir, run_dir      # cached (a newer synth version may describe the same run differently)
     synth(SynthConfig(scene=sc["scene"], seconds=seconds, turbidity=sc["turbidity"], seed=0, width=320, height=240,
-                      format="ros1"), run_dir, progress=False)
+                      format="ros1", transients=sc.get("transients", False)), run_dir, progress=False)
     ingest(IngestConfig(), run_dir, ds_dir, quiet=True)
     if not done:
         shutil.rmtree(rec_dir, ignore_errors=True)
@@ -411,11 +446,30 @@ def _spearman(a, b) -> float:
     return float(spearmanr(a[ok], b[ok]).statistic)
 
 
-def score_views(r, poses: np.ndarray, camera, truth: np.ndarray, truth_depth: np.ndarray) -> dict:
+def fog_wall(depth: np.ndarray, acc: np.ndarray, true_depth: np.ndarray, ref_depth: float) -> dict:
+    """Per-pixel fog-wall test of a render (z-depth ``depth``, accumulation ``acc``) against the true z-depth
+    (0 = no hit). ``near_wall``: the render is opaque (a ≥ 0.5) in front of half the true depth (or where the
+    truth sees nothing) on > 30 % of the image. ``blank``: the truth has a surface nearer than ``2·ref_depth`` (the
+    mapping run's median depth) on > 30 % of the image and the render is opaque on < ⅓ of those pixels. A far
+    surface that the water hides in the render (seabed metres behind a pillar) is neither."""
+    op = acc >= 0.5
+    hit = true_depth > 0
+    front = op & (~hit | (depth < 0.5 * np.where(hit, true_depth, np.inf)))
+    near = hit & (true_depth < 2.0 * ref_depth)
+    near_wall = bool(front.mean() > 0.3)
+    blank = bool(near.mean() > 0.3 and op[near].mean() < 1 / 3)
+    return {"fog_wall": near_wall or blank, "near_wall": near_wall, "blank": blank,
+            "front_share": float(front.mean())}
+
+
+def score_views(r, poses: np.ndarray, camera, truth: np.ndarray, truth_depth: np.ndarray,
+                ref_depth: float | None = None) -> dict:
     """Per-view PSNR / SSIM / cues of renders by field renderer ``r`` at field-frame ``poses`` against the truth,
-    and their summary."""
+    and their summary. ``ref_depth``: the run's median true depth (fog-wall test; default: these views')."""
     from nvsaug.render.trust import image_confidence
 
+    if ref_depth is None:
+        ref_depth = float(np.median(truth_depth[truth_depth > 0]))
     views = []
     for T, gt, gd in zip(poses, truth, truth_depth):
         out = r.render(T, camera)
@@ -427,8 +481,7 @@ def score_views(r, poses: np.ndarray, camera, truth: np.ndarray, truth_depth: np
         ren_med = float(np.median(out.depth[op])) if op.any() else float("inf")
         views.append({"psnr": _psnr(out.rgb, gt), "ssim": _ssim(out.rgb, gt), **conf, **tr,
                       "true_depth_median": true_med, "render_depth_median": ren_med,
-                      # a fog wall: the truth sees structure, the render stops at < ½ of its depth or sees nothing
-                      "fog_wall": bool(hit.mean() > 0.3 and not ren_med >= 0.5 * true_med)})
+                      **fog_wall(np.asarray(out.depth), np.asarray(out.accumulation), gd, ref_depth)})
     p = np.array([v["psnr"] for v in views])
     t = np.array([v["trust"] for v in views])
     good, kept = p >= 20.0, t >= 0.5
@@ -448,12 +501,12 @@ def score_views(r, poses: np.ndarray, camera, truth: np.ndarray, truth_depth: np
 
 
 def moved_case(name: str, minutes: float, threads: int, fresh: bool, eval_width: int, preset_name: str,
-               variants: list[str], n_views: int, iters: int | None = None) -> dict:
+               variants: list[str], n_views: int, iters: int | None = None, reuse: bool = False) -> dict:
     """Train each variant on the case's RECON; score held-out on-path views and ``n_views`` moved views.
 
     ``iters``: train a fixed number of steps instead of ``minutes`` (equal work for every variant on a shared
-    machine; the step rate on idle cores converts it to minutes), scored once at the end."""
-    from nvsaug.geometry import make_T
+    machine; the step rate on idle cores converts it to minutes), scored once at the end. ``reuse``: score a
+    variant's finished field of the same step count again instead of training it (a scoring change)."""
     from nvsaug.render.config import preset
 
     sc = MOVED_SCENES[name]
@@ -463,7 +516,9 @@ def moved_case(name: str, minutes: float, threads: int, fresh: bool, eval_width:
     H = int(round(W * rec.meta.camera.height / rec.meta.camera.width))
     cam = rec.meta.camera.scaled(W, H)
     T_mv, extra = moved_poses(run_dir, T_gt, names, rec.meta.camera, n_views)
-    to_field = lambda Ts: np.stack([make_T(R @ T[:3, :3], s * R @ T[:3, 3] + t) for T in Ts])  # noqa: E731
+    R = _mean_rotation(T_gt[:, :3, :3], T_rec[:, :3, :3])     # offsets rotate like the frames, not the centres
+    src = np.array([names.index(n) for n in extra["source_image"]])
+    T_mv_field = via_source(T_mv, src, T_gt, T_rec, s, R)
     truth, truth_d = true_views(sc["scene"], sc["turbidity"], T_mv, W, H)
     truth_d = truth_d * s
     z_run = T_gt[:, 2, 3]
@@ -476,8 +531,11 @@ def moved_case(name: str, minutes: float, threads: int, fresh: bool, eval_width:
            "variants": {}}
     for v in variants:
         conf = preset(preset_name, threads=threads, **VARIANTS[v])
-        if iters:
-            field_dir = CACHE / f"{name}_{v}_field"
+        field_dir = CACHE / f"{name}_{v}_field"
+        done = field_dir / "eval.json"
+        if iters and reuse and done.is_file() and json.loads(done.read_text()).get("step") == iters:
+            wall = float(json.loads(done.read_text())["elapsed_s"])
+        elif iters:
             shutil.rmtree(field_dir, ignore_errors=True)
             t0 = time.perf_counter()
             from nvsaug.render.api import train_field
@@ -499,8 +557,9 @@ def moved_case(name: str, minutes: float, threads: int, fresh: bool, eval_width:
             from nvsaug.render.api import load_field
 
             r = load_field(field_dir, device="cpu", checkpoint=ck)
-            hv = score_views(r, to_field(T_gt[held]), cam, truth_h, truth_hd * s)
-            mv = score_views(r, to_field(T_mv), cam, truth, truth_d)
+            hv = score_views(r, T_rec[held], cam, truth_h, truth_hd * s)
+            ref = float(np.median(truth_hd[truth_hd > 0]) * s)
+            mv = score_views(r, T_mv_field, cam, truth, truth_d, ref)
             res["at"][m if isinstance(m, str) else f"{m:g}"] = {"heldout_psnr": hv["summary"]["psnr_mean"], "moved": mv["summary"],
                                    "moved_views": mv["views"]}
         row["variants"][v] = res
@@ -597,6 +656,8 @@ def main() -> None:
     ap.add_argument("--views", type=int, default=40, help="moved views per moved-* case")
     ap.add_argument("--iters", type=int, default=None, help="moved-* cases: train this many steps instead of "
                     "--minutes (equal work per variant on a loaded machine)")
+    ap.add_argument("--reuse", action="store_true", help="moved-* cases with --iters: score finished fields of "
+                    "that step count again instead of retraining them")
     a = ap.parse_args()
     cases = a.cases.split(",")
     for c in cases:
@@ -617,7 +678,7 @@ def main() -> None:
         try:
             if c.startswith("moved-"):
                 row = moved_case(c, a.minutes, a.threads, a.fresh, a.eval_width, a.preset, a.variants.split(","),
-                                 a.views, a.iters)
+                                 a.views, a.iters, a.reuse)
             elif c == "basin":
                 row = basin_case(a.minutes, a.threads, a.fresh, a.eval_width, a.preset)
             else:

@@ -35,17 +35,14 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import shlex
 import shutil
-import subprocess
 import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _steps import ROOT, Runner, StepFailed, code_state, count, pick_metrics, read_json, truth_dataset  # noqa: E402
 
 DEPTHS = {"D1": -1.5, "D2": -3.0, "D3": -4.0}
 SEEDS = {"D1": 1, "D2": 2, "D3": 3}
@@ -87,82 +84,6 @@ class BenchConfig:
                            image_size=64, batch_size=8, steps=6, mc_samples=10, recon_max_image_size=640)
 
 
-class StepFailed(RuntimeError):
-    pass
-
-
-class Runner:
-    """Runs ``nvsaug`` steps as subprocesses; a step whose marker holds the same arguments is skipped."""
-
-    def __init__(self, cache: Path, threads: int):
-        self.cache = cache
-        self.env = {**os.environ, "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
-        self.logs = cache / "logs"
-        self.logs.mkdir(parents=True, exist_ok=True)
-        self.timings: dict[str, dict] = {}
-
-    def run(self, name: str, args: list, outputs: list[Path]) -> float:
-        argv = [str(a) for a in args]
-        marker = self.cache / "done" / f"{name}.json"
-        if marker.is_file():
-            saved = json.loads(marker.read_text())
-            if saved.get("args") == argv and all(Path(p).exists() for p in outputs):
-                print(f"  [cached] {name:28s} ({saved['seconds']:6.1f} s when run)", flush=True)
-                self.timings[name] = {"seconds": saved["seconds"], "cached": True}
-                return saved["seconds"]
-            for p in outputs:  # other arguments: start this step afresh
-                if Path(p).is_dir():
-                    shutil.rmtree(p)
-                elif Path(p).exists():
-                    Path(p).unlink()
-            marker.unlink()
-        cmd = [sys.executable, "-m", "nvsaug.cli"] + argv
-        log = self.logs / f"{name}.log"
-        print(f"  [run]    {name:28s} nvsaug {shlex.join(argv)}", flush=True)
-        t0 = time.perf_counter()
-        with open(log, "w") as fh:
-            rc = subprocess.call(cmd, stdout=fh, stderr=subprocess.STDOUT, env=self.env, cwd=ROOT)
-        dt = time.perf_counter() - t0
-        if rc != 0:
-            tail = "".join(log.read_text(errors="replace").splitlines(keepends=True)[-15:])
-            raise StepFailed(f"step {name} failed (exit {rc}, {dt:.0f} s); log {log}:\n{tail}")
-        print(f"           {'':28s} {dt:6.1f} s", flush=True)
-        marker.parent.mkdir(parents=True, exist_ok=True)
-        marker.write_text(json.dumps({"args": argv, "seconds": dt}))
-        self.timings[name] = {"seconds": dt, "cached": False}
-        return dt
-
-
-def truth_dataset(ds_dir: Path, run_dir: Path, out: Path) -> Path:
-    """Copy of an ingested dataset whose poses are the run's true camera poses (images hard-linked,
-    sensors.csv copied): the test set, so errors are measured against the truth, not ingest's estimate."""
-    from nvsaug.dataset import read_dataset, read_poses_csv, staging_dir, write_dataset_files
-
-    if (out / "dataset.json").is_file():
-        return out
-    ds, gt = read_dataset(ds_dir), read_poses_csv(run_dir / "gt_camera_poses.csv")
-    idx = gt.index()
-    poses = gt.subset([idx[n] for n in ds.poses.images])
-    meta = ds.meta
-    meta.name = out.name
-    meta.provenance = {**meta.provenance, "stage": "benchmark-truth", "poses_from": str(run_dir / "gt_camera_poses.csv"),
-                       "images_from": str(ds_dir)}
-    with staging_dir(out) as tmp:
-        (tmp / "images").mkdir()
-        for n in ds.poses.images:
-            try:
-                os.link(ds.image_path(n), tmp / "images" / n)
-            except OSError:
-                shutil.copyfile(ds.image_path(n), tmp / "images" / n)
-        shutil.copyfile(ds.sensors_path(), tmp / "sensors.csv")
-        write_dataset_files(tmp, meta, poses)
-    return out
-
-
-def count(ds: Path) -> int:
-    return int(json.loads((ds / "dataset.json").read_text())["count"])
-
-
 def pipeline(conf: BenchConfig, cache: Path) -> dict:
     r = Runner(cache, conf.threads)
     th = ["--threads", conf.threads]
@@ -185,7 +106,7 @@ def pipeline(conf: BenchConfig, cache: Path) -> dict:
     try:
         r.run("train_field_D1", ["train-field", recon, "--out", field, *budget, "--seed", conf.seed, *th, "--quiet"],
               [field])
-        res["field_eval"] = _read_json(field / "eval.json")
+        res["field_eval"] = read_json(field / "eval.json")
         r.run("render_D4", ["render-views", "--field", field, "--from", recon / "dataset", "--points",
                             recon / "points3D.ply", *posegen, "--out", d4], [d4])
     except StepFailed as e:
@@ -196,7 +117,7 @@ def pipeline(conf: BenchConfig, cache: Path) -> dict:
         r.run("render_D4_mesh", ["render-views", "--mesh", cache / "run_D1" / "scene.ply", "--from", recon / "dataset",
                                  "--points", recon / "points3D.ply", *posegen, "--out", d4], [d4])
     res["d4_source"] = d4_source
-    res["d4_report"] = _read_json(d4 / ".render_views" / "report.json")
+    res["d4_report"] = read_json(d4 / ".render_views" / "report.json")
     sets = {"D1": cache / "D1", "D2": cache / "D2", "D4": d4}
     res["counts"] = {k: count(v) for k, v in {**sets, "D3_truth": d3t}.items()}
     # 3. train / eval / fuse per row
@@ -225,7 +146,7 @@ def pipeline(conf: BenchConfig, cache: Path) -> dict:
             "median_L_p_m": m["median_pos_err_m"], "median_L_theta_deg": m["median_ang_err_deg"], "L_m": m["L_m"],
             "eval_ms_per_image_batched": m.get("inference_ms_per_image_batched"),
             "eval_ms_per_image_batch1": m.get("inference_ms_per_image_batch1"),
-            "ekf_raw": _pick(f["raw"]), "ekf_fused": _pick(f["fused"]),
+            "ekf_raw": pick_metrics(f["raw"]), "ekf_fused": pick_metrics(f["fused"]),
             "ekf_gate": f["gate"], "ekf_sensors": f["sensors"], "ekf_frames_before_init": f["frames_before_init"],
             "mean_position_std_m": f["mean_position_std_m"], "mean_rotation_std_deg": f["mean_rotation_std_deg"],
             "timing": {"predict_plain_ms_per_image": 1e3 * tb.get("predict_plain_s_per_image", float("nan")),
@@ -239,31 +160,6 @@ def pipeline(conf: BenchConfig, cache: Path) -> dict:
     res["rows"] = rows
     res["steps"] = r.timings
     return res
-
-
-def _pick(m: dict) -> dict:
-    return {"median_L_p_m": m["median_pos_err_m"], "median_L_theta_deg": m["median_ang_err_deg"], "L_m": m["L_m"],
-            "mean_L_m": m["mean_L_m"]}
-
-
-def _read_json(p: Path):
-    try:
-        return json.loads(p.read_text())
-    except (OSError, json.JSONDecodeError):
-        return None
-
-
-def _code_state() -> dict:
-    """Commit and a digest of the uncommitted diff (the tree is shared with other work in progress)."""
-    import hashlib
-
-    def git(*args: str) -> str:
-        try:
-            return subprocess.run(["git", *args], cwd=ROOT, capture_output=True, text=True, timeout=30).stdout
-        except (OSError, subprocess.SubprocessError):
-            return ""
-    return {"commit": git("rev-parse", "HEAD").strip(), "dirty": git("status", "--short").split("\n")[:40],
-            "diff_sha256": hashlib.sha256(git("diff").encode()).hexdigest()}
 
 
 def paper_comparison(rows: list[dict]) -> dict:
@@ -344,7 +240,7 @@ def main(argv: list[str] | None = None) -> dict:
     res["wall_s_this_invocation"] = time.perf_counter() - t0
     res["wall_s_all_steps"] = sum(v["seconds"] for v in res["steps"].values())
     res["machine"] = f"{os.cpu_count()} CPU cores (shared), device cpu"
-    res["code_state"] = _code_state()
+    res["code_state"] = code_state()
     from nvsaug.dataset import atomic_write_json
 
     path = atomic_write_json(out_dir / ("pose_quick.json" if a.quick else "pose.json"), res)

@@ -20,6 +20,8 @@ def train_field_cmd(
     device: str = typer.Option("auto", "--device", help="auto | cpu | cuda"),
     robust: Optional[bool] = typer.Option(None, "--robust/--no-robust", help="RobustNeRF loss (transient masking)"),
     water: Optional[bool] = typer.Option(None, "--water/--no-water", help="SeaThru-style water medium (default on underwater; --no-water: plain field)"),
+    lamp: Optional[bool] = typer.Option(None, "--lamp/--no-lamp", help="model a lamp at the camera (nearer = "
+                                        "brighter; default on, nvsaug.render.lamp)"),
     depth_weight: Optional[float] = typer.Option(None, "--depth-weight", help="keypoint-depth prior weight (RECON "
                                                  "inputs; default 0.02, 0 = off)"),
     free_space_weight: Optional[float] = typer.Option(None, "--free-space-weight", help="free-space prior weight "
@@ -38,7 +40,7 @@ def train_field_cmd(
     if minutes is not None and iters is not None:
         raise typer.BadParameter("give either --minutes or --iters, not both")
     conf = preset(preset_name, seed=seed, device=device, robust=robust, water_medium=water, distortion_weight=distortion,
-                  depth_weight=depth_weight, free_space_weight=free_space_weight,
+                  lamp=lamp, depth_weight=depth_weight, free_space_weight=free_space_weight,
                   image_max_width=max_width, threads=threads, minutes=minutes, max_iters=iters)
     final = train_field(conf, recon, out, resume=resume, overwrite=overwrite, progress=not quiet) / FINAL
     import json

@@ -51,6 +51,10 @@ class FieldConfig:
     medium_lr: float = 1e-2          # Adam lr of the medium's 9 parameters (decayed like the field's)
     medium_init_sigma: float = 0.1   # σ_attn = σ_bs at the start, 1/m; c_bs starts at the data's veiling light
     medium_start: int = 100          # the medium's parameters are frozen before this step
+    # --- the vehicle's lamp (a light at the camera, nvsaug.render.lamp) ---------------------------------
+    lamp: bool = True                # surface colour × (a + b·spot(φ)·(s_ref/s)²·e^{−σ_attn (s − s_ref)}); --no-lamp
+    lamp_ref_m: float | None = None  # s_ref: None = the median keypoint range of the RECON (else 1 m)
+    lamp_gamma: float = 2.2          # the frames' encoding: light adds in linear radiance (1 = linear frames)
     # --- training ----------------------------------------------------------------------------------
     rays_per_batch: int = 2048
     max_iters: int = 2000

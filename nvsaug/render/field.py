@@ -9,7 +9,8 @@ updates) the MLPs may run in bfloat16 — ``auto`` does so on CPUs with native b
 linear+ReLU, ≈ 10× the fp32 eager MLP rate here) and on CUDA (autocast); the hash-grid encoding, σ = exp(·) and
 the colour sigmoid stay fp32. Renders differ from fp32 by ≈ 65 dB PSNR.
 Optional water medium (SeaThru-NeRF): per-channel attenuation ``σ_attn``, backscatter density ``σ_bs`` and
-colour ``c_bs`` (global, in 1/metre), see :mod:`nvsaug.render.renderer`.
+colour ``c_bs`` (global, in 1/metre), see :mod:`nvsaug.render.renderer`; optional camera lamp (the colour is lit by
+a light at the camera, brighter at shorter range), see :mod:`nvsaug.render.lamp`.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from nvsaug.errors import ConfigError
 from nvsaug.render.config import FieldConfig
 from nvsaug.render.contraction import contract  # noqa: F401 - re-exported
 from nvsaug.render.encoding import HashGrid, sh_encode
+from nvsaug.render.lamp import Lamp
 
 
 @lru_cache(maxsize=None)
@@ -136,6 +138,7 @@ class Field(nn.Module):
             self.medium_attn = nn.Parameter(torch.full((3,), -2.0))
             self.medium_bs = nn.Parameter(torch.full((3,), -2.0))
             self.medium_colour = nn.Parameter(torch.zeros(3))
+        self.lamp = Lamp(conf.lamp_gamma) if conf.lamp else None
 
     # -- density ------------------------------------------------------------------------------------------
     def encode(self, x: torch.Tensor) -> torch.Tensor:

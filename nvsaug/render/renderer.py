@@ -12,6 +12,8 @@ For intervals ``[t_i, t_{i+1})`` (metres ``s = t·scale``, ``δ_i = s_{i+1} − 
   water *behind* a surface inside its interval; the exact form stops at the surface, so a render at a new
   standoff gets the haze of that distance.
 
+With the camera lamp (:mod:`nvsaug.render.lamp`) every ``c_i`` is first lit: ``c_i ⊙ L(s̄_i, φ)``.
+
 Depth is along the optical axis: ``D = z_scale·Σ w_i s̄_i / Σ w_i`` (``s̄`` the interval midpoint); its std
 ``√(Σ w_i (z_scale·s̄_i − D)² / Σ w_i)``; accumulation ``Σ w_i``.
 """
@@ -34,10 +36,15 @@ class RayBundle:
     image_idx: torch.Tensor | None  # (R,) long, or None = mean appearance
 
 
-def composite(sigma, rgb, t0, t1, scale, medium=None, background=None):
-    """Composite (R,K) densities (per normalised unit) and (R,K,3) colours; returns rgb, weights, acc, s_mid."""
+def composite(sigma, rgb, t0, t1, scale, medium=None, background=None, lamp=None, cos_phi=None):
+    """Composite (R,K) densities (per normalised unit) and (R,K,3) colours; returns rgb, weights, acc, s_mid.
+
+    ``lamp`` (:class:`nvsaug.render.lamp.Lamp`) lights the colours first, ``c ⊙ L(s̄_i, φ)``, with ``cos_phi`` (R,)
+    the rays' angle to the optical axis."""
     s0, s1 = t0 * scale, t1 * scale
     delta = (s1 - s0).clamp_min(0)
+    if lamp is not None:
+        rgb = rgb * lamp.light(0.5 * (s0 + s1), cos_phi, medium[0] if medium is not None else None)
     sd = sigma * (delta / scale)                       # σ is per normalised unit
     alpha = 1 - torch.exp(-sd)
     logT = torch.cumsum(sd, dim=1)
@@ -89,7 +96,8 @@ def render_rays(field: Field, grid: OccupancyGrid, rays: RayBundle, edges: torch
     if app is None:
         app = field.appearance_code(rays.image_idx, R, x.device)
     sigma, rgb = field(x, rays.dirs, app)
-    out, w, acc, s_mid = composite(sigma, rgb, t0, t1, scale, field.medium(), field.background)
+    out, w, acc, s_mid = composite(sigma, rgb, t0, t1, scale, field.medium(), field.background, field.lamp,
+                                   rays.z_scale)
     z = rays.z_scale[:, None] * s_mid
     accc = acc.clamp_min(1e-6)
     depth = (w * z).sum(1) / accc

@@ -46,14 +46,18 @@ def cast(origins: np.ndarray, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     return _texture(p, hit_s), t
 
 
-def render_pose(T_wc: np.ndarray, camera: Camera) -> tuple[np.ndarray, np.ndarray]:
-    """True (rgb float (H,W,3), depth along the optical axis (H,W)) of a pose."""
+def render_pose(T_wc: np.ndarray, camera: Camera, lamp: tuple[float, float] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """True (rgb float (H,W,3), depth along the optical axis (H,W)) of a pose.
+
+    ``lamp = (a, b)``: lit by ambient light plus a lamp at the camera, colour × ``(a + b / r²)`` at range r (m)."""
     v, u = np.mgrid[0:camera.height, 0:camera.width].astype(np.float64)
     dc = np.stack([(u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy, np.ones_like(u)], -1)
     n = np.linalg.norm(dc, axis=-1, keepdims=True)
     dw = (dc / n) @ T_wc[:3, :3].T
     o = np.broadcast_to(T_wc[:3, 3], dw.shape)
     rgb, t = cast(o, dw)
+    if lamp is not None:
+        rgb = rgb * (lamp[0] + lamp[1] / np.maximum(t, 0.05) ** 2)[..., None]
     return rgb.astype(np.float32), (t / n[..., 0]).astype(np.float32)
 
 
@@ -68,19 +72,23 @@ def orbit_poses(n: int, radius: float = 1.2, height: float = -0.4, phase: float 
 
 
 def write_toy_dataset(root: Path | str, n: int = 12, width: int = 32, height: int = 24, fov_deg: float = 70.0,
-                      transients: bool = False, seed: int = 0, with_points: bool = True) -> Path:
+                      transients: bool = False, seed: int = 0, with_points: bool = True,
+                      lamp: tuple[float, float] | None = None, poses: list[np.ndarray] | None = None) -> Path:
     """Write the toy scene as a dataset (+ ``points3D.ply`` beside it when ``with_points``).
 
     ``transients``: every image gets a random magenta square (¼ of the width), a stand-in for fish
-    and tether that RobustNeRF should ignore; its mask is saved as ``masks/<name>.npy``.
+    and tether that RobustNeRF should ignore; its mask is saved as ``masks/<name>.npy``. ``lamp``: see
+    :func:`render_pose`; ``poses``: camera-to-world poses instead of the default orbit.
     """
     root = Path(root)
     f = 0.5 * width / np.tan(np.radians(fov_deg) / 2)
     cam = Camera(width, height, f, f, (width - 1) / 2, (height - 1) / 2)
     rng = np.random.default_rng(seed)
     names, pos, quats = [], [], []
-    for k, T in enumerate(orbit_poses(n)):
-        rgb, _ = render_pose(T, cam)
+    poses = orbit_poses(n) if poses is None else poses
+    n = len(poses)
+    for k, T in enumerate(poses):
+        rgb, _ = render_pose(T, cam, lamp)
         img = (np.clip(rgb, 0, 1) * 255 + 0.5).astype(np.uint8)
         name = f"{k:04d}.png"
         if transients:

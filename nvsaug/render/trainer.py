@@ -200,6 +200,13 @@ class Trainer:
                 s0 = torch.tensor(float(conf.medium_init_sigma), device=device)
                 f.medium_attn.fill_(float(torch.log(torch.expm1(s0))))
                 f.medium_bs.fill_(float(torch.log(torch.expm1(s0))))
+        if f.lamp is not None:
+            medium = medium + [f.lamp.ambient, f.lamp.power, f.lamp.spot_knots]
+            with torch.no_grad():
+                ref = conf.lamp_ref_m
+                if ref is None and data.depth_obs is not None and len(data.depth_obs):
+                    ref = float(data.depth_obs.t.median()) * data.box.scale
+                f.lamp.ref_m.fill_(float(ref) if ref and ref > 0 else 1.0)
         ids = {id(p) for p in medium}
         groups = [{"params": [p for p in self.model.parameters() if id(p) not in ids], "lr": conf.lr, "base_lr": conf.lr}]
         if medium:
@@ -469,4 +476,9 @@ def _run(trainer: Trainer, out: Path, progress: bool) -> None:
         log.close()
     _save(out / FINAL, trainer.state())
     ev = trainer.evaluate(c.final_eval_width, metrics=("psnr", "ssim"))
-    atomic_write_json(out / "eval.json", {"step": trainer.step, "elapsed_s": trainer.elapsed, **ev})
+    f = trainer.model.field
+    learned = {"lamp": f.lamp.summary()} if f.lamp is not None else {}
+    if f.water_medium:
+        learned["medium"] = {k: v.detach().cpu().tolist() for k, v in zip(("attn_per_m", "backscatter_per_m", "colour"),
+                                                                          f.medium())}
+    atomic_write_json(out / "eval.json", {"step": trainer.step, "elapsed_s": trainer.elapsed, **ev, **learned})

@@ -7,8 +7,9 @@ Cues of one render (depth ``d`` along the optical axis, accumulation ``a``, dept
   ``σ_d/d`` over opaque pixels.
 * multi-view ``support``: on a grid of pixels, the surface point ``X = c + R·(K⁻¹[u,v,1]ᵀ·d)`` of every opaque
   pixel is *supported* when at least ``min_views`` training cameras j saw it, i.e. it projects into image j in
-  front of the camera, is not occluded there (``z_j(X) ≤ (1 + τ)·D_j(u_j, v_j)`` with ``D_j`` the field's own
-  depth map of training view j, which must be opaque), from a comparable distance
+  front of the camera and lies on the surface that view j saw there (``|z_j(X) − D_j(u_j, v_j)| ≤ τ·D_j`` with
+  ``D_j`` the field's own depth map of training view j, which must be opaque: behind it X was occluded, in front of
+  it X sits in space that view j saw through, so a floater is not supported), from a comparable distance
   (``1/r ≤ ‖X − c_j‖ / ‖X − c‖ ≤ r``) and angle (``∠(X − c, X − c_j) ≤ θ_max``). A fog wall (a camera inside
   density that the training views saw from metres away) and surfaces that no training view saw well are not
   supported. ``support`` = supported pixels / max(opaque pixels, ``min_opaque``·pixels): a view that renders
@@ -32,8 +33,11 @@ class TrustConfig:
     train_width: int = 64            #: width of the training views' depth maps
     min_accumulation: float = 0.5    #: a_min: a pixel carries a surface
     spread_rel: float = 0.1          #: ρ of ``confidence``
-    occlusion_tol: float = 0.08      #: τ: relative depth tolerance of the visibility test
-    max_distance_ratio: float = 2.0  #: r
+    occlusion_tol: float = 0.12      #: τ: relative depth tolerance of the on-the-surface test
+    # r: a view 1.5× nearer than every training view needs 1.5× their resolution. On benchmarks/field.py's pillar
+    # (lamp field, 40 moved views) r = 2 / τ = 0.08 kept 4 views < 20 dB (ρ 0.17, precision 0.85, recall 0.67);
+    # r = 1.5 / τ = 0.12 keeps 1 (ρ 0.58, precision 0.95, recall 0.58); basin and turbid keep 100 % either way
+    max_distance_ratio: float = 1.5
     max_angle_deg: float = 40.0      #: θ_max
     min_views: int = 2
     min_opaque: float = 0.5          #: support's denominator is at least this share of the sampled pixels
@@ -92,7 +96,9 @@ class TrainingViews:
         ui = np.where(inside, ui, 0).astype(np.int64)
         vi = np.where(inside, vi, 0).astype(np.int64)
         D = self.depth[np.arange(len(C))[:, None], vi, ui]
-        visible = inside & (D > 0) & (z <= (1 + conf.occlusion_tol) * D)
+        # on the surface that view j saw: not behind it (occluded) and not in front of it (in the free space that
+        # view j saw through, where a floater or a haze blob of the render sits)
+        visible = inside & (D > 0) & (np.abs(z - D) <= conf.occlusion_tol * D)
         r_new = np.linalg.norm(X - c_new, axis=-1)                                # (P,)
         to_j = X[None] - C[:, None]                                               # (N,P,3)
         r_j = np.linalg.norm(to_j, axis=-1)

@@ -10,7 +10,8 @@ import typer
 
 def train_pose(
     train: list[str] = typer.Option(..., "--train", help="training dataset(s): PATH or PATH:SPLIT (repeatable)"),
-    val: Optional[str] = typer.Option(None, "--val", help="validation dataset PATH or PATH:SPLIT (early stopping)"),
+    val: Optional[list[str]] = typer.Option(None, "--val", help="validation dataset PATH or PATH:SPLIT (early "
+                                            "stopping; repeatable: the rows of all are pooled)"),
     out: Path = typer.Option(..., "--out", help="model folder to write"),
     config: str = typer.Option("C6", "--config", help="named configuration C1..C6 or 'custom'"),
     arch: Optional[str] = typer.Option(None, "--arch", help="cnn | lstm"),
@@ -29,7 +30,17 @@ def train_pose(
     optimizer: Optional[str] = typer.Option(None, "--optimizer", help="adam | sgd"),
     dropout: Optional[float] = typer.Option(None, "--dropout"),
     patience: Optional[int] = typer.Option(None, "--patience", help="early-stopping patience (epochs)"),
+    lr_drop: Optional[float] = typer.Option(None, "--lr-drop", help="plateau schedule: lr ← lr·F after "
+                                            "--lr-drop-patience epochs without a new best val loss (0 = off)"),
+    lr_drop_patience: Optional[int] = typer.Option(None, "--lr-drop-patience", help="epochs (default 2)"),
     jitter: Optional[bool] = typer.Option(None, "--jitter/--no-jitter", help="colour jitter at training time"),
+    jitter_brightness: Optional[float] = typer.Option(None, "--jitter-brightness",
+                                                      help="jitter: brightness factor drawn from [1−a, 1+a]"),
+    jitter_contrast: Optional[float] = typer.Option(None, "--jitter-contrast",
+                                                    help="jitter: contrast factor drawn from [1−a, 1+a]"),
+    jitter_saturation: Optional[float] = typer.Option(None, "--jitter-saturation",
+                                                      help="jitter: saturation factor drawn from [1−a, 1+a]"),
+    jitter_hue: Optional[float] = typer.Option(None, "--jitter-hue", help="jitter: hue shift drawn from [−h, h]"),
     pretrained: Optional[Path] = typer.Option(None, "--pretrained", help="backbone state-dict file (never downloaded)"),
     seed: Optional[int] = typer.Option(None, "--seed"),
     grid: bool = typer.Option(False, "--grid", help="small search over lr × weight decay (× β for the β-loss)"),
@@ -48,9 +59,11 @@ def train_pose(
     conf = named_config(config, arch=arch, backbone=backbone, colour=colour, loss=loss, beta=beta, d=d,
                         approx_angle=approx_angle, epochs=epochs, batch_size=batch_size, image_size=image_size,
                         lr=lr, weight_decay=weight_decay, optimizer=optimizer, dropout=dropout,
-                        patience=patience, jitter=jitter, seed=seed,
+                        patience=patience, lr_drop=lr_drop, lr_drop_patience=lr_drop_patience, jitter=jitter, jitter_brightness=jitter_brightness,
+                        jitter_contrast=jitter_contrast, jitter_saturation=jitter_saturation, jitter_hue=jitter_hue,
+                        seed=seed,
                         pretrained=str(pretrained) if pretrained else None)
-    path = train_mod.main(conf, train, val, out, device=device, resume=resume, grid=grid)
+    path = train_mod.main(conf, train, list(val) if val else None, out, device=device, resume=resume, grid=grid)
     import json
 
     s = json.loads((path / train_mod.SUMMARY_FILE).read_text())

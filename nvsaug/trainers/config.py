@@ -52,6 +52,8 @@ class PoseTrainConfig:
     batch_size: int = 32
     epochs: int = 100
     patience: int = 10             # early stopping on validation loss (epochs without improvement)
+    lr_drop: float = 0.0           # > 0: lr ← lr·lr_drop after lr_drop_patience epochs without a new best val loss
+    lr_drop_patience: int = 2
     jitter: bool = False           # colour jitter at training time (nvsaug.augment.jitter)
     jitter_brightness: float = 0.4
     jitter_contrast: float = 0.4
@@ -73,6 +75,9 @@ class PoseTrainConfig:
             raise ConfigError(f"dropout must be in [0, 1), got {self.dropout}")
         if self.image_size < 16:
             raise ConfigError(f"image_size must be >= 16, got {self.image_size}")
+        if not 0.0 <= self.lr_drop < 1.0 or self.lr_drop_patience < 1:
+            raise ConfigError(f"lr_drop must be in [0, 1) and lr_drop_patience >= 1, got {self.lr_drop}, "
+                              f"{self.lr_drop_patience}")
         if self.batch_size < 1 or self.epochs < 0:
             raise ConfigError("batch_size must be >= 1 and epochs >= 0")
         if self.arch == "lstm" and self.feature_dim != 2048:

@@ -3,8 +3,9 @@
 One epoch = one shuffled pass over the training rows in batches of ``batch_size``; the loss
 (:class:`nvsaug.trainers.losses.PoseLoss`) is computed on de-normalised positions (metres). After each
 epoch the validation rows are predicted without dropout or jitter; the model with the lowest validation
-loss is ``MODEL/model.pt``; training stops after ``patience`` epochs without improvement. The
-validation summary also has ``L_m = median L_p + d·median θ`` (exact θ), used to pick the grid winner
+loss is ``MODEL/model.pt``; training stops after ``patience`` epochs without improvement. With ``lr_drop > 0``
+the learning rate is multiplied by ``lr_drop`` after every ``lr_drop_patience`` epochs without a new best
+validation loss (a plateau schedule; the count restarts after each drop). The validation summary also has ``L_m = median L_p + d·median θ`` (exact θ), used to pick the grid winner
 (comparable across β).
 
 Determinism: ``torch.manual_seed(seed)``, numpy seed, per-epoch shuffling generator seeded with
@@ -124,7 +125,7 @@ def train_one(conf: PoseTrainConfig, train: PoseSamples, val: PoseSamples | None
                                        conf.jitter_hue)) if conf.jitter else None
     ds = PoseTensorDataset(tr_img, train.positions, train.quats)
 
-    start_epoch, best, best_epoch, bad, history, wall0 = 0, float("inf"), -1, 0, [], 0.0
+    start_epoch, best, best_epoch, bad, history, wall0, since_drop = 0, float("inf"), -1, 0, [], 0.0, 0
     best_val: dict = {}
     last = out / LAST_FILE
     if resume and last.is_file():
@@ -138,6 +139,7 @@ def train_one(conf: PoseTrainConfig, train: PoseSamples, val: PoseSamples | None
         torch.set_rng_state(ck["torch_rng"])
         start_epoch, best, best_epoch, bad = ck["epoch"] + 1, ck["best"], ck["best_epoch"], ck["bad"]
         history, wall0, best_val = ck["history"], ck["wall_s"], ck.get("best_val", {})
+        since_drop = ck.get("since_drop", 0)
     t_start = time.perf_counter()
     stopped_early = False
     best_state = None
@@ -151,6 +153,7 @@ def train_one(conf: PoseTrainConfig, train: PoseSamples, val: PoseSamples | None
         torch_save_atomic({"config": conf.to_dict(), "model": model.state_dict(), "loss": loss_fn.state_dict(),
                            "optimizer": opt.state_dict(), "torch_rng": torch.get_rng_state(), "epoch": epoch,
                            "best": best, "best_epoch": best_epoch, "bad": bad, "history": history,
+                           "since_drop": since_drop,
                            "best_val": best_val, "wall_s": wall0 + time.perf_counter() - t_start}, last)
     epochs = range(start_epoch, conf.epochs)
     bar = None
@@ -188,10 +191,15 @@ def train_one(conf: PoseTrainConfig, train: PoseSamples, val: PoseSamples | None
                "lr": opt.param_groups[0]["lr"], "seconds": time.perf_counter() - te}
         history.append(rec)
         if v["loss"] < best:
-            best, best_epoch, bad, best_val = v["loss"], epoch, 0, v
+            best, best_epoch, bad, best_val, since_drop = v["loss"], epoch, 0, v, 0
             best_state = {k: t.detach().clone() for k, t in model.state_dict().items()}
         else:
             bad += 1
+            since_drop += 1
+            if conf.lr_drop > 0 and since_drop >= conf.lr_drop_patience:
+                for g in opt.param_groups:
+                    g["lr"] *= conf.lr_drop
+                since_drop = 0
         if (epoch + 1) % max(checkpoint_every, 1) == 0 or epoch + 1 == conf.epochs or bad >= conf.patience:
             write_checkpoints(epoch)
         if bar is not None:
@@ -206,6 +214,8 @@ def train_one(conf: PoseTrainConfig, train: PoseSamples, val: PoseSamples | None
         ",".join(repr(h[c]) if isinstance(h[c], float) else str(h[c]) for c in cols) + "\n" for h in history))
     summary = {"config": conf.to_dict(), "data": data, "normalizer": norm.to_dict(), "best_epoch": best_epoch,
                "best_val_loss": best, "best_val": best_val, "epochs_run": len(history),
+               "final_train_loss": history[-1]["train_loss"] if history else None,
+               "best_epoch_train_loss": next((h["train_loss"] for h in history if h["epoch"] == best_epoch), None),
                "stopped_early": stopped_early or bad >= conf.patience, "device": str(dev),
                "wall_s": wall0 + time.perf_counter() - t_start, "torch": torch.__version__,
                "pretrained_info": model.pretrained_info, "finished": True}
@@ -220,16 +230,18 @@ def grid_configs(conf: PoseTrainConfig) -> list[PoseTrainConfig]:
             for lr, wd, b in itertools.product(conf.grid_lr, conf.grid_weight_decay, betas)]
 
 
-def main(conf: PoseTrainConfig, train: list[str | Path], val: str | Path | None, out: Path | str,
+def main(conf: PoseTrainConfig, train: list[str | Path], val: str | Path | list[str | Path] | None, out: Path | str,
          device: str = "auto", resume: bool = False, grid: bool = False, progress: bool = True) -> Path:
     """Train into ``out`` (see :mod:`nvsaug.trainers.checkpoint` for the folder). ``train``/``val`` are
-    ``PATH`` or ``PATH:SPLIT``. With ``grid``, every :func:`grid_configs` run goes to ``out/grid/<tag>/``
-    and the one with the lowest validation ``L_m`` is copied to ``out``. Returns ``out``."""
+    ``PATH`` or ``PATH:SPLIT`` (``val`` may be a list: its rows are pooled into one validation set). With
+    ``grid``, every :func:`grid_configs` run goes to ``out/grid/<tag>/`` and the one with the lowest
+    validation ``L_m`` is copied to ``out``. Returns ``out``."""
     out = Path(out)
     if not train:
         raise ConfigError("no training dataset given (--train PATH[:split] ...)")
     tr = load_samples(list(train))
-    va = load_samples([val]) if val else None
+    vals = list(val) if isinstance(val, (list, tuple)) else ([val] if val else [])
+    va = load_samples(vals) if vals else None
     cache: dict = {}
     if not grid:
         train_one(conf, tr, va, out, device, resume, progress, cache)

@@ -4,8 +4,8 @@ import pytest
 
 from nvsaug.render.config import preset
 
-# the toy scene is in air: no water medium (its own tests opt in)
-TINY = dict(water_medium=False, levels=4, log2_table_size=12, base_resolution=8, max_resolution=96, hidden_dim=32, colour_hidden_dim=32,
+# the toy scene is in air and lit evenly: no water medium and no camera lamp (their own tests opt in)
+TINY = dict(water_medium=False, lamp=False, levels=4, log2_table_size=12, base_resolution=8, max_resolution=96, hidden_dim=32, colour_hidden_dim=32,
             colour_layers=1, appearance_dim=4, grid_resolution=32, coarse_steps_inner=48, fine_samples=16,
             rays_per_batch=512, grid_warmup_steps=32, grid_update_every=8, eval_every=0, checkpoint_every=0,
             holdout_every=0, lr=2e-2, lr_final=2e-3)

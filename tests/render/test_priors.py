@@ -119,6 +119,29 @@ def test_trust_low_for_unobserved_view(tiny_field):
     t_near = r.trust(near, cam, r.render(near, cam))
     t_away = r.trust(away, cam, r.render(away, cam))
     print("trust near", t_near, "away", t_away)
-    assert t_near["trust"] > 0.35, t_near
+    # support needs the rendered surface to agree (±12 %) with the depth that ≥ 2 training views rendered; the tiny
+    # field's depth is within 10-27 % (test_field.py), so a third of the near view's pixels pass
+    assert t_near["trust"] > 0.3, t_near
     assert t_away["trust"] < 0.15, t_away
     assert t_near["trust"] > t_away["trust"] + 0.3
+
+
+def test_trust_support_needs_the_surface_a_training_view_saw():
+    """A point on the surface that two training views saw is supported; a floater in the space they saw through,
+    and a point hidden behind that surface, are not."""
+    from types import SimpleNamespace
+
+    from nvsaug.dataset import Camera
+    from nvsaug.render.trust import TrainingViews, TrustConfig
+
+    class Wall:                         # every training view sees a wall 2 m ahead (z-depth 2 everywhere)
+        def render(self, T, cam):
+            return SimpleNamespace(depth=np.full((cam.height, cam.width), 2.0), accumulation=np.ones((cam.height, cam.width)))
+
+    cam = Camera(64, 48, 50.0, 50.0, 31.5, 23.5)
+    T = np.stack([np.eye(4), np.eye(4)])
+    T[1, 0, 3] = 0.1                    # two views 10 cm apart, both looking along +z
+    views = TrainingViews(Wall(), T, cam, TrustConfig())
+    X = np.array([[0.05, 0.0, 2.0], [0.05, 0.0, 1.2], [0.05, 0.0, 2.6]])   # on the wall, floater, behind it
+    counts = views.support_counts(X, np.array([0.05, 0.0, 0.0]))
+    assert counts.tolist() == [2, 0, 0]

@@ -1,0 +1,1130 @@
+"""The paper's tables on synthetic runs with exact truth: seeded, trained to convergence, beside the paper.
+
+**Data** (the paper's design at one stated scale ``--scale s``). Basin runs (``nvsaug synth basin``, 320×240,
+10 Hz camera) at mean depths D1 −1.5 m, D2 −3 m, D3 −4 m with different noise seeds, ingested at ``rate`` (5 Hz),
+each run ``N_k/rate`` seconds long for ``N_k = round(s·P_k)`` frames with the paper's sizes
+``P = {D1 2165, D2 2956, D3 933, D4 4193}`` (the sizes are run lengths: every run starts on the same lawnmower
+path, 12 s per lane, so the shorter D3 flies the start of what D1 and D2 flew, at its own depth); training labels
+are ingest's (USBL x/y, altimeter z, compass), as for a real run. D4: ``recon D1`` → ``train-field`` →
+``render-views`` at posegen depth offsets (positive = deeper, toward D2/D3) and standoff offsets, rendered at the
+pose regressor's input size. ``⌈o·N_4⌉`` poses are rendered (oversampling ``o``) and D4 keeps ``N_4`` of the views
+whose ``trust`` column (render-views, multi-view support of the rendered surface) is ``≥ --min-trust``; a
+shortfall is reported. The sea variant (``synth --turbidity sea``, recon ``--enhance clahe``) is the paper's
+D5 / D6 / D7 analogue: D5 (train, −1.5 m, size of D1), D6 (test, −4 m, size of D3), D7 (rendered from D5,
+size of D4) — those sizes are our choice, the paper's D5–D7 sizes are not used here.
+
+**Splits.** Every training set is split at random (seed 0) into train / val = ``1 − v`` / ``v`` (``v = 0.15``);
+validation (early stopping) pools the val rows of all training sets of a row, never a test frame. The
+configuration table uses D1 with the paper's 60 / 20 / 20 split (train / val / *test*). Test sets carry the
+run's true camera poses (``gt_camera_poses.csv``), so every error is against the truth.
+
+**Training.** ``nvsaug train-pose`` (Adam, lr 1e-3, batch 16, random init, no pretrained weights), the lr times 0.3
+after 2 epochs without a new best pooled val loss (``--lr-drop``), early stopping after ``patience`` (5) such
+epochs, at most ``epochs`` (30); the model kept is the best-val epoch.
+Every row reports the epochs run, the best epoch, whether it stopped early and the final training loss. CPU
+configs (default): C1 = GoogLeNet (as cheap as ResNet18 on a CPU), C2–C6 with ``--backbone`` (ResNet18) at
+``image_size``² (96); ``--paper-configs`` runs C1–C6 exactly (GoogLeNet / ResNet50, LSTM, 224²). The
+generalization and sea tables use ``--general-config`` (C6, or ``best``: the lowest mean L of the config table).
+
+**Metrics** (CONVENTIONS.md): per test frame ``L_p = ‖p − p̂‖₂`` and the exact angle ``θ``; a cell is
+``L = median L_p + d·median θ`` (θ in rad, d = 3 m, eval-pose's ``L_m``), ``L_p`` = median L_p, ``L_θ`` = median θ
+(deg). Over the ``n`` seeds a cell is ``mean ± std`` with the sample std ``√(Σ(x − x̄)²/(n − 1))``. The relative
+change of a step a → b is ``Δ = (L̄_b − L̄_a)/L̄_a`` (of the seed means), printed beside the per-seed paired change
+``mean_s((L_b,s − L_a,s)/L_a,s) ± std`` and the paper's (+D4 −30 %, +jitter −61.5 %, +EKF 0.20 → 0.11 m = −45 %).
+"+EKF" rows: ``nvsaug fuse`` of the row's model on the test run with compass + altimeter (MC dropout).
+
+**Jitter.** The render-vs-real gap is measured on the images as the network sees them (``image_size``², area
+resampling) with :func:`nvsaug.qa.metrics.image_stats` plus mean chroma and noise (:func:`noise_sigma`), D4
+against D1 and D2 (D7 against D5), and turned into torchvision ColorJitter ranges by :func:`jitter_from_gap`.
+The sensitivity table trains D1+D2+D4 with jitter ``none`` / ``measured`` / ``2x`` (and ``default``: 0.4, 0.4,
+0.4, 0.1 on request). Noise and sharpness gaps are reported but colour jitter does not cover them.
+
+**Outputs.** Prints the tables, writes ``benchmarks/out/paper.json`` (``paper_quick.json``) and the plots in
+``benchmarks/out/paper_plots/`` (``paper_quick_plots/``): CDFs of position and angle error per row and table, and
+the D3 trajectory (truth, raw, +EKF). Each step is one ``nvsaug`` command cached under
+``benchmarks/out/paper_cache[_quick]`` (``benchmarks/_steps.py``): a rerun skips finished steps, changed
+arguments redo them. ``--jobs 2`` runs two training chains at once (one torch thread each).
+
+**Budget.** Default: scale 0.04 (D1 87, D2 118, D3 37, D4 168 of 210 rendered; D5 87, D6 37, D7 168), 3 seeds,
+39 models (config 6, generalization + jitter 5, sea 2 per seed), ``--jobs 2``: estimated ≈ 2 h on 2 idle cores
+(1.6–2.3 h for 18–30 epochs per model), from steps measured niced on a shared machine at scale 0.05: one
+D1+D2+D4 model (396 train + 70 val images, 96², C6/ResNet18) ran 18 epochs in 552 s (13.7 images/s on one
+core); data phase ≈ 25 min (synth 36–85 s per run, recon 59–130 s, field 4 min each, render 1.4 s per view).
+``--quick``: scale 0.01, 2 seeds, 64², 3 epochs, 160×120 runs, 15 field steps, in-process: 7.5 min on one niced
+core (the 160×120 sea run does not register, so its D7 comes from the scene mesh and the table says so).
+
+Run:  ``.venv/bin/python benchmarks/paper.py [--quick] [--scale S] [--seeds N] [--tables config,general,sea]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import math
+import os
+import shutil
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor, as_completed
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _steps import (ROOT, Runner, StepFailed, code_state, count, dataset_digest, file_digest,  # noqa: E402
+                    linked_dataset, pick_metrics, read_json)
+
+#: the paper's dataset sizes (frames)
+PAPER_SIZES = {"D1": 2165, "D2": 2956, "D3": 933, "D4": 4193}
+#: sea analogue sizes: our choice (D5 like D1, D6 like D3, D7 like D4)
+SEA_SIZES = {"D5": PAPER_SIZES["D1"], "D6": PAPER_SIZES["D3"], "D7": PAPER_SIZES["D4"]}
+RUNS = {  # real (camera) runs: depth (world z), noise seed, turbidity
+    "D1": (-1.5, 1, "clear"), "D2": (-3.0, 2, "clear"), "D3": (-4.0, 3, "clear"),
+    "D5": (-1.5, 5, "sea"), "D6": (-4.0, 6, "sea"),
+}
+RENDERED = {"D4": "D1", "D7": "D5"}  # rendered set → the run its field is trained on
+#: the paper's reported relative changes of L (issue 12); None: not known here
+PAPER = {"d4": -0.30, "jitter": -0.615, "ekf_from_m": 0.20, "ekf_to_m": 0.11, "ekf": (0.11 - 0.20) / 0.20}
+CONFIGS = ("C1", "C2", "C3", "C4", "C5", "C6")
+TABLES = ("config", "general", "sea")
+JITTER_DEFAULT = {"brightness": 0.4, "contrast": 0.4, "saturation": 0.4, "hue": 0.1}
+STATS = ("brightness", "contrast", "chroma", "cast_a", "cast_b", "sharpness", "noise")
+
+
+@dataclass
+class PaperConfig:
+    """Sizes and settings of one run (``full()``: the default, ``quick()``: a smoke test)."""
+
+    scale: float = 0.04              # every dataset = round(scale · paper size): D1 87, D2 118, D3 37, D4 168
+    seeds: int = 3                   # training seeds per row (init + batch order); data and D4 are fixed
+    tables: str = "config,general,sea"
+    rate: float = 5.0                # frames kept per second by ingest; run length = N / rate
+    fps: float = 10.0
+    width: int = 320
+    height: int = 240
+    recon_max_image_size: int = 1600
+    field_minutes: float | None = 4.0
+    field_iters: int | None = None
+    depth_offsets: str = "1,2"       # D4 at D1's depth +1 / +2 m deeper (−2.5 / −3.5 m, toward D2/D3)
+    standoff_offsets: str = "-0.5,0,0.5"
+    min_trust: float = 0.5           # D4 keeps renders with trust ≥ this (README: 0.5 keeps the ≥ 20 dB views)
+    trust_oversample: float = 1.25   # poses rendered per D4 view kept (when min_trust > 0)
+    image_size: int = 96
+    backbone: str = "resnet18"       # CPU backbone of C2–C6 (C1 keeps GoogLeNet)
+    paper_configs: bool = False      # C1–C6 exactly (GoogLeNet / ResNet50, LSTM) at 224²
+    general_config: str = "C6"       # config of the generalization / sea tables, or "best"
+    batch_size: int = 16
+    epochs: int = 30                 # cap; early stopping ends most rows before
+    patience: int = 5                # early stopping: epochs without a new best pooled val loss
+    lr: float = 1e-3
+    lr_drop: float = 0.3             # plateau schedule: lr × 0.3 after lr_drop_patience epochs without a new best
+    lr_drop_patience: int = 2
+    val_fraction: float = 0.15
+    d: float = 3.0                   # basin: mean camera-to-structure distance (m)
+    mc_samples: int = 50             # MC-dropout samples of fuse
+    gate_prob: float = 0.999         # fuse's χ² gate (1 disables it)
+    jitter_levels: str = "none,measured,2x"
+    jobs: int = 2                    # training chains at once (subprocesses, one torch thread each)
+    inprocess: bool = False          # run the nvsaug commands in this interpreter (no start-up per step)
+    device: str = "cpu"              # train-pose / eval-pose / fuse / render-views device (cuda for --paper-configs)
+    threads: int = 1                 # torch threads of each pose-training / eval step
+    field_threads: int = 2           # train-field runs alone in the data phase: both cores
+    seed: int = 0                    # seed of data-side steps (recon, field, posegen, splits)
+
+    @staticmethod
+    def full() -> "PaperConfig":
+        return PaperConfig()
+
+    @staticmethod
+    def quick() -> "PaperConfig":
+        return PaperConfig(scale=0.01, seeds=2, width=160, height=120,
+                           recon_max_image_size=640, field_minutes=None, field_iters=15, field_threads=1,
+                           min_trust=0.0, image_size=64,
+                           batch_size=8, epochs=3, patience=1, lr_drop_patience=1, mc_samples=10, jobs=1,
+                           inprocess=True)
+
+    def table_list(self) -> list[str]:
+        t = [x.strip() for x in self.tables.split(",") if x.strip()]
+        bad = [x for x in t if x not in TABLES]
+        if bad:
+            raise SystemExit(f"--tables: unknown {bad}; choose from {','.join(TABLES)}")
+        return t
+
+    def jitter_list(self) -> list[str]:
+        lv = [x.strip() for x in self.jitter_levels.split(",") if x.strip()]
+        bad = [x for x in lv if x not in ("none", "measured", "2x", "default")]
+        if bad:
+            raise SystemExit(f"--jitter-levels: unknown {bad}; choose from none,measured,2x,default")
+        return lv
+
+
+def sizes(scale: float) -> dict[str, int]:
+    """``N_k = max(4, round(scale · P_k))`` for D1–D7 (P: the paper's sizes, sea analogue of module doc)."""
+    return {k: max(4, int(round(scale * v))) for k, v in {**PAPER_SIZES, **SEA_SIZES}.items()}
+
+
+# ----------------------------------------------------------------------------------------------------------
+# statistics: mean ± std over seeds, relative change of a step
+# ----------------------------------------------------------------------------------------------------------
+
+def mean_std(values) -> dict:
+    """``{"mean": x̄, "std": s, "n": n}`` over the finite values, ``s = √(Σ(x − x̄)²/(n − 1))`` (0 for n = 1)."""
+    v = np.asarray([x for x in values if x is not None], dtype=np.float64)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return {"mean": None, "std": None, "n": 0}
+    return {"mean": float(v.mean()), "std": float(v.std(ddof=1)) if v.size > 1 else 0.0, "n": int(v.size)}
+
+
+def rel_change(a: float | None, b: float | None) -> float | None:
+    """``Δ = (b − a)/a`` (negative = b is better); None when undefined."""
+    if a is None or b is None or not np.isfinite(a) or not np.isfinite(b) or a == 0:
+        return None
+    return float((b - a) / a)
+
+
+def paired_change(a: dict[int, float], b: dict[int, float]) -> dict:
+    """Per-seed ``(b_s − a_s)/a_s`` over the seeds both have, as :func:`mean_std`."""
+    return mean_std([rel_change(a[s], b[s]) for s in sorted(set(a) & set(b))])
+
+
+def fmt_ms(c: dict | None, digits: int = 3) -> str:
+    if not c or c.get("mean") is None:
+        return "—"
+    return f"{c['mean']:.{digits}f} ± {c['std']:.{digits}f}" + (f" (n={c['n']})" if c["n"] < 2 else "")
+
+
+def fmt_pct(x: float | None) -> str:
+    return "—" if x is None else f"{100 * x:+.1f} %"
+
+
+# ----------------------------------------------------------------------------------------------------------
+# image statistics → jitter ranges
+# ----------------------------------------------------------------------------------------------------------
+
+def noise_sigma(y: np.ndarray) -> float:
+    """Immerkær's (1996) noise estimate of a grey image ``y`` (0–255):
+    ``σ = √(π/2) · Σ|y ∗ N| / (6 (W − 2)(H − 2))``, ``N = [[1, −2, 1], [−2, 4, −2], [1, −2, 1]]`` (the Laplacian
+    difference that cancels smooth structure)."""
+    import cv2
+
+    y = np.asarray(y, np.float64)
+    if y.shape[0] < 3 or y.shape[1] < 3:
+        return float("nan")
+    k = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float64)
+    conv = cv2.filter2D(y, cv2.CV_64F, k, borderType=cv2.BORDER_REFLECT)[1:-1, 1:-1]
+    return float(math.sqrt(math.pi / 2) * np.abs(conv).sum() / (6.0 * conv.shape[0] * conv.shape[1]))
+
+
+def image_stats_row(img: np.ndarray) -> dict[str, float]:
+    """QA's brightness, contrast, colour cast (a*, b*), sharpness (:func:`nvsaug.qa.metrics.image_stats`) plus
+    mean chroma ``mean √(a*² + b*²)`` (what ColorJitter's saturation scales) and :func:`noise_sigma` of 255·Y."""
+    import cv2
+
+    from nvsaug.qa import metrics as M
+
+    s = M.image_stats(img)
+    f = M.to_float(img)
+    lab = cv2.cvtColor(np.ascontiguousarray(f), cv2.COLOR_RGB2LAB)
+    return {"brightness": s["brightness"], "contrast": s["contrast"], "cast_a": s["cast_a"], "cast_b": s["cast_b"],
+            "chroma": float(np.hypot(lab[..., 1], lab[..., 2]).mean()), "sharpness": s["sharpness"],
+            "noise": noise_sigma(255.0 * (f @ M.LUMA))}
+
+
+def set_stats(ds_dir: Path, size: int, max_images: int = 200) -> dict[str, list[float]]:
+    """Per-image :func:`image_stats_row` of up to ``max_images`` evenly spaced images of a dataset, each
+    resampled to ``size``² as the pose regressor sees it (``nvsaug.trainers.data.load_images``)."""
+    from nvsaug.dataset import read_dataset
+    from nvsaug.trainers.data import load_images
+
+    ds = read_dataset(ds_dir)
+    names = list(ds.poses.images)
+    pick = np.unique(np.linspace(0, len(names) - 1, min(max_images, len(names))).round().astype(int))
+    imgs = load_images([ds.image_path(names[i]) for i in pick], size)
+    rows = [image_stats_row(im) for im in imgs]
+    return {k: [r[k] for r in rows] for k in STATS}
+
+
+def gap(real: dict[str, list[float]], gen: dict[str, list[float]]) -> dict:
+    """Generated vs real: per statistic the means and the ratio ``gen/real``; the hue angle of the mean colour
+    cast ``h = atan2(b*, a*)`` of each and their difference (deg)."""
+    out = {}
+    for k in STATS:
+        r, g = float(np.mean(real[k])), float(np.mean(gen[k]))
+        out[k] = {"real_mean": r, "generated_mean": g, "real_std": float(np.std(real[k])),
+                  "generated_std": float(np.std(gen[k])), "ratio": g / r if r else None, "diff": g - r}
+    hr = math.degrees(math.atan2(out["cast_b"]["real_mean"], out["cast_a"]["real_mean"]))
+    hg = math.degrees(math.atan2(out["cast_b"]["generated_mean"], out["cast_a"]["generated_mean"]))
+    out["hue_deg"] = {"real": hr, "generated": hg, "diff": (hg - hr + 180.0) % 360.0 - 180.0,
+                      "cast_real": math.hypot(out["cast_a"]["real_mean"], out["cast_b"]["real_mean"]),
+                      "cast_generated": math.hypot(out["cast_a"]["generated_mean"], out["cast_b"]["generated_mean"])}
+    return out
+
+
+def jitter_from_gap(gaps: list[dict], min_cast: float = 1.0, max_factor: float = 1.0) -> dict[str, float]:
+    """ColorJitter ranges that cover the measured gap(s) (the largest over the real references).
+
+    torchvision draws a brightness factor ``b ∈ [1 − a_b, 1 + a_b]`` (multiplies the image), a contrast factor
+    ``c`` (scales ``std(Y)`` about the mean grey), a saturation factor (scales chroma) and a hue shift in
+    ``[−a_h, a_h]`` turns of the hue circle, so ``a_b = |B_g/B_r − 1|``, ``a_c = |C_g/C_r − 1|``,
+    ``a_s = |χ_g/χ_r − 1|`` (χ mean chroma) and ``a_h = |Δh|/360°`` (Δh: hue angle of the mean cast; 0 when a
+    cast is below ``min_cast`` Lab units, where its angle means nothing), ``a_h ≤ 0.5``; the factor ranges are
+    capped at ``max_factor`` (1: factors in [0, 2]; a larger gap is beyond what jitter should cover)."""
+    def ratio_gap(g: dict, k: str) -> float:
+        r = g[k]["ratio"]
+        return min(max_factor, abs(r - 1.0)) if r is not None and np.isfinite(r) else 0.0
+
+    def hue_gap(g: dict) -> float:
+        h = g["hue_deg"]
+        if min(h["cast_real"], h["cast_generated"]) < min_cast:
+            return 0.0
+        return min(0.5, abs(h["diff"]) / 360.0)
+    return {"brightness": max(ratio_gap(g, "brightness") for g in gaps),
+            "contrast": max(ratio_gap(g, "contrast") for g in gaps),
+            "saturation": max(ratio_gap(g, "chroma") for g in gaps),
+            "hue": max(hue_gap(g) for g in gaps)}
+
+
+def jitter_level(level: str, measured: dict[str, float]) -> dict[str, float] | None:
+    """Ranges of a sensitivity level: none → None, measured, 2x (doubled, hue ≤ 0.5), default (0.4/0.4/0.4/0.1)."""
+    if level == "none":
+        return None
+    if level == "default":
+        return dict(JITTER_DEFAULT)
+    k = {"measured": 1.0, "2x": 2.0}[level]
+    return {n: (min(0.5, k * v) if n == "hue" else k * v) for n, v in measured.items()}
+
+
+# ----------------------------------------------------------------------------------------------------------
+# data: runs, rendered sets, splits
+# ----------------------------------------------------------------------------------------------------------
+
+def _derived(cache: Path, name: str, key: dict, out: Path, build) -> Path:
+    """Build ``out`` with ``build()`` unless ``CACHE/done/derived_<name>.json`` holds the same ``key``."""
+    marker = cache / "done" / f"derived_{name}.json"
+    saved = read_json(marker)
+    if saved == key and (out / "dataset.json").is_file():
+        return out
+    if out.exists():
+        shutil.rmtree(out)
+    build()
+    marker.parent.mkdir(parents=True, exist_ok=True)
+    marker.write_text(json.dumps(key))
+    return out
+
+
+def _poses_digest(ds: Path) -> str:
+    return hashlib.sha256((ds / "poses.csv").read_bytes()).hexdigest()
+
+
+def train_val_split(names: list[str], val_fraction: float, seed: int) -> dict[str, list[str]]:
+    """Random train / val (``1 − v`` / ``v``), no test rows."""
+    from nvsaug.dataset import random_splits
+
+    return random_splits(names, (1.0 - val_fraction, val_fraction, 0.0), seed)
+
+
+def make_run(r: Runner, conf: PaperConfig, cache: Path, key: str, n_frames: int) -> Path:
+    """``synth`` + ``ingest`` of run ``key``: ``n_frames / rate`` seconds, ingested at ``rate`` (≤ 0.9·fps)."""
+    depth, seed, turb = RUNS[key]
+    rate = min(conf.rate, 0.9 * conf.fps)
+    seconds = n_frames / rate
+    run = cache / f"run_{key}"
+    r.run(f"synth_{key}", ["synth", "basin", "--out", run, "--seconds", f"{seconds:g}", f"--depth={depth}",
+                           "--seed", seed, "--turbidity", turb, "--width", conf.width, "--height", conf.height,
+                           "--fps", conf.fps], [run])
+    r.run(f"ingest_{key}", ["ingest", run, "--out", cache / key, "--rate", f"{rate:.6g}"], [cache / key],
+          key=file_digest(run / "gt_camera_poses.csv"))
+    return cache / key
+
+
+def make_rendered(r: Runner, conf: PaperConfig, cache: Path, key: str, n_views: int) -> tuple[Path, dict]:
+    """``recon`` → ``train-field`` → ``render-views`` (posegen offsets, trust flagged) of D4 / D7.
+
+    ``⌈o·n⌉`` poses are rendered when trust selects (``min_trust > 0``), else ``n``. If recon or the field
+    fails, the views are rendered from the synthetic scene mesh (an oracle renderer, no trust) and the
+    returned info says so (``source``)."""
+    src = RENDERED[key]
+    turb = RUNS[src][2]
+    recon, fld, out = cache / f"recon_{src}", cache / f"field_{src}", cache / f"{key}_all"
+    planned = int(math.ceil(conf.trust_oversample * n_views)) if conf.min_trust > 0 else n_views
+    posegen = [f"--depth-offsets={conf.depth_offsets}", f"--standoff-offsets={conf.standoff_offsets}", "--count",
+               planned, "--width", conf.image_size, "--height", conf.image_size, "--seed", conf.seed]
+    try:
+        r.run(f"recon_{src}", ["recon", cache / src, "--out", recon, "--max-image-size", conf.recon_max_image_size,
+                               "--seed", conf.seed, *(["--enhance", "clahe"] if turb == "sea" else [])], [recon],
+              key=dataset_digest(cache / src))
+        budget = ["--minutes", conf.field_minutes] if conf.field_minutes else ["--iters", conf.field_iters]
+        r.run(f"train_field_{src}", ["train-field", recon, "--out", fld, *budget, "--seed", conf.seed, "--threads",
+                                     conf.field_threads, "--quiet"], [fld], key=dataset_digest(recon / "dataset"))
+        r.run(f"render_{key}", ["render-views", "--field", fld, "--from", recon / "dataset", "--points",
+                                recon / "points3D.ply", *posegen, "--min-trust", conf.min_trust, "--low-confidence",
+                                "flag", "--device", conf.device, "--out", out], [out], key=file_digest(fld / "field.pt"))
+        source = f"field trained on {src}'s recon"
+    except StepFailed as e:
+        first = str(e).splitlines()
+        reason = next((x for x in reversed(first) if x.strip()), first[0])
+        r.say(f"!! {first[0]}\n!! {key} falls back to the synthetic scene mesh (render-views --mesh, an oracle)")
+        out = cache / f"{key}_mesh_all"
+        r.run(f"render_{key}_mesh", ["render-views", "--mesh", cache / f"run_{src}" / "scene.ply", "--from",
+                                     cache / src, *posegen, "--out", out], [out],
+              key=dataset_digest(cache / src))
+        source = f"mesh (oracle; the field path failed: {reason.strip()[:160]})"
+    return out, {"source": source, "field_eval": read_json(fld / "eval.json"), "recon_report": _recon_summary(recon),
+                 "render_report": read_json(out / ".render_views" / "report.json"), "planned": planned}
+
+
+def _recon_summary(recon: Path) -> dict | None:
+    rep = read_json(recon / "report.json")
+    if not isinstance(rep, dict):
+        return None
+    return {k: rep[k] for k in ("images_in", "registered", "registered_fraction", "points",
+                                "mean_reprojection_error_px") if k in rep}
+
+
+def select_trusted(all_dir: Path, n_views: int, min_trust: float, seed: int) -> tuple[list[str], dict]:
+    """The rendered views with ``trust ≥ min_trust`` (NaN trust counts as untrusted), a seeded uniform subset
+    of at most ``n_views``; returns the names (in file order) and the counts by depth offset."""
+    from nvsaug.dataset import read_poses_csv
+
+    poses, extra = read_poses_csv(all_dir / "poses.csv", keep_extra=True)
+    trust = np.asarray([float(x) if x not in ("", None) else float("nan") for x in extra.get("trust", [])]
+                       or [float("nan")] * len(poses), np.float64)
+    ok = np.flatnonzero(np.nan_to_num(trust, nan=-1.0) >= min_trust) if min_trust > 0 else np.arange(len(poses))
+    rng = np.random.default_rng(seed)
+    keep = np.sort(rng.permutation(ok)[:n_views]) if len(ok) > n_views else ok
+    offs = extra.get("depth_offset")
+    by_off: dict[str, dict] = {}
+    if offs:
+        trusted = set(ok.tolist())
+        for i, o in enumerate(offs):
+            d = by_off.setdefault(str(o), {"rendered": 0, "trusted": 0, "kept": 0})
+            d["rendered"] += 1
+            d["trusted"] += int(i in trusted)
+        for i in keep:
+            by_off[str(offs[i])]["kept"] += 1
+    info = {"rendered": len(poses), "trusted": int(len(ok)), "kept": int(len(keep)), "wanted": int(n_views),
+            "min_trust": min_trust, "trust": _summ(trust), "by_depth_offset": by_off}
+    return [poses.images[i] for i in keep], info
+
+
+def _summ(x: np.ndarray) -> dict:
+    x = np.asarray(x, np.float64)
+    x = x[np.isfinite(x)]
+    if x.size == 0:
+        return {"n": 0}
+    return {"n": int(x.size), "mean": float(x.mean()), "median": float(np.median(x)), "min": float(x.min()),
+            "max": float(x.max())}
+
+
+def prepare_data(r: Runner, conf: PaperConfig, cache: Path, tables: list[str]) -> dict:
+    """Every dataset the selected tables need; returns ``{"sets": {key: PATH}, ...}`` (module doc)."""
+    n = sizes(conf.scale)
+    need_runs = set()
+    if "config" in tables:
+        need_runs |= {"D1"}
+    if "general" in tables:
+        need_runs |= {"D1", "D2", "D3"}
+    if "sea" in tables:
+        need_runs |= {"D5", "D6"}
+    data: dict = {"sets": {}, "counts": {}, "rendered": {}, "wanted": n}
+    for k in sorted(need_runs):
+        r.say(f"[data] {k}: {RUNS[k][2]} basin at z {RUNS[k][0]} m, {n[k]} frames")
+        make_run(r, conf, cache, k, n[k])
+    sets = data["sets"]
+
+    def tv(key: str, src: Path, names: list[str] | None = None) -> None:
+        """Train / val split copy ``<key>_tv`` of ``src`` (all rows or ``names``)."""
+        out = cache / f"{key}_tv"
+        from nvsaug.dataset import read_dataset
+
+        rows = names if names is not None else list(read_dataset(src).poses.images)
+        key_ = {"src": _poses_digest(src), "rows": hashlib.sha256("\n".join(rows).encode()).hexdigest(),
+                "v": conf.val_fraction, "seed": conf.seed}
+        _derived(cache, f"{key}_tv", key_, out, lambda: linked_dataset(
+            src, out, images=rows, splits=train_val_split(rows, conf.val_fraction, conf.seed)))
+        sets[key] = out
+
+    def truth(key: str, splits: dict | None = None, suffix: str = "_truth") -> None:
+        out = cache / f"{key}{suffix}"
+        key_ = {"src": _poses_digest(cache / key), "splits": splits is not None}
+        _derived(cache, f"{key}{suffix}", key_, out, lambda: linked_dataset(
+            cache / key, out, poses_csv=cache / f"run_{key}" / "gt_camera_poses.csv", splits=splits,
+            stage="benchmark-truth"))
+        sets[f"{key}{suffix}"] = out
+
+    for k in sorted(need_runs - {"D3", "D6"}):
+        tv(k, cache / k)
+    for k in sorted(need_runs & {"D3", "D6"}):
+        truth(k)
+    if "config" in tables:  # D1 with the paper's 60/20/20 split: train/val with ingest labels, test with truth
+        from nvsaug.dataset import random_splits, read_dataset
+
+        names = list(read_dataset(cache / "D1").poses.images)
+        sp = random_splits(names, (0.6, 0.2, 0.2), conf.seed)
+        out = cache / "D1_cfg"
+        _derived(cache, "D1_cfg", {"src": _poses_digest(cache / "D1"), "seed": conf.seed}, out,
+                 lambda: linked_dataset(cache / "D1", out, splits=sp))
+        sets["D1_cfg"] = out
+        truth("D1", splits=sp, suffix="_cfg_truth")
+    for key in [k for k, t in (("D4", "general"), ("D7", "sea")) if t in tables]:
+        r.say(f"[data] {key}: rendered from {RENDERED[key]}'s field, {n[key]} views wanted")
+        all_dir, info = make_rendered(r, conf, cache, key, n[key])
+        oracle = info["source"].startswith("mesh")
+        names, sel = select_trusted(all_dir, n[key], 0.0 if oracle else conf.min_trust, conf.seed)
+        if oracle:
+            data.setdefault("notes", []).append(f"{key} rendered from the scene mesh (oracle, no trust): "
+                                                f"{info['source']}")
+        if not names:
+            raise StepFailed(f"{key}: no rendered view has trust ≥ {conf.min_trust} ({sel['rendered']} rendered); "
+                             "lower --min-trust or train the field longer (--field-minutes)")
+        if sel["kept"] < sel["wanted"]:
+            r.say(f"  note: {key} keeps {sel['kept']} of {sel['wanted']} wanted views (trust ≥ {conf.min_trust}: "
+                  f"{sel['trusted']} of {sel['rendered']} rendered)")
+        tv(key, all_dir, names)
+        data["rendered"][key] = {**info, "selection": sel}
+    data["counts"] = {k: count(v) for k, v in sets.items()}
+    return data
+
+
+def measure_gaps(conf: PaperConfig, data: dict, cache: Path, tables: list[str]) -> dict:
+    """Render-vs-real gap and the measured jitter ranges, D4 vs D1/D2 (general) and D7 vs D5 (sea); cached."""
+    out = {}
+    pairs = {"D4": ["D1", "D2"]} if "general" in tables else {}
+    if "sea" in tables:
+        pairs["D7"] = ["D5"]
+    for gen, reals in pairs.items():
+        key = {"gen": _poses_digest(data["sets"][gen]), "reals": {k: _poses_digest(data["sets"][k]) for k in reals},
+               "size": conf.image_size, "v": 2}
+        path = cache / f"gap_{gen}.json"
+        saved = read_json(path)
+        if saved and saved.get("key") == key:
+            out[gen] = saved["gap"]
+            continue
+        gs = set_stats(data["sets"][gen], conf.image_size)
+        per = {k: gap(set_stats(data["sets"][k], conf.image_size), gs) for k in reals}
+        g = {"vs": per, "jitter_measured": jitter_from_gap(list(per.values())), "image_size": conf.image_size}
+        path.write_text(json.dumps({"key": key, "gap": g}))
+        out[gen] = g
+    return out
+
+
+# ----------------------------------------------------------------------------------------------------------
+# rows, models, chains
+# ----------------------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Row:
+    """A table row: a model trained on ``parts`` (or the model of row ``base``, fused with the EKF)."""
+
+    label: str
+    parts: tuple[str, ...] = ()
+    jitter: str = "none"            # none | measured | 2x | default
+    base: str | None = None         # EKF rows: the row whose model is fused
+    ekf: bool = False
+    config: str | None = None       # None: the table's config
+
+
+GENERAL_ROWS = (Row("D1", ("D1",)), Row("D1+D2", ("D1", "D2")), Row("D1+D2+EKF", base="D1+D2", ekf=True),
+                Row("D1+D2+D4", ("D1", "D2", "D4")), Row("+jitter", ("D1", "D2", "D4"), "measured"),
+                Row("+jitter+EKF", base="+jitter", ekf=True))
+#: (from, to, the paper's relative change or None)
+GENERAL_STEPS = (("D1", "D1+D2", None), ("D1+D2", "D1+D2+EKF", None), ("D1+D2", "D1+D2+D4", PAPER["d4"]),
+                 ("D1+D2+D4", "+jitter", PAPER["jitter"]), ("+jitter", "+jitter+EKF", PAPER["ekf"]))
+SEA_ROWS = (Row("D5", ("D5",), "measured"), Row("D5+D7", ("D5", "D7"), "measured"),
+            Row("D5+D7+EKF", base="D5+D7", ekf=True))
+SEA_STEPS = (("D5", "D5+D7", None), ("D5+D7", "D5+D7+EKF", None))
+
+
+def config_rows() -> tuple[Row, ...]:
+    return tuple(Row(c, ("D1_cfg",), config=c) for c in CONFIGS)
+
+
+def jitter_rows(levels: list[str]) -> tuple[Row, ...]:
+    return tuple(Row(lv, ("D1", "D2", "D4"), lv) for lv in levels)
+
+
+def config_args(conf: PaperConfig, name: str) -> list:
+    """train-pose options of a named config: exact (``--paper-configs``, 224²) or the CPU variant (module doc)."""
+    if conf.paper_configs:
+        return ["--config", name, "--image-size", 224]
+    bb = [] if name == "C1" else ["--backbone", conf.backbone]
+    return ["--config", name, *bb, "--image-size", conf.image_size]
+
+
+@dataclass
+class Model:
+    """One training run (shared by every row that uses it)."""
+
+    name: str
+    config: str
+    parts: tuple[str, ...]
+    jitter: dict | None
+    seed: int
+    test: str                       # test set argument (PATH or PATH:test)
+    fuse: bool = False
+    n_train: int = 0
+    n_val: int = 0
+
+    def cost(self, size: int) -> float:
+        return self.n_train * size * size
+
+
+def model_name(table: str, config: str, parts: tuple[str, ...], jitter: str, seed: int) -> str:
+    return f"{'cfg' if table == 'config' else 'gen'}_{config}_{'_'.join(parts)}_{jitter}_s{seed}"
+
+
+def plan_models(conf: PaperConfig, data: dict, gaps: dict, tables: dict[str, tuple[Row, ...]], cfg: str,
+                cache: Path) -> tuple[dict[str, Model], dict]:
+    """Every model the tables need (deduplicated) and ``(table, row, seed) → model name``."""
+    from nvsaug.dataset import read_split
+
+    sets = data["sets"]
+    models: dict[str, Model] = {}
+    where: dict = {}
+    for table, rows in tables.items():
+        byl = {rw.label: rw for rw in rows}
+        for rw in rows:
+            src = byl[rw.base] if rw.ekf else rw
+            c = src.config or cfg
+            ref = "D7" if table == "sea" else "D4"
+            jit = jitter_level(src.jitter, gaps[ref]["jitter_measured"]) if src.jitter != "none" else None
+            test = f"{sets['D1_cfg_truth']}:test" if table == "config" else str(
+                sets["D6_truth" if table == "sea" else "D3_truth"])
+            for s in range(conf.seeds):
+                name = model_name(table, c, src.parts, src.jitter, s)
+                if name not in models:
+                    n_tr = sum(len(read_split(sets[p], "train")) for p in src.parts)
+                    n_va = sum(len(read_split(sets[p], "val")) for p in src.parts)
+                    models[name] = Model(name, c, src.parts, jit, s, test, n_train=n_tr, n_val=n_va)
+                models[name].fuse |= rw.ekf
+                where[(table, rw.label, s)] = name
+    return models, where
+
+
+def run_model(r: Runner, conf: PaperConfig, data: dict, m: Model, cache: Path) -> dict:
+    """train-pose → eval-pose (→ fuse) of one model; returns its record (module doc, "Training")."""
+    sets = data["sets"]
+    mdir, edir, fdir = cache / "models" / m.name, cache / "eval" / m.name, cache / "fuse" / m.name
+    train = [a for p in m.parts for a in ("--train", f"{sets[p]}:train")]
+    val = [a for p in m.parts for a in ("--val", f"{sets[p]}:val")]
+    jit = ["--no-jitter"] if m.jitter is None else [
+        "--jitter", "--jitter-brightness", f"{m.jitter['brightness']:.4f}", "--jitter-contrast",
+        f"{m.jitter['contrast']:.4f}", "--jitter-saturation", f"{m.jitter['saturation']:.4f}", "--jitter-hue",
+        f"{m.jitter['hue']:.4f}"]
+    th = ["--threads", conf.threads]
+    test_dir = Path(m.test.rsplit(":", 1)[0] if m.test.endswith(":test") else m.test)
+    r.run(f"train_{m.name}", ["train-pose", *train, *val, "--out", mdir, *config_args(conf, m.config), "--d", conf.d,
+                              "--batch-size", conf.batch_size, "--epochs", conf.epochs, "--patience", conf.patience,
+                              "--lr", conf.lr, "--lr-drop", conf.lr_drop, "--lr-drop-patience", conf.lr_drop_patience,
+                              "--seed", m.seed, *jit, "--device", conf.device, *th], [mdir],
+          key={p: dataset_digest(sets[p]) for p in m.parts})
+    (mdir / "checkpoint_last.pt").unlink(missing_ok=True)  # resume state (3× the model): never used here
+    key = {"model": file_digest(mdir / "model.pt"), "test": dataset_digest(test_dir)}
+    r.run(f"eval_{m.name}", ["eval-pose", mdir, m.test, "--out", edir, "--device", conf.device, *th], [edir], key=key)
+    rec = model_record(mdir, edir)
+    if m.fuse:
+        r.run(f"fuse_{m.name}", ["fuse", mdir, m.test, "--out", fdir, "--mc-samples", conf.mc_samples, "--gate-prob",
+                                 conf.gate_prob, "--device", conf.device], [fdir], key=key)
+        f = json.loads((fdir / "metrics.json").read_text())
+        rec["ekf"] = {"raw": pick_metrics(f["raw"]), "fused": pick_metrics(f["fused"]), "gate": f.get("gate"),
+                      "fused_dir": str(fdir)}
+    return rec
+
+
+def model_record(mdir: Path, edir: Path) -> dict:
+    """Training summary (epochs, best epoch, early stop, final training loss) + test metrics of one model."""
+    s = json.loads((mdir / "train_summary.json").read_text())
+    m = json.loads((edir / "metrics.json").read_text())
+    final = s.get("final_train_loss")
+    if final is None:  # summaries written before train-pose reported it: the last history.csv row
+        hist = (mdir / "history.csv").read_text().splitlines()
+        final = float(hist[-1].split(",")[1]) if len(hist) > 1 else None
+    return {"L_m": m["L_m"], "median_L_p_m": m["median_pos_err_m"], "median_L_theta_deg": m["median_ang_err_deg"],
+            "mean_L_m": m["mean_L_m"], "n_test": m["n_images"], "epochs_run": s["epochs_run"],
+            "best_epoch": s["best_epoch"], "stopped_early": s["stopped_early"], "final_train_loss": final,
+            "best_val_loss": s["best_val_loss"], "train_wall_s": s["wall_s"], "n_train": s["data"]["n_train"],
+            "n_val": s["data"]["n_val"], "inference_ms_batch1": m.get("inference_ms_per_image_batch1"),
+            "inference_ms_batched": m.get("inference_ms_per_image_batched"), "predictions": str(edir / "predictions.csv"),
+            "config": {k: s["config"][k] for k in ("name", "arch", "backbone", "colour", "loss", "image_size", "jitter",
+                                                   "jitter_brightness", "jitter_contrast", "jitter_saturation",
+                                                   "jitter_hue")}}
+
+
+def run_models(r: Runner, conf: PaperConfig, data: dict, models: dict[str, Model], cache: Path) -> tuple[dict, dict]:
+    """Every model, the costliest first, ``conf.jobs`` at once; a failed model is recorded, the rest go on."""
+    order = sorted(models.values(), key=lambda m: -m.cost(conf.image_size))
+    recs, failed = {}, {}
+    jobs = 1 if conf.inprocess else max(1, conf.jobs)
+    t0, done = time.perf_counter(), 0
+
+    def one(m: Model):
+        return m.name, run_model(r, conf, data, m, cache)
+    if jobs == 1:
+        results = []
+        for m in order:
+            try:
+                results.append(one(m))
+            except StepFailed as e:
+                failed[m.name] = str(e)
+                r.say(f"!! {e}")
+            done += 1
+            r.say(f"[train] {done}/{len(order)} models, {time.perf_counter() - t0:.0f} s")
+    else:
+        results = []
+        with ThreadPoolExecutor(max_workers=jobs) as ex:
+            futs = {ex.submit(one, m): m for m in order}
+            for fu in as_completed(futs):
+                try:
+                    results.append(fu.result())
+                except StepFailed as e:
+                    failed[futs[fu].name] = str(e)
+                    r.say(f"!! {e}")
+                done += 1
+                r.say(f"[train] {done}/{len(order)} models, {time.perf_counter() - t0:.0f} s")
+    recs.update(dict(results))
+    return recs, failed
+
+
+# ----------------------------------------------------------------------------------------------------------
+# tables
+# ----------------------------------------------------------------------------------------------------------
+
+CELL_KEYS = ("L_m", "median_L_p_m", "median_L_theta_deg")
+INFO_KEYS = ("epochs_run", "best_epoch", "final_train_loss", "train_wall_s", "inference_ms_batch1", "n_train", "n_val")
+
+
+def seed_cell(rec: dict, row: Row) -> dict:
+    """One (row, seed) cell: the test metrics (EKF rows: the fused ones, with the raw L) and the training info."""
+    if row.ekf:
+        f = rec["ekf"]["fused"]
+        cell = {k: f[k] for k in CELL_KEYS}
+        cell["raw_L_m"] = rec["ekf"]["raw"]["L_m"]
+        gate = rec["ekf"].get("gate") or {}
+        cell["gate_rejected"] = {ch: gate[ch]["rejected"] for ch in ("position", "orientation", "compass", "altimeter")
+                                 if isinstance(gate.get(ch), dict)}
+    else:
+        cell = {k: rec[k] for k in CELL_KEYS}
+    cell.update({k: rec.get(k) for k in INFO_KEYS})
+    cell["n_test"] = rec.get("n_test")
+    cell["stopped_early"] = rec.get("stopped_early")
+    cell["config"] = rec.get("config")
+    return cell
+
+
+def build_table(name: str, rows: tuple[Row, ...], where: dict, recs: dict, seeds: int,
+                steps: tuple = ()) -> dict:
+    """``{"rows": [{"label", "seeds": {seed: cell}, "agg": {key: mean_std}}], "steps": [...]}`` (module doc)."""
+    out_rows = []
+    for rw in rows:
+        cells = {}
+        for s in range(seeds):
+            m = where.get((name, rw.label, s))
+            if m in recs and (not rw.ekf or "ekf" in recs[m]):
+                cells[s] = seed_cell(recs[m], rw)
+        agg = {k: mean_std([c.get(k) for c in cells.values()]) for k in (*CELL_KEYS, *INFO_KEYS, "raw_L_m")}
+        out_rows.append({"label": rw.label, "parts": list((rw.parts or ())), "jitter": rw.jitter, "ekf": rw.ekf,
+                         "base": rw.base, "config": rw.config, "model": [where.get((name, rw.label, s))
+                                                                         for s in range(seeds)],
+                         "seeds": {str(s): c for s, c in cells.items()}, "agg": agg})
+    return {"rows": out_rows, "steps": table_steps(out_rows, steps)}
+
+
+def table_steps(rows: list[dict], steps: tuple) -> list[dict]:
+    """Relative change of L for each step a → b: of the seed means, per-seed paired, and the paper's."""
+    by = {r["label"]: r for r in rows}
+    out = []
+    for a, b, paper in steps:
+        if a not in by or b not in by:
+            continue
+        La = {int(s): c["L_m"] for s, c in by[a]["seeds"].items()}
+        Lb = {int(s): c["L_m"] for s, c in by[b]["seeds"].items()}
+        out.append({"from": a, "to": b, "L_from": by[a]["agg"]["L_m"]["mean"], "L_to": by[b]["agg"]["L_m"]["mean"],
+                    "change": rel_change(by[a]["agg"]["L_m"]["mean"], by[b]["agg"]["L_m"]["mean"]),
+                    "paired": paired_change(La, Lb), "paper": paper})
+    return out
+
+
+def missing_cells(res: dict) -> list[str]:
+    """Every (table, row, seed) the run should have and the JSON lacks ("" when complete)."""
+    miss = []
+    seeds = res["config"]["seeds"]
+    for t, tab in res["tables"].items():
+        for rw in tab["rows"]:
+            for s in range(seeds):
+                c = rw["seeds"].get(str(s))
+                if c is None or any(c.get(k) is None or not np.isfinite(c[k]) for k in CELL_KEYS):
+                    miss.append(f"{t}/{rw['label']}/seed {s}")
+    return miss
+
+
+def headline(res: dict) -> str | None:
+    """One sentence: does D4 help at the unseen depth, and by how much (from the general table)."""
+    tab = res["tables"].get("general")
+    if not tab:
+        return None
+    st = next((s for s in tab["steps"] if s["from"] == "D1+D2" and s["to"] == "D1+D2+D4"), None)
+    if not st or st["change"] is None:
+        return None
+    p = st["paired"]
+    verb = "helps" if st["change"] < 0 else "does not help"
+    spread = f"per-seed change {fmt_pct(p['mean'])} ± {100 * (p['std'] or 0):.1f} %, n = {p['n']}"
+    return (f"At the unseen depth (D3, −4 m) D4 {verb}: L {st['L_from']:.3f} → {st['L_to']:.3f} m "
+            f"({fmt_pct(st['change'])}; {spread}; the paper: −30 %).")
+
+
+def ekf_notes(res: dict) -> list[str]:
+    """Per EKF row: fused vs raw L and how many measurements the χ² gate rejected (mean over seeds)."""
+    out = []
+    for t, tab in res["tables"].items():
+        for rw in tab["rows"]:
+            if not rw["ekf"] or not rw["seeds"]:
+                continue
+            cells = list(rw["seeds"].values())
+            n = cells[0].get("n_test") or 0
+            rej = {ch: float(np.mean([c.get("gate_rejected", {}).get(ch, 0) for c in cells]))
+                   for ch in ("position", "orientation", "altimeter", "compass")}
+            out.append(f"{t} {rw['label']}: L raw {rw['agg']['raw_L_m']['mean']:.3f} → fused "
+                       f"{rw['agg']['L_m']['mean']:.3f} m; χ² gate rejected (mean per seed) "
+                       + ", ".join(f"{ch} {v:.1f}" for ch, v in rej.items()) + (f" of {n} frames" if n else ""))
+    return out
+
+
+def jitter_note(res: dict) -> str | None:
+    """Numbers behind the jitter result: L per level, the measured gap and what colour jitter does not cover."""
+    jt, g = res["tables"].get("jitter"), (res.get("gaps") or {}).get("D4")
+    if not jt or not g:
+        return None
+    L = {r["label"]: r["agg"]["L_m"]["mean"] for r in jt["rows"]}
+    tl = {r["label"]: r["agg"]["final_train_loss"]["mean"] for r in jt["rows"]}
+    ep = {r["label"]: r["agg"]["epochs_run"]["mean"] for r in jt["rows"]}
+    if L.get("none") is None or L.get("measured") is None:
+        return None
+    ch = rel_change(L["none"], L["measured"])
+    worst = max(g["vs"].values(), key=lambda v: abs((v["brightness"]["ratio"] or 1) - 1))
+    word = "hurts" if ch is not None and ch > 0 else "helps"
+    parts = [f"measured jitter {word}: L {L['none']:.3f} → {L['measured']:.3f} m ({fmt_pct(ch)})"]
+    if "2x" in L and L["2x"] is not None:
+        parts.append(f"2× range {L['2x']:.3f} m ({fmt_pct(rel_change(L['none'], L['2x']))})")
+    parts.append("gap D4/real: brightness ×{:.2f}, contrast ×{:.2f}, chroma ×{:.2f}, hue {:+.0f}° (covered by "
+                 "colour jitter); sharpness ×{:.2f}, noise ×{:.2f} (not covered)".format(
+                     worst["brightness"]["ratio"] or float("nan"), worst["contrast"]["ratio"] or float("nan"),
+                     worst["chroma"]["ratio"] or float("nan"), worst["hue_deg"]["diff"],
+                     worst["sharpness"]["ratio"] or float("nan"), worst["noise"]["ratio"] or float("nan")))
+    if tl.get("none") is not None and tl.get("measured") is not None:
+        parts.append(f"final training loss {tl['none']:.3f} (none) vs {tl['measured']:.3f} (measured), epochs "
+                     f"{ep['none']:.1f} vs {ep['measured']:.1f}")
+    return "; ".join(parts)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# printing and plots
+# ----------------------------------------------------------------------------------------------------------
+
+def print_tables(res: dict) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    con = Console(width=170)
+    conf = res["config"]
+    paper_step = {(a, b): p for a, b, p in (*GENERAL_STEPS, *SEA_STEPS)}
+    titles = {"config": "configuration table C1–C6 on D1 (60/20/20; test = D1's 20 % with true poses)",
+              "general": f"generalization to D3 (z −4 m, true poses), config {res['general_config']}",
+              "sea": f"sea table: train D5 (−1.5 m), test D6 (−4 m), config {res['general_config']}, jitter measured",
+              "jitter": "jitter sensitivity: D1+D2+D4 on D3"}
+    for t, tab in res["tables"].items():
+        size = "paper configs 224²" if conf["paper_configs"] else f"CPU configs {conf['image_size']}²"
+        tb = Table(title=f"{titles[t]} — mean ± std over {conf['seeds']} seeds, scale {conf['scale']:g}, {size}")
+        cols = ["row", "N train/val", "L (m)", "L_p (m)", "L_θ (°)", "epochs (best)", "final train loss"]
+        cols += ["ms/img (batch 1)"] if t == "config" else ["Δ L (ours)", "paired Δ", "paper Δ"]
+        for c in cols:
+            tb.add_column(c, justify="left" if c == "row" else "right")
+        steps = {s["to"]: s for s in tab["steps"]}
+        for rw in tab["rows"]:
+            a = rw["agg"]
+            lab = rw["label"] + (f" [{_cfg_desc(rw)}]" if t == "config" else "")
+            if t == "jitter":
+                j = res["jitter_ranges"].get(rw["label"])
+                lab += " (" + ("off" if j is None else "b {brightness:.2f} c {contrast:.2f} s {saturation:.2f} "
+                                                        "h {hue:.3f}".format(**j)) + ")"
+            ntv = (f"{a['n_train']['mean']:.0f}/{a['n_val']['mean']:.0f}" if a["n_train"]["mean"] is not None else "—")
+            ep = (f"{a['epochs_run']['mean']:.1f} ({a['best_epoch']['mean']:.1f})"
+                  if a["epochs_run"]["mean"] is not None else "—")
+            cells = [lab, ntv, fmt_ms(a["L_m"]), fmt_ms(a["median_L_p_m"]), fmt_ms(a["median_L_theta_deg"], 2), ep,
+                     fmt_ms(a["final_train_loss"])]
+            if t == "config":
+                cells.append(fmt_ms(a["inference_ms_batch1"], 1))
+            else:
+                s = steps.get(rw["label"])
+                if t == "jitter" and rw["label"] != "none":
+                    s = next((x for x in tab["steps"] if x["to"] == rw["label"]), None)
+                cells += [f"{fmt_pct(s['change'])} vs {s['from']}" if s else "",
+                          f"{fmt_pct(s['paired']['mean'])} ± {100 * (s['paired']['std'] or 0):.1f} %" if s and
+                          s["paired"]["mean"] is not None else "",
+                          fmt_pct(paper_step.get((s["from"], s["to"]))) if s else ""]
+            tb.add_row(*cells)
+        con.print(tb)
+    for gen, g in (res.get("gaps") or {}).items():
+        tg = Table(title=f"render-vs-real gap, {gen} vs real, at {g['image_size']}² (as the network sees it); "
+                         f"measured jitter: " + ", ".join(f"{k} {v:.3f}" for k, v in g["jitter_measured"].items()))
+        for c in ("statistic", *[f"{k} (real)" for k in g["vs"]], f"{gen} (rendered)", *[f"{gen}/{k}" for k in g["vs"]]):
+            tg.add_column(c, justify="left" if c == "statistic" else "right")
+        first = next(iter(g["vs"].values()))
+        for k in STATS:  # signed Lab casts: the difference; the other statistics: the ratio
+            rel = [(f"{v[k]['diff']:+.2f}" if k.startswith("cast") else
+                    f"×{v[k]['ratio']:.3f}" if v[k]["ratio"] is not None else "—") for v in g["vs"].values()]
+            tg.add_row(k, *[f"{v[k]['real_mean']:.4g}" for v in g["vs"].values()], f"{first[k]['generated_mean']:.4g}",
+                       *rel)
+        tg.add_row("hue of cast (°)", *[f"{v['hue_deg']['real']:.1f}" for v in g["vs"].values()],
+                   f"{first['hue_deg']['generated']:.1f}", *[f"{v['hue_deg']['diff']:+.1f}°" for v in g["vs"].values()])
+        con.print(tg)
+    for k, v in res["data"]["rendered"].items():
+        s = v["selection"]
+        con.print(f"{k} ({v['source']}): {s['kept']} views kept of {s['wanted']} wanted; trust ≥ {s['min_trust']}: "
+                  f"{s['trusted']} of "
+                  f"{s['rendered']} rendered (trust median {s['trust'].get('median', float('nan')):.2f}); by depth "
+                  f"offset: {s['by_depth_offset']}; field held-out PSNR "
+                  f"{(v.get('field_eval') or {}).get('eval_psnr', float('nan')):.1f} dB")
+    con.print("data (frames): " + ", ".join(f"{k} {n}" for k, n in res["data"]["counts"].items()))
+    con.print("the paper's absolute table values are not in this repository; shown are its relative claims "
+              "(+D4 −30 %, +jitter −61.5 %, +EKF 0.20 → 0.11 m)")
+    for line in (res.get("headline"), res.get("jitter_note"), *res.get("ekf_notes", []), *res.get("notes", [])):
+        if line:
+            con.print(f"• {line}")
+
+
+def _cfg_desc(rw: dict) -> str:
+    """``arch backbone loss colour`` of a config row (from its first seed's checkpoint config)."""
+    c = next(iter(rw["seeds"].values()), {}).get("config") if rw["seeds"] else None
+    return "" if not c else f"{c['arch']} {c['backbone']} {c['loss']} {c['colour']}"
+
+
+def _errors_of(csv_path: Path, truth: Path | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(position m, angle deg) errors: eval-pose's predictions.csv, or a fused poses.csv against ``truth``."""
+    import csv
+
+    from nvsaug.dataset import read_dataset, read_poses_csv
+    from nvsaug.trainers.evaluate import pose_errors
+
+    if truth is None:
+        with open(csv_path) as fh:
+            rows = list(csv.DictReader(fh))
+        return (np.array([float(r["pos_err_m"]) for r in rows]), np.array([float(r["ang_err_deg"]) for r in rows]))
+    pred, gt = read_poses_csv(csv_path), read_dataset(truth).poses
+    idx = gt.index()
+    sub = gt.subset([idx[n] for n in pred.images])
+    return pose_errors(sub.positions, sub.quats, pred.positions, pred.quats)
+
+
+def plot_cdfs(res: dict, recs: dict, out_dir: Path) -> list[str]:
+    """``cdf_<table>.png``: position and angle error CDFs per row (test frames of all seeds pooled)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from nvsaug.dataset import atomic_write_figure
+
+    paths = []
+    for t, tab in res["tables"].items():
+        fig, axes = plt.subplots(1, 2, figsize=(11, 4), dpi=100)
+        for rw in tab["rows"]:
+            pe, ae = [], []
+            for s, name in enumerate(rw["model"]):
+                rec = recs.get(name)
+                if rec is None or str(s) not in rw["seeds"]:
+                    continue
+                if rw["ekf"]:
+                    fd = Path(rec["ekf"]["fused_dir"])
+                    p, a = _errors_of(fd / "poses.csv", Path(res["data"]["sets"]["D6_truth" if t == "sea" else "D3_truth"]))
+                else:
+                    p, a = _errors_of(Path(rec["predictions"]))
+                pe.append(p)
+                ae.append(a)
+            if not pe:
+                continue
+            for ax, e in zip(axes, (np.concatenate(pe), np.concatenate(ae))):
+                x = np.sort(e)
+                ax.step(x, np.arange(1, len(x) + 1) / len(x), where="post", label=rw["label"])
+        for ax, xl in zip(axes, ("position error L_p (m)", "angle error L_θ (deg)")):
+            ax.set_xlabel(xl)
+            ax.set_ylabel("fraction of test frames")
+            ax.set_ylim(0, 1.01)
+            ax.grid(alpha=0.3)
+            ax.legend(loc="lower right", fontsize=8)
+        fig.suptitle(f"{t}: error CDF per row (all seeds pooled)")
+        fig.tight_layout()
+        paths.append(str(atomic_write_figure(fig, out_dir / f"cdf_{t}.png")))
+    return paths
+
+
+def plot_trajectory(res: dict, recs: dict, out_dir: Path) -> str | None:
+    """``trajectory_D3.png``: truth, raw regressor and EKF of the +jitter+EKF row (seed 0): top view and z(t)."""
+    tab = res["tables"].get("general")
+    if not tab:
+        return None
+    rw = next((r for r in tab["rows"] if r["label"] == "+jitter+EKF"), None)
+    rec = recs.get(rw["model"][0]) if rw else None
+    if not rec or "ekf" not in rec:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from nvsaug.dataset import atomic_write_figure, read_dataset, read_poses_csv
+
+    fd = Path(rec["ekf"]["fused_dir"])
+    gt = read_dataset(res["data"]["sets"]["D3_truth"]).poses
+    fused, raw = read_poses_csv(fd / "poses.csv"), read_poses_csv(fd / "regressor.csv")
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4.2), dpi=100)
+    for P, lab, st in ((gt, "truth", "-k"), (raw, "raw regressor", ".C0"), (fused, "+EKF", "-C3")):
+        sub = P.subset(np.argsort(P.t_ns, kind="stable"))
+        t = (sub.t_ns - gt.t_ns.min()) * 1e-9
+        a1.plot(sub.positions[:, 0], sub.positions[:, 1], st, lw=1, ms=3, label=lab)
+        a2.plot(t, sub.positions[:, 2], st, lw=1, ms=3, label=lab)
+    a1.set_xlabel("x east (m)")
+    a1.set_ylabel("y north (m)")
+    a1.axis("equal")
+    a2.set_xlabel("time (s)")
+    a2.set_ylabel("z (m)")
+    for a in (a1, a2):
+        a.grid(alpha=0.3)
+        a.legend(fontsize=8)
+    fig.suptitle("D3 (−4 m): truth, raw regressor and +EKF (+jitter model, seed 0)")
+    fig.tight_layout()
+    return str(atomic_write_figure(fig, out_dir / "trajectory_D3.png"))
+
+
+# ----------------------------------------------------------------------------------------------------------
+# main
+# ----------------------------------------------------------------------------------------------------------
+
+def pick_general_config(conf: PaperConfig, tables: dict) -> str:
+    if conf.general_config.lower() != "best":
+        return conf.general_config.upper()
+    tab = tables.get("config")
+    if not tab:
+        raise SystemExit("--general-config best needs the config table (--tables config,...)")
+    best = min((r for r in tab["rows"] if r["agg"]["L_m"]["mean"] is not None), key=lambda r: r["agg"]["L_m"]["mean"])
+    return best["label"]
+
+
+def run(conf: PaperConfig, cache: Path, out_dir: Path, quick: bool) -> dict:
+    t0 = time.perf_counter()
+    tables = conf.table_list()
+    r = Runner(cache, conf.threads, inprocess=conf.inprocess)
+    res: dict = {"notes": [], "quick": quick, "config": asdict(conf)}
+    r.say(f"[paper] scale {conf.scale:g}: sizes {sizes(conf.scale)}; tables {tables}; {conf.seeds} seeds; "
+          f"{'in-process' if conf.inprocess else f'{conf.jobs} job(s)'}")
+    data = prepare_data(r, conf, cache, tables)
+    res["data"] = {**data, "sets": {k: str(v) for k, v in data["sets"].items()}}
+    res["notes"] += data.get("notes", [])
+    t_data = time.perf_counter() - t0
+    gaps = measure_gaps(conf, data, cache, tables)
+    res["gaps"] = gaps
+    row_sets: dict[str, tuple[Row, ...]] = {}
+    built: dict = {}
+    recs: dict = {}
+    failed: dict = {}
+    if "config" in tables:  # first: --general-config best reads it
+        row_sets["config"] = config_rows()
+        models, where = plan_models(conf, data, gaps, {"config": row_sets["config"]}, "C6", cache)
+        rc, fl = run_models(r, conf, data, models, cache)
+        recs.update(rc)
+        failed.update(fl)
+        built["config"] = build_table("config", row_sets["config"], where, recs, conf.seeds)
+    cfg = pick_general_config(conf, built)
+    res["general_config"] = cfg
+    rest: dict[str, tuple[Row, ...]] = {}
+    if "general" in tables:
+        rest["general"] = GENERAL_ROWS
+        rest["jitter"] = jitter_rows(conf.jitter_list())
+    if "sea" in tables:
+        rest["sea"] = SEA_ROWS
+    if rest:
+        models, where = plan_models(conf, data, gaps, rest, cfg, cache)
+        rc, fl = run_models(r, conf, data, models, cache)
+        recs.update(rc)
+        failed.update(fl)
+        for t, rows in rest.items():
+            steps = {"general": GENERAL_STEPS, "sea": SEA_STEPS,
+                     "jitter": tuple(("none", lv, PAPER["jitter"] if lv == "measured" else None)
+                                     for lv in conf.jitter_list() if lv != "none")}[t]
+            built[t] = build_table(t, rows, where, recs, conf.seeds, steps)
+    res["tables"] = built
+    res["jitter_ranges"] = {lv: jitter_level(lv, gaps["D4"]["jitter_measured"]) for lv in conf.jitter_list()} \
+        if "D4" in gaps else {}
+    res["failed"] = failed
+    res["models"] = recs
+    res["headline"] = headline(res)
+    res["jitter_note"] = jitter_note(res)
+    res["ekf_notes"] = ekf_notes(res)
+    res["missing"] = missing_cells(res)
+    if res["missing"]:
+        res["notes"].append(f"{len(res['missing'])} cells missing: {res['missing'][:6]}")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    res["plots"] = plot_cdfs(res, recs, out_dir)
+    tp = plot_trajectory(res, recs, out_dir)
+    if tp:
+        res["plots"].append(tp)
+    res["steps"] = r.timings
+    res["wall_s_data"] = t_data
+    res["wall_s_this_invocation"] = time.perf_counter() - t0
+    res["wall_s_all_steps"] = sum(v["seconds"] for v in r.timings.values())
+    res["machine"] = f"{os.cpu_count()} CPU cores (shared), device {conf.device}"
+    res["code_state"] = code_state()
+    return res
+
+
+def parse_args(argv: list[str] | None) -> tuple[PaperConfig, argparse.Namespace]:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--quick", action="store_true", help="tiny runs / renders / training (smoke test, in-process)")
+    p.add_argument("--cache", type=Path, default=None, help="default benchmarks/out/paper_cache[_quick]")
+    p.add_argument("--fresh", action="store_true", help="delete the cache first")
+    p.add_argument("--turbidity", choices=("clear", "sea"), default=None,
+                   help="sea: only the sea table (same as --tables sea); clear: config,general")
+    for k, v in asdict(PaperConfig()).items():
+        typ = {"field_minutes": float, "field_iters": int}.get(k, type(v))
+        if typ is bool:
+            p.add_argument("--" + k.replace("_", "-"), action=argparse.BooleanOptionalAction, default=None)
+        else:
+            p.add_argument("--" + k.replace("_", "-"), type=typ, default=None)
+    a = p.parse_args(argv)
+    conf = PaperConfig.quick() if a.quick else PaperConfig.full()
+    over = {k: getattr(a, k) for k in asdict(conf) if getattr(a, k) is not None}
+    if "field_iters" in over and "field_minutes" not in over:
+        conf.field_minutes = None
+    for k, v in over.items():
+        setattr(conf, k, v)
+    if a.turbidity and "tables" not in over:
+        conf.tables = "sea" if a.turbidity == "sea" else "config,general"
+    if conf.paper_configs and "image_size" not in over:
+        conf.image_size = 224
+    if conf.seeds < 1:
+        raise SystemExit("--seeds must be >= 1")
+    return conf, a
+
+
+def main(argv: list[str] | None = None) -> dict:
+    conf, a = parse_args(argv)
+    out_dir = ROOT / "benchmarks" / "out"
+    name = "paper_quick" if a.quick else "paper"
+    cache = a.cache or out_dir / f"{name}_cache"
+    if a.fresh and cache.exists():
+        shutil.rmtree(cache)
+    cache.mkdir(parents=True, exist_ok=True)
+    res = run(conf, cache, out_dir / f"{name}_plots", a.quick)
+    from nvsaug.dataset import atomic_write_json
+
+    path = atomic_write_json(out_dir / f"{name}.json", res)
+    print_tables(res)
+    print(f"steps total {res['wall_s_all_steps']:.0f} s (data {res['wall_s_data']:.0f} s; this invocation "
+          f"{res['wall_s_this_invocation']:.0f} s) → {path}; plots in {out_dir / f'{name}_plots'}")
+    return res
+
+
+if __name__ == "__main__":
+    main()
