@@ -6,9 +6,9 @@ import pytest
 
 from tests.posegen.scene import write_scene
 
-#: a deliberately small field (4 hash levels, 16³ occupancy grid) that trains in seconds on the toy basin (in air:
-#: no water medium)
-TINY_FIELD = dict(water_medium=False, max_iters=30, rays_per_batch=256, levels=4, log2_table_size=12, max_resolution=64,
+#: a deliberately small field (4 hash levels, 16³ occupancy grid) that trains in seconds on the toy basin (in air
+#: and evenly lit: no water medium, no camera lamp)
+TINY_FIELD = dict(water_medium=False, lamp=False, max_iters=30, rays_per_batch=256, levels=4, log2_table_size=12, max_resolution=64,
                   grid_resolution=16, fine_samples=16, coarse_steps_inner=32, hidden_dim=32,
                   colour_hidden_dim=32, checkpoint_every=10_000, eval_every=10_000, threads=2)
 
