@@ -127,7 +127,7 @@ def test_resume_after_sigkill(baseline, toy_field, field_poses, tmp_path):
 
     done = staging_path(out) / ".render_views" / "done"  # the command builds in its staging folder
     t0 = time.time()
-    while time.time() - t0 < 60 and proc.poll() is None:
+    while time.time() - t0 < 300 and proc.poll() is None:  # the child starts torch first: slow on a loaded machine
         if done.is_dir() and len(list(done.glob("*.json"))) >= 2:
             break
         time.sleep(0.01)
