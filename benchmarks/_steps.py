@@ -223,3 +223,30 @@ def code_state() -> dict:
             return ""
     return {"commit": git("rev-parse", "HEAD").strip(), "dirty": git("status", "--short").split("\n")[:40],
             "diff_sha256": hashlib.sha256(git("diff").encode()).hexdigest()}
+
+
+def add_config_options(p, conf) -> None:
+    """One ``--name`` option per field of the dataclass ``conf`` (``None`` = keep the config's value; booleans get
+    ``--x/--no-x``; ``field_minutes``/``field_iters`` are float/int even where their default is ``None``)."""
+    import argparse
+    from dataclasses import asdict
+
+    for k, v in asdict(conf).items():
+        typ = {"field_minutes": float, "field_iters": int}.get(k, type(v))
+        if typ is bool:
+            p.add_argument("--" + k.replace("_", "-"), action=argparse.BooleanOptionalAction, default=None)
+        else:
+            p.add_argument("--" + k.replace("_", "-"), type=typ, default=None)
+
+
+def apply_overrides(a, conf):
+    """Set the options given on the command line (parsed ``a``) on ``conf``; ``--field-iters`` alone clears
+    ``field_minutes``. Returns the names overridden."""
+    from dataclasses import asdict
+
+    over = {k: getattr(a, k) for k in asdict(conf) if getattr(a, k) is not None}
+    if "field_iters" in over and "field_minutes" not in over:
+        conf.field_minutes = None
+    for k, v in over.items():
+        setattr(conf, k, v)
+    return over

@@ -73,7 +73,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _steps import (ROOT, Runner, StepFailed, code_state, count, dataset_digest, file_digest,  # noqa: E402
+from _steps import (ROOT, add_config_options, apply_overrides, Runner, StepFailed, code_state, count, dataset_digest, file_digest,  # noqa: E402
                     linked_dataset, pick_metrics, read_json)
 
 #: the paper's dataset sizes (frames)
@@ -1086,19 +1086,10 @@ def parse_args(argv: list[str] | None) -> tuple[PaperConfig, argparse.Namespace]
     p.add_argument("--fresh", action="store_true", help="delete the cache first")
     p.add_argument("--turbidity", choices=("clear", "sea"), default=None,
                    help="sea: only the sea table (same as --tables sea); clear: config,general")
-    for k, v in asdict(PaperConfig()).items():
-        typ = {"field_minutes": float, "field_iters": int}.get(k, type(v))
-        if typ is bool:
-            p.add_argument("--" + k.replace("_", "-"), action=argparse.BooleanOptionalAction, default=None)
-        else:
-            p.add_argument("--" + k.replace("_", "-"), type=typ, default=None)
+    add_config_options(p, PaperConfig())
     a = p.parse_args(argv)
     conf = PaperConfig.quick() if a.quick else PaperConfig.full()
-    over = {k: getattr(a, k) for k in asdict(conf) if getattr(a, k) is not None}
-    if "field_iters" in over and "field_minutes" not in over:
-        conf.field_minutes = None
-    for k, v in over.items():
-        setattr(conf, k, v)
+    over = apply_overrides(a, conf)
     if a.turbidity and "tables" not in over:
         conf.tables = "sea" if a.turbidity == "sea" else "config,general"
     if conf.paper_configs and "image_size" not in over:

@@ -42,7 +42,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _steps import ROOT, Runner, StepFailed, code_state, count, pick_metrics, read_json, truth_dataset  # noqa: E402
+from _steps import ROOT, add_config_options, apply_overrides, Runner, StepFailed, code_state, count, pick_metrics, read_json, truth_dataset  # noqa: E402
 
 DEPTHS = {"D1": -1.5, "D2": -3.0, "D3": -4.0}
 SEEDS = {"D1": 1, "D2": 2, "D3": 3}
@@ -217,16 +217,10 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--quick", action="store_true", help="tiny runs / renders / training (smoke test)")
     p.add_argument("--cache", type=Path, default=None, help="default benchmarks/out/pose_cache[_quick]")
     p.add_argument("--fresh", action="store_true", help="delete the cache first")
-    for k, v in asdict(BenchConfig()).items():
-        typ = {"field_minutes": float, "field_iters": int}.get(k, type(v))
-        p.add_argument("--" + k.replace("_", "-"), type=typ, default=None)
+    add_config_options(p, BenchConfig())
     a = p.parse_args(argv)
     conf = BenchConfig.quick() if a.quick else BenchConfig.full()
-    over = {k: getattr(a, k) for k in asdict(conf) if getattr(a, k) is not None}
-    if "field_iters" in over and "field_minutes" not in over:
-        conf.field_minutes = None
-    for k, v in over.items():
-        setattr(conf, k, v)
+    apply_overrides(a, conf)
     out_dir = ROOT / "benchmarks" / "out"
     cache = a.cache or out_dir / ("pose_cache_quick" if a.quick else "pose_cache")
     if a.fresh and cache.exists():
