@@ -15,7 +15,9 @@ Process noise is white acceleration (``accel_psd``, (m/s²)²·s) and white angu
 
 Measurements (each processed sequentially with a Joseph-form update and a χ² gate):
 
-* regressor position   ``z = p + n``,                        ``H = [I 0 0 0]``
+* regressor position   ``z = p + n``,                        ``H = [I 0 0 0]``   (``H = [I₂ₓ₃ 0 0 0]``, x and y
+  only, at frames with an altimeter reading when ``regressor_z_with_altimeter`` is off: from images, height at
+  a depth the regressor was never trained at is its weakest output, and the altimeter measures it directly)
 * orientation          ``r = Log(q̂* ⊗ z_q)``,               ``H = [0 0 I 0]``   (regressor or compass;
   the compass gives the body orientation, converted to the camera with ``q_wc = q_wb ⊗ q_bc``)
 * altimeter (body z)   ``z = p_z + (R̂ t_cb)_z``,            ``H = [e_zᵀ, 0, -(R̂[t_cb]×)_z, 0]``
@@ -25,7 +27,8 @@ Gate: a measurement with Mahalanobis distance ``d² = rᵀS⁻¹r > χ²_k(gate_
 is rejected and counted. After ``max_consecutive_rejects`` rejections in a row of the regressor (with no
 other source holding that part of the state), of the compass or of the altimeter, the filter re-initialises
 that part from the measurement (a "gate reset", counted), so one bad start or a long outlier burst cannot
-lock it out. Per frame the sensors are applied first, then the regressor (see :func:`run_filter`).
+lock it out. Per frame the sensors are applied first, then the regressor (see :func:`run_filter`); the filter
+starts at the regressor's x, y and, where the first frame has one, the altimeter's height.
 After each update the error is injected (``q ← q ⊗ Exp(δθ)``, renormalised) and the covariance is
 reset with ``G = diag(I, I, I − ½[δθ]×, I)``.
 """
@@ -80,6 +83,7 @@ class EKFConfig:
     default_rot_std_deg: float = 5.0  # deg, used when the regressor gives no spread
     gate_prob: float | None = 0.999  # χ² gate probability; None or >= 1 disables gating
     max_consecutive_rejects: int = 10
+    regressor_z_with_altimeter: bool = False  # also fuse the regressor's z where the altimeter has a reading
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -217,7 +221,7 @@ class PoseEKF:
         self.w = np.zeros(3)
         self.P = np.eye(N_STATE)
         self.initialized = False
-        self._thr = {k: gate_threshold(self.conf.gate_prob, k) for k in (1, 3)}
+        self._thr = {k: gate_threshold(self.conf.gate_prob, k) for k in (1, 2, 3)}
         self._q_cache: dict[float, np.ndarray] = {}
 
     # ---------------------------------------------------------------- initialisation
@@ -329,6 +333,11 @@ class PoseEKF:
     def update_position(self, z, R, force: bool = False) -> tuple[bool, float]:
         return self._update(np.asarray(z, float) - self.p, P_, np.asarray(R, float), force)
 
+    def update_horizontal(self, z, R, force: bool = False) -> tuple[bool, float]:
+        """Position update from x, y of ``z`` only (``R`` the 3×3 or 2×2 covariance)."""
+        R = np.asarray(R, float)
+        return self._update(np.asarray(z, float)[:2] - self.p[:2], slice(0, 2), R[:2, :2], force)
+
     def update_orientation(self, zq, R, force: bool = False) -> tuple[bool, float]:
         return self._update(quat_residual(self.q, zq), TH_, np.asarray(R, float), force)
 
@@ -412,6 +421,9 @@ def run_filter(meas: FrameMeasurements, conf: EKFConfig | None = None) -> Filter
                 q0, Rq0 = meas.quat[i], np.diag(var_r[i])
                 skip.add("orientation")
             ekf.initialize(meas.position[i], np.diag(var_p[i]), q0, Rq0)
+            if has["altimeter"][i]:          # height from the sensor, not from the image regressor
+                ekf.reset_height(meas.altitude[i], meas.altitude_std[i] ** 2)
+                skip.add("altimeter")
             for ch in skip:
                 status[ch][i] = ACCEPTED
             t_prev = meas.t_ns[i]
@@ -431,7 +443,7 @@ def run_filter(meas: FrameMeasurements, conf: EKFConfig | None = None) -> Filter
                 status["compass"][i], streak["compass"], ok = RESET, 0, True
             orient_other_ok |= ok
         # --- altimeter (body z)
-        if has["altimeter"][i]:
+        if has["altimeter"][i] and "altimeter" not in skip:
             ok, d2["altimeter"][i] = ekf.update_altitude(meas.altitude[i], meas.altitude_std[i] ** 2)
             status["altimeter"][i] = ACCEPTED if ok else REJECTED
             streak["altimeter"] = 0 if ok else streak["altimeter"] + 1
@@ -440,7 +452,10 @@ def run_filter(meas: FrameMeasurements, conf: EKFConfig | None = None) -> Filter
                 status["altimeter"][i], streak["altimeter"] = RESET, 0
         # --- regressor position
         if has["position"][i] and "position" not in skip:
-            ok, d2["position"][i] = ekf.update_position(meas.position[i], np.diag(var_p[i]))
+            if has["altimeter"][i] and not conf.regressor_z_with_altimeter:
+                ok, d2["position"][i] = ekf.update_horizontal(meas.position[i], np.diag(var_p[i]))
+            else:
+                ok, d2["position"][i] = ekf.update_position(meas.position[i], np.diag(var_p[i]))
             if ok:
                 streak["position"] = 0
                 status["position"][i] = ACCEPTED

@@ -153,12 +153,17 @@ def test_quaternion_stays_unit():
 
 
 def _textbook_kf(t_ns, z, R, z_alt, r_alt, q_acc, v0_std):
-    """Hand-derived linear KF on x = (p, v) ∈ R⁶ (Bar-Shalom's white-noise-acceleration model)."""
+    """Hand-derived linear KF on x = (p, v) ∈ R⁶ (Bar-Shalom's white-noise-acceleration model). With an
+    altimeter the height starts at its first reading and the regressor's z is not fused (x, y only)."""
     n = len(t_ns)
     x = np.concatenate([z[0], np.zeros(3)])
     P = np.zeros((6, 6))
     P[:3, :3] = R[0]
     P[3:, 3:] = v0_std**2 * np.eye(3)
+    rows = [0, 1, 2]
+    if z_alt is not None:
+        x[2], P[2, :], P[:, 2], P[2, 2] = z_alt[0], 0.0, 0.0, r_alt
+        rows = [0, 1]
     xs, Ps = [], []
     for k in range(n):
         if k > 0:
@@ -168,12 +173,12 @@ def _textbook_kf(t_ns, z, R, z_alt, r_alt, q_acc, v0_std):
                                   [dt**2 / 2 * np.eye(3), dt * np.eye(3)]])
             x = F @ x
             P = F @ P @ F.T + Q
-            H = np.hstack([np.eye(3), np.zeros((3, 3))])
-            S = H @ P @ H.T + R[k]
+            H = np.hstack([np.eye(3), np.zeros((3, 3))])[rows]
+            S = H @ P @ H.T + R[k][np.ix_(rows, rows)]
             K = P @ H.T @ np.linalg.inv(S)
-            x = x + K @ (z[k] - H @ x)
+            x = x + K @ (z[k][rows] - H @ x)
             P = (np.eye(6) - K @ H) @ P
-        if z_alt is not None:
+        if z_alt is not None and k > 0:
             H = np.zeros((1, 6))
             H[0, 2] = 1.0
             S = H @ P @ H.T + r_alt
@@ -297,11 +302,13 @@ def test_confident_but_wrong_regressor_does_not_gate_out_the_sensors():
     res = run_filter(meas, EKFConfig(max_consecutive_rejects=k))   # the fuse defaults (initial ω std 0.5 rad/s)
     c = res.counts()
     assert c["compass"]["rejected"] == 0 and c["orientation"]["used"] == 0 and c["orientation"]["reset"] == 0
-    # the filter starts at the regressor's height, so the altimeter is gated until its lock-out reset …
-    s = res.status["altimeter"]
-    assert list(s[:k]) == [REJECTED] * (k - 1) + [RESET] and np.all(s[k:] == ACCEPTED)
-    # … after which the regressor position is what the gate rejects (and its own resets keep the height)
-    assert np.sum(res.status["position"][k + 1:] == ACCEPTED) == 0
+    # the height starts at the altimeter's and the regressor's z is not fused, so the altimeter is never gated
+    assert np.all(res.status["altimeter"] == ACCEPTED)
     ang = quat_angle_deg(res.quat, tr.quat)
     assert np.median(ang) < 1.5 * SC_DEG < 25.0
-    assert np.max(np.abs(res.position[k:, 2] - tr.position[k:, 2])) < 0.1
+    assert np.max(np.abs(res.position[:, 2] - tr.position[:, 2])) < 0.1
+    # fusing the regressor's z as well: its 2.5 m error gates out the whole position, x and y included, while
+    # the altimeter (its resets included) still holds the height
+    res_z = run_filter(meas, EKFConfig(max_consecutive_rejects=k, regressor_z_with_altimeter=True))
+    assert np.sum(res_z.status["position"][1:] == ACCEPTED) == 0
+    assert np.max(np.abs(res_z.position[:, 2] - tr.position[:, 2])) < 0.1
