@@ -15,6 +15,11 @@ Cases
                  trained on its transforms.json poses at 1/``--fox-downscale`` resolution; held-out real views
                  (every 8th) at that resolution. Scene box = the cameras' bounding box (the fox sits inside the
                  camera ring; what lies beyond is contracted).
+    seeds        "no lottery": the demo's scene and run length (30 s clear basin, 150 frames) and its field settings
+                 (``cpu-fast``, ``--minutes`` of training, default 3 as in ``make demo``) trained with ``--seeds``
+                 seeds; per seed the held-out PSNR against truth, the median relative depth spread σ_d/d of the
+                 held-out renders and the share of them that QA would flag as floaters (σ_d/d above QA's
+                 ``max_depth_spread``); reported: the PSNR range over seeds and the foggy seeds.
     moved-*      poses moved out of the mapped volume (``moved_poses``: depth U(−0.75, 0.75) m, standoff
                  U(−0.6, 0.6) m, orientation kept) on a basin (clear), pillar (clear), turbid (basin in sea
                  water) and transients (clear basin with ``synth --transients`` in the mapping frames) run. Each
@@ -48,7 +53,7 @@ OUT = ROOT / "out"
 CACHE = OUT / "field_cache"
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 FOX = DATA / "fox" / "transforms.json"
-CASES = ["throughput", "basin", "fox", "moved-basin", "moved-pillar", "moved-turbid", "moved-transients"]
+CASES = ["throughput", "basin", "fox", "moved-basin", "moved-pillar", "moved-turbid", "moved-transients", "seeds"]
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -306,6 +311,65 @@ def basin_case(minutes: float, threads: int, fresh: bool, eval_width: int, prese
         row["at"][f"{minutes / 2:g}"] = _evaluate(field_dir, snap, poses, cam, truth)
     row["at"][f"{minutes:g}"] = _evaluate(field_dir, None, poses, cam, truth)
     return row
+
+
+# ----------------------------------------------------------------------------------------------------------
+# (e) seeds: the demo's training, several seeds
+# ----------------------------------------------------------------------------------------------------------
+
+
+def seeds_case(minutes: float, threads: int, fresh: bool, eval_width: int, preset_name: str, seeds: int) -> dict:
+    from nvsaug.qa.config import QAConfig
+    from nvsaug.render.api import load_field
+    from nvsaug.render.config import preset
+    from nvsaug.render.trust import image_confidence
+    from nvsaug.synth import render_true_views
+
+    rec_dir, run_dir, times = basin_recon(threads, fresh, seconds=30.0)
+    rec, names, T_rec, T_gt, _ = basin_truth_frame(rec_dir, run_dir)
+    W = eval_width
+    H = int(round(W * rec.meta.camera.height / rec.meta.camera.width))
+    cam = rec.meta.camera.scaled(W, H)
+    max_spread = QAConfig().flags.max_depth_spread
+    row = {"case": "seeds", "status": "ok", "images": len(rec.poses), "preset": preset_name, "minutes": minutes,
+           "eval_size": f"{W}x{H}", "max_depth_spread": max_spread, **times, "seeds": []}
+    truth = None
+    for seed in range(seeds):
+        field_dir, wall = _train(preset(preset_name, threads=threads, seed=seed), rec_dir, CACHE / f"seeds_{seed}_field",
+                                 minutes)
+        cfg = json.loads((field_dir / "config.json").read_text())
+        held = [names.index(n) for n in cfg["eval"] if n in names]
+        if truth is None:     # the held-out split does not depend on the seed (every 8th frame)
+            truth = render_true_views("basin", T_gt[held], W, H, "clear").astype(np.float32) / 255.0
+        r = load_field(field_dir, device="cpu")
+        ps, spread = [], []
+        for T, gt in zip(T_rec[held], truth):
+            out = r.render(T, cam)
+            ps.append(_psnr(out.rgb, gt))
+            spread.append(image_confidence(out)["depth_spread"])
+        spread = np.asarray(spread, float)
+        rec_s = {"seed": seed, "train_wall_s": wall, "steps": _train_stats(field_dir, 1)["steps"],
+                 "psnr": float(np.mean(ps)), "psnr_min": float(np.min(ps)),
+                 "depth_spread_median": float(np.nanmedian(spread)),
+                 "foggy_share": float(np.mean(~(spread <= max_spread)))}
+        row["seeds"].append(rec_s)
+        print(f"   seed {seed}: {json.dumps({k: round(v, 4) if isinstance(v, float) else v for k, v in rec_s.items()})}",
+              flush=True)
+    p = [q["psnr"] for q in row["seeds"]]
+    row["psnr_range_db"] = float(max(p) - min(p))
+    row["foggy_seeds"] = int(sum(q["depth_spread_median"] > max_spread for q in row["seeds"]))
+    return row
+
+
+def seeds_table(r: dict) -> str:
+    lines = [f"Seeds (the demo's training: {r['images']} frames, {r['preset']}, {r['minutes']:g} min; held-out vs "
+             f"truth at {r['eval_size']}; foggy = σ_d/d > {r['max_depth_spread']})", "",
+             "| seed | steps | held-out PSNR | min | median σ_d/d | foggy renders |", "|---|---|---|---|---|---|"]
+    for q in r["seeds"]:
+        lines.append(f"| {q['seed']} | {q['steps']} | {q['psnr']:.2f} | {q['psnr_min']:.2f} | "
+                     f"{q['depth_spread_median']:.3f} | {q['foggy_share'] * 100:.0f} % |")
+    lines.append(f"\nPSNR range over seeds {r['psnr_range_db']:.2f} dB; foggy seeds {r['foggy_seeds']}")
+    return "\n".join(lines)
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -607,7 +671,7 @@ def tables(res: dict) -> str:
                          f"{r['samples']} | {r['samples_per_s'] / 1e3:.0f} | "
                          f"{r['samples_per_cpu_s'] * r['threads'] / 1e3:.0f} |")
         lines.append("")
-    q = [r for r in res.get("quality", []) if not r["case"].startswith("moved-")]
+    q = [r for r in res.get("quality", []) if not r["case"].startswith("moved-") and r["case"] != "seeds"]
     if q:
         lines += ["Novel-view quality (held-out views; mean appearance embedding)", "",
                   "| case | train imgs | held-out | train size | eval size | train min | steps | rays/s | "
@@ -638,6 +702,9 @@ def tables(res: dict) -> str:
     mv = [r for r in res.get("quality", []) if r["case"].startswith("moved-")]
     if mv:
         lines += ["", moved_tables(mv)]
+    for r in res.get("quality", []):
+        if r["case"] == "seeds" and r.get("status") == "ok":
+            lines += ["", seeds_table(r)]
     return "\n".join(lines)
 
 
@@ -656,6 +723,8 @@ def main() -> None:
     ap.add_argument("--views", type=int, default=40, help="moved views per moved-* case")
     ap.add_argument("--iters", type=int, default=None, help="moved-* cases: train this many steps instead of "
                     "--minutes (equal work per variant on a loaded machine)")
+    ap.add_argument("--seeds", type=int, default=5, help="seeds case: number of seeds")
+    ap.add_argument("--seed-minutes", type=float, default=3.0, help="seeds case: training minutes per seed")
     ap.add_argument("--reuse", action="store_true", help="moved-* cases with --iters: score finished fields of "
                     "that step count again instead of retraining them")
     a = ap.parse_args()
@@ -679,6 +748,8 @@ def main() -> None:
             if c.startswith("moved-"):
                 row = moved_case(c, a.minutes, a.threads, a.fresh, a.eval_width, a.preset, a.variants.split(","),
                                  a.views, a.iters, a.reuse)
+            elif c == "seeds":
+                row = seeds_case(a.seed_minutes, a.threads, a.fresh, a.eval_width, a.preset, a.seeds)
             elif c == "basin":
                 row = basin_case(a.minutes, a.threads, a.fresh, a.eval_width, a.preset)
             else:
