@@ -207,13 +207,6 @@ def _umeyama(src: np.ndarray, dst: np.ndarray) -> tuple[float, np.ndarray, np.nd
     return s, R, md - s * R @ ms
 
 
-def _mean_rotation(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
-    """The rotation ``R`` minimising Σ‖R Ra_i − Rb_i‖²_F (chordal mean of Rb_i Ra_iᵀ)."""
-    U, _, Vt = np.linalg.svd(np.einsum("nij,nkj->ik", Rb, Ra))
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
-    return U @ D @ Vt
-
-
 def via_source(T_target: np.ndarray, src: np.ndarray, T_gt: np.ndarray, T_rec: np.ndarray, s: float,
                R: np.ndarray) -> np.ndarray:
     """True-frame poses ``T_target`` as the field sees them, through each one's source frame ``src``:
@@ -335,8 +328,8 @@ def seeds_case(minutes: float, threads: int, fresh: bool, eval_width: int, prese
            "eval_size": f"{W}x{H}", "max_depth_spread": max_spread, **times, "seeds": []}
     truth = None
     for seed in range(seeds):
-        field_dir, wall = _train(preset(preset_name, threads=threads, seed=seed), rec_dir, CACHE / f"seeds_{seed}_field",
-                                 minutes)
+        conf = preset(preset_name, threads=threads, seed=seed)
+        field_dir, wall = _train(conf, rec_dir, CACHE / f"seeds_{seed}_field", minutes)
         cfg = json.loads((field_dir / "config.json").read_text())
         held = [names.index(n) for n in cfg["eval"] if n in names]
         if truth is None:     # the held-out split does not depend on the seed (every 8th frame)
@@ -348,7 +341,7 @@ def seeds_case(minutes: float, threads: int, fresh: bool, eval_width: int, prese
             ps.append(_psnr(out.rgb, gt))
             spread.append(image_confidence(out)["depth_spread"])
         spread = np.asarray(spread, float)
-        rec_s = {"seed": seed, "train_wall_s": wall, "steps": _train_stats(field_dir, 1)["steps"],
+        rec_s = {"seed": seed, "train_wall_s": wall, "steps": _train_stats(field_dir, conf.rays_per_batch)["steps"],
                  "psnr": float(np.mean(ps)), "psnr_min": float(np.min(ps)),
                  "depth_spread_median": float(np.nanmedian(spread)),
                  "foggy_share": float(np.mean(~(spread <= max_spread)))}
@@ -571,6 +564,7 @@ def moved_case(name: str, minutes: float, threads: int, fresh: bool, eval_width:
     ``iters``: train a fixed number of steps instead of ``minutes`` (equal work for every variant on a shared
     machine; the step rate on idle cores converts it to minutes), scored once at the end. ``reuse``: score a
     variant's finished field of the same step count again instead of training it (a scoring change)."""
+    from nvsaug.geometry import mean_rotation
     from nvsaug.render.config import preset
 
     sc = MOVED_SCENES[name]
@@ -580,7 +574,7 @@ def moved_case(name: str, minutes: float, threads: int, fresh: bool, eval_width:
     H = int(round(W * rec.meta.camera.height / rec.meta.camera.width))
     cam = rec.meta.camera.scaled(W, H)
     T_mv, extra = moved_poses(run_dir, T_gt, names, rec.meta.camera, n_views)
-    R = _mean_rotation(T_gt[:, :3, :3], T_rec[:, :3, :3])     # offsets rotate like the frames, not the centres
+    R = mean_rotation(T_gt[:, :3, :3], T_rec[:, :3, :3])     # offsets rotate like the frames, not the centres
     src = np.array([names.index(n) for n in extra["source_image"]])
     T_mv_field = via_source(T_mv, src, T_gt, T_rec, s, R)
     truth, truth_d = true_views(sc["scene"], sc["turbidity"], T_mv, W, H)

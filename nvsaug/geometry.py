@@ -190,6 +190,19 @@ def make_T(R: np.ndarray, t: np.ndarray) -> np.ndarray:
     return T
 
 
+def project_so3(M: np.ndarray) -> np.ndarray:
+    """The rotation nearest a 3x3 matrix in Frobenius norm: ``U·diag(1, 1, det(UVᵀ))·Vᵀ`` of ``M = UΣVᵀ``."""
+    U, _, Vt = np.linalg.svd(M)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    return U @ D @ Vt
+
+
+def mean_rotation(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
+    """The rotation ``R`` minimising ``Σ‖R·Ra_i − Rb_i‖²_F`` over (N,3,3) pairs: ``project_so3(Σ Rb_i Ra_iᵀ)``
+    (the chordal mean of ``Rb_i Ra_iᵀ``)."""
+    return project_so3(np.einsum("nij,nkj->ik", Rb, Ra))
+
+
 def invert_T(T: np.ndarray) -> np.ndarray:
     """Inverse of rigid transform(s): ``[R|t]^-1 = [Rᵀ | -Rᵀt]``."""
     T = np.asarray(T, dtype=np.float64)

@@ -29,7 +29,7 @@ from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 from nvsaug.errors import NvsaugError
-from nvsaug.geometry import Sim3, quat_angle_deg, quat_to_matrix
+from nvsaug.geometry import Sim3, mean_rotation, quat_angle_deg, quat_to_matrix
 
 
 class AlignmentError(NvsaugError):
@@ -105,12 +105,6 @@ def _lsq(src: np.ndarray, tgt: np.ndarray) -> Sim3 | None:
     return None if sim is None else Sim3.from_matrix(np.asarray(sim.matrix()))
 
 
-def _project_so3(M: np.ndarray) -> np.ndarray:
-    U, _, Vt = np.linalg.svd(M)
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
-    return U @ D @ Vt
-
-
 def _scale_translation(R: np.ndarray, src: np.ndarray, tgt: np.ndarray) -> tuple[float, np.ndarray]:
     """Least-squares ``s, t`` of ``s·R·c + t ≈ c̃`` for a fixed rotation."""
     a, b = src - src.mean(0), tgt - tgt.mean(0)
@@ -180,7 +174,7 @@ def align_poses(names: list[str], src: np.ndarray, tgt: np.ndarray, src_quats: n
     ang = ang_ok = None
     if use_rot:
         Rs, Rt = quat_to_matrix(src_quats), quat_to_matrix(tgt_quats)
-        R0 = _project_so3(np.einsum("nij,nkj->ik", Rt[mask], Rs[mask]))  # Σ R̃_i R_iᵀ
+        R0 = mean_rotation(Rs[mask], Rt[mask])  # project_so3(Σ R̃_i R_iᵀ)
         s0, t0 = _scale_translation(R0, src[mask], tgt[mask])
         S = Sim3(s0, R0, t0)
         ang0 = np.degrees(np.linalg.norm(Rotation.from_matrix(

@@ -10,13 +10,13 @@ attenuation on the way out. The observed colour of a sample with field colour ``
 with per-channel ``a, b ≥ 0`` (softplus, both 0.5 at the start), ``spot`` piecewise linear in φ on knots every
 10° from 0 to 60° (``spot(0) = 1``; softplus knots, all 1 at the start), ``σ_attn`` the water medium's
 attenuation (0 without a medium: the way back is attenuated by the medium's composite), ``s_ref`` a reference
-range (the RECON's median keypoint range) and ``s_min = 0.35·s_ref`` (at most 8.2× the reference light in linear terms, 2.6× encoded: with 0.2, haze that the
-field left in unobserved space near a moved camera glowed 4.3× brighter than the run saw it). Light adds up in linear radiance, but
-cameras write gamma-encoded images (sRGB, γ ≈ 2.2; ``lamp_gamma``, 1 for linear/raw frames); the field's colours
-live in the image's encoding, so an albedo lit in linear light, ``(c^γ·L_lin)^{1/γ}``, is ``c·L_lin^{1/γ}``. On
-the synthetic pillar the lamp-lit colour grows 1.55× from 1.6 to 1.0 m and 1.24× from 1.0 to 0.8 m; the
-linear inverse square says 2.56× and 1.56×, its 1/2.2 power 1.53× and 1.22×. ``cos φ`` is the ray's ``z_scale`` (depth
-along the optical axis per unit of range). The lamp's share ``b / (a + b)`` is learned from the brightness of the
+range (the RECON's median keypoint range) and ``s_min = 0.35·s_ref`` (at most 8.2× the reference light in linear
+terms, 2.6× encoded: with 0.2, haze that the field left in unobserved space near a moved camera glowed 4.3×
+brighter than the run saw it). Light adds up in linear radiance, but cameras write gamma-encoded images (sRGB,
+γ ≈ 2.2; ``lamp_gamma``, 1 for linear/raw frames); the field's colours live in the image's encoding, so an albedo
+lit in linear light, ``(c^γ·L_lin)^{1/γ}``, is ``c·L_lin^{1/γ}``. On the synthetic pillar the lamp-lit colour
+grows 1.55× from 1.6 to 1.0 m and 1.24× from 1.0 to 0.8 m; the linear inverse square says 2.56× and 1.56×, its
+1/2.2 power 1.53× and 1.22×. ``cos φ`` is the ray's ``z_scale`` (depth along the optical axis per unit of range). The lamp's share ``b / (a + b)`` is learned from the brightness of the
 same surface seen from different ranges in the mapping run; a view nearer than any training view then renders the
 brighter surface it sees, and a farther one the darker, instead of the mapping run's brightness. Without a lamp
 in the data ``b`` stays small.

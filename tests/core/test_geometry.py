@@ -136,3 +136,18 @@ def test_invert_T():
     c, q = _random_poses(5, seed=3)
     T = g.pose_to_T(c, q)
     np.testing.assert_allclose(T @ g.invert_T(T), np.broadcast_to(np.eye(4), T.shape), atol=1e-12)
+
+
+def test_mean_rotation_recovers_the_rotation_between_two_sets_of_frames():
+    from scipy.spatial.transform import Rotation
+
+    from nvsaug.geometry import mean_rotation
+
+    Ra = Rotation.random(30, random_state=1).as_matrix()
+    R = Rotation.random(random_state=2).as_matrix()
+    noise = Rotation.from_rotvec(np.random.default_rng(0).normal(0, np.radians(0.5), (30, 3))).as_matrix()
+    Rb = np.einsum("ij,njk->nik", R, Ra) @ noise          # Rb_i = R·Ra_i, each perturbed by ≈ 0.5°
+    Rm = mean_rotation(Ra, Rb)
+    assert np.allclose(Rm @ Rm.T, np.eye(3), atol=1e-12) and np.linalg.det(Rm) > 0
+    err = np.degrees(np.arccos(np.clip((np.trace(Rm.T @ R) - 1) / 2, -1, 1)))
+    assert err < 0.3                                       # the mean of 30 draws beats one 0.5° draw
