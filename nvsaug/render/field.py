@@ -5,9 +5,12 @@
     h  = MLP_σ(HashGrid(u)),   σ = exp(h₀ − 1) (truncated-exp gradient),   g = h₁..
     c  = sigmoid(MLP_c([g, SH(d), a]))        a = per-image appearance embedding (mean at render time)
 Inference precision (``FieldConfig.inference_dtype``): without gradients (rendering, the coarse pass, occupancy
-updates) the MLPs may run in bfloat16 — ``auto`` does so on CPUs with native bf16 (AVX512-BF16 / AMX; oneDNN
-linear+ReLU, ≈ 10× the fp32 eager MLP rate here) and on CUDA (autocast); the hash-grid encoding, σ = exp(·) and
-the colour sigmoid stay fp32. Renders differ from fp32 by ≈ 65 dB PSNR.
+updates) the MLPs run on blocks of rows so the hidden activations stay in cache, and may run in bfloat16 — ``auto``
+does so on CPUs whose flags list native bf16 (``avx512_bf16`` / ``amx_bf16``: oneDNN linear+ReLU, measured ≈ 10× the
+fp32 eager rate on such a CPU) and on CUDA (autocast). On a CPU without them oneDNN emulates bf16 and is slower than
+fp32 (measured on an AVX-512 Xeon without bf16: 0.8–0.9 M samples/s bf16 against 1.9 M/s blocked fp32), so ``auto``
+stays fp32 there. The hash-grid encoding, σ = exp(·) and the colour sigmoid stay fp32. bf16 renders differ from
+fp32 by ≈ 65 dB PSNR.
 Optional water medium (SeaThru-NeRF): per-channel attenuation ``σ_attn``, backscatter density ``σ_bs`` and
 colour ``c_bs`` (global, in 1/metre), see :mod:`nvsaug.render.renderer`; optional camera lamp (the colour is lit by
 a light at the camera, brighter at shorter range), see :mod:`nvsaug.render.lamp`.
@@ -28,26 +31,47 @@ from nvsaug.render.encoding import HashGrid, sh_encode
 from nvsaug.render.lamp import Lamp
 
 
-@lru_cache(maxsize=None)
-def _cpu_has_fast_bf16() -> bool:
+def _cpu_flags() -> set[str]:
+    """The CPU's feature flags (Linux ``/proc/cpuinfo``; empty elsewhere)."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith(("flags", "Features")):
+                    return set(line.split(":", 1)[1].split())
+    except OSError:
+        pass
+    return set()
+
+
+def _mkldnn_bf16_available() -> bool:
+    """oneDNN can run bf16 linear layers here (natively or emulated)."""
     try:
         return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported()) and hasattr(torch.ops.mkldnn, "_linear_pointwise")
-    except Exception:  # noqa: BLE001 - older torch / no oneDNN: no fast bf16
+    except Exception:  # noqa: BLE001 - older torch / no oneDNN
         return False
 
 
-def inference_mode(device: torch.device, dtype: str) -> str:
-    """How gradient-free MLPs run: ``onednn`` (CPU bf16, fused linear+ReLU), ``autocast`` (CUDA bf16) or ``fp32``.
+@lru_cache(maxsize=None)
+def _cpu_has_fast_bf16() -> bool:
+    """bf16 is faster than fp32 here: oneDNN is available and the CPU has native bf16 instructions."""
+    return _mkldnn_bf16_available() and bool({"avx512_bf16", "amx_bf16"} & _cpu_flags())
 
-    ``dtype``: ``auto`` (bf16 where the hardware has it), ``bfloat16`` (force) or ``float32``.
+
+def inference_mode(device: torch.device, dtype: str) -> str:
+    """How MLPs run: ``onednn`` (CPU bf16, fused linear+ReLU, row blocks), ``blocked`` (fp32 without gradients, row
+    blocks), ``autocast`` (bf16 autocast) or ``fp32`` (eager, with gradients).
+
+    ``dtype``: ``auto`` (bf16 where the hardware runs it faster), ``bfloat16`` (force) or ``float32``.
     """
     if dtype not in ("auto", "bfloat16", "float32"):
         raise ConfigError(f"inference_dtype must be auto, bfloat16 or float32, got {dtype!r}")
-    if torch.is_grad_enabled() or dtype == "float32":
+    if torch.is_grad_enabled():
         return "fp32"
     if device.type == "cpu":
-        return "onednn" if _cpu_has_fast_bf16() else ("autocast" if dtype == "bfloat16" else "fp32")
-    return "autocast"
+        if dtype == "bfloat16" or (dtype == "auto" and _cpu_has_fast_bf16()):
+            return "onednn" if _mkldnn_bf16_available() else "autocast"
+        return "blocked"
+    return "fp32" if dtype == "float32" else "autocast"
 
 
 def _bf16_params(lin: nn.Linear) -> tuple[torch.Tensor, torch.Tensor]:
@@ -75,21 +99,34 @@ def _onednn_chain(linears: list[nn.Linear], h: torch.Tensor) -> torch.Tensor:
     return h[:n]
 
 
+def _fp32_chain(linears: list[nn.Linear], h: torch.Tensor) -> torch.Tensor:
+    for i, lin in enumerate(linears):
+        h = torch.addmm(lin.bias, h, lin.weight.t())
+        if i < len(linears) - 1:
+            h.relu_()
+    return h
+
+
 def run_mlp(seq: nn.Sequential, h: torch.Tensor, mode: str) -> torch.Tensor:
-    """``seq`` (Linear, ReLU, …, Linear) on ``h``; in ``onednn`` mode bf16 in and out, ReLU fused into the matmul,
-    rows in blocks of ``_ROW_BLOCK``."""
+    """``seq`` (Linear, ReLU, …, Linear) on ``h``, rows in blocks of ``_ROW_BLOCK`` in the gradient-free modes;
+    ``onednn``: bf16 in and out, ReLU fused into the matmul; ``blocked``: fp32."""
     if mode == "fp32":
         return seq(h)
     if mode == "autocast":
         with torch.autocast(h.device.type, dtype=torch.bfloat16):
             return seq(h)
     linears = [m for m in seq if isinstance(m, nn.Linear)]
-    h = h.to(torch.bfloat16)
+    if mode == "onednn":
+        h, chain, dt = h.to(torch.bfloat16), _onednn_chain, torch.bfloat16
+    elif mode == "blocked":
+        h, chain, dt = h.float(), _fp32_chain, torch.float32
+    else:
+        raise ValueError(f"run_mlp: unknown mode {mode!r}")
     if h.shape[0] <= _ROW_BLOCK:
-        return _onednn_chain(linears, h)
-    out = torch.empty(h.shape[0], linears[-1].out_features, dtype=torch.bfloat16, device=h.device)
+        return chain(linears, h)
+    out = torch.empty(h.shape[0], linears[-1].out_features, dtype=dt, device=h.device)
     for s in range(0, h.shape[0], _ROW_BLOCK):
-        out[s:s + _ROW_BLOCK] = _onednn_chain(linears, h[s:s + _ROW_BLOCK])
+        out[s:s + _ROW_BLOCK] = chain(linears, h[s:s + _ROW_BLOCK])
     return out
 
 
@@ -173,8 +210,8 @@ class Field(nn.Module):
         R, K = x.shape[:2]
         per_ray_in = torch.cat([sh_encode(d, self.sh_degree), app], dim=-1)
         mode = inference_mode(x.device, self.conf.inference_dtype)
-        if mode == "onednn":
-            return self._forward_onednn(x, per_ray_in)
+        if mode in ("onednn", "blocked"):
+            return self._forward_blocks(x, per_ray_in, mode)
         sigma, geo = self.density_and_geo(x.reshape(R * K, 3))
         first = self.colour_mlp[0]
         g = geo.shape[-1]
@@ -186,21 +223,22 @@ class Field(nn.Module):
         rgb = torch.sigmoid(logits.float())
         return sigma.reshape(R, K), rgb.reshape(R, K, 3)
 
-    def _forward_onednn(self, x: torch.Tensor, per_ray_in: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Gradient-free CPU bf16 path: encoding → density MLP → colour MLP on blocks of rays, so the
-        activations stay in cache; the colour MLP's input is the concatenation ``[g, SH(d), a]``."""
+    def _forward_blocks(self, x: torch.Tensor, per_ray_in: torch.Tensor, mode: str) -> tuple[torch.Tensor, torch.Tensor]:
+        """Gradient-free CPU path (``mode`` onednn = bf16 or blocked = fp32): encoding → density MLP → colour MLP on
+        blocks of rays, so the activations stay in cache; the colour MLP's input is the concatenation
+        ``[g, SH(d), a]``."""
         R, K = x.shape[:2]
         sigma = torch.empty(R, K, device=x.device)
         rgb = torch.empty(R, K, 3, device=x.device)
-        per_ray_in = per_ray_in.to(torch.bfloat16)
+        per_ray_in = per_ray_in.to(torch.bfloat16 if mode == "onednn" else torch.float32)
         step = max(1, _ROW_BLOCK // K)
         for r0 in range(0, R, step):
             r1 = min(R, r0 + step)
             n = r1 - r0
-            sig, geo = self.density_head(self.encode(x[r0:r1].reshape(n * K, 3)), "onednn")
+            sig, geo = self.density_head(self.encode(x[r0:r1].reshape(n * K, 3)), mode)
             sigma[r0:r1] = sig.reshape(n, K)
             inp = torch.cat([geo.reshape(n, K, -1), per_ray_in[r0:r1, None, :].expand(n, K, -1)], dim=-1)
-            rgb[r0:r1] = torch.sigmoid(run_mlp(self.colour_mlp, inp.reshape(n * K, -1), "onednn").float()).reshape(n, K, 3)
+            rgb[r0:r1] = torch.sigmoid(run_mlp(self.colour_mlp, inp.reshape(n * K, -1), mode).float()).reshape(n, K, 3)
         return sigma, rgb
 
     def medium(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None:

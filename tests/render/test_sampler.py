@@ -3,7 +3,7 @@
 import pytest
 import torch
 
-from nvsaug.render.field import _cpu_has_fast_bf16, mlp, run_mlp
+from nvsaug.render.field import _mkldnn_bf16_available, inference_mode, mlp, run_mlp
 from nvsaug.render.sampler import block_directions, pixel_blocks, shared_coarse
 
 
@@ -39,7 +39,7 @@ def test_shared_coarse_is_a_3x3_block_max():
     assert torch.equal(w[0], torch.zeros(S).index_fill_(0, torch.tensor([2]), 0.7))   # input untouched
 
 
-@pytest.mark.skipif(not _cpu_has_fast_bf16(), reason="CPU without native bf16 (oneDNN path not used here)")
+@pytest.mark.skipif(not _mkldnn_bf16_available(), reason="torch without oneDNN bf16 linear layers")
 def test_onednn_mlp_matches_fp32_in_blocks_and_odd_row_counts():
     torch.manual_seed(0)
     net = mlp(39, 64, 3, 2)
@@ -55,3 +55,29 @@ def test_onednn_mlp_matches_fp32_in_blocks_and_odd_row_counts():
         net[0].weight.mul_(2.0)
         x = torch.randn(100, 39)
         assert torch.allclose(run_mlp(net, x, "onednn").float(), net(x), atol=0.05 * float(net(x).abs().max()) + 1e-3)
+
+
+def test_blocked_fp32_mlp_matches_eager_and_auto_mode_follows_the_cpu(monkeypatch):
+    """The gradient-free fp32 path (row blocks, in-place ReLU) equals the eager MLP; ``auto`` picks bf16 only where
+    the CPU flags list native bf16, and gradients always get the eager fp32 MLP."""
+    import nvsaug.render.field as fld
+
+    torch.manual_seed(0)
+    net = mlp(39, 64, 3, 2)
+    for n in (1, 16385, 40000):
+        x = torch.randn(n, 39)
+        with torch.no_grad():
+            got = run_mlp(net, x, "blocked")
+            ref = net(x)
+        assert got.dtype == torch.float32 and torch.allclose(got, ref, atol=1e-5, rtol=1e-5)
+    cpu = torch.device("cpu")
+    for flags, want in (({"avx512f", "avx512bw"}, "blocked"), ({"avx512f", "avx512_bf16"}, "onednn")):
+        fld._cpu_has_fast_bf16.cache_clear()
+        monkeypatch.setattr(fld, "_cpu_flags", lambda flags=flags: flags)
+        monkeypatch.setattr(fld, "_mkldnn_bf16_available", lambda: True)
+        with torch.no_grad():
+            assert inference_mode(cpu, "auto") == want
+            assert inference_mode(cpu, "float32") == "blocked"
+            assert inference_mode(cpu, "bfloat16") == "onednn"
+        assert inference_mode(cpu, "auto") == "fp32"          # with gradients
+    fld._cpu_has_fast_bf16.cache_clear()
