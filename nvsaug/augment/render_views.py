@@ -6,7 +6,7 @@ Output layout (the shared dataset format plus per-image render products)::
       dataset.json        kind "nvs", camera = source camera scaled to W×H, provenance (renderer digest,
                           source dataset, posegen parameters and counts, render settings, counts)
       poses.csv           image,t_ns,x,y,z,qw,qx,qy,qz + the input's extra columns (e.g. source_image)
-                          + confidence, accumulation, depth_spread, trust, support [, low_confidence]
+                          + confidence, accumulation, depth_spread, trust, support, floater [, low_confidence]
       images/<name>       RGB render (PNG unless the input name says otherwise)
       depth/<stem>.png    uint16 depth along camera z in millimetres, 0 = no depth (accumulation below
                           ``depth_min_accumulation``); values clipped to 65 535 mm
@@ -55,7 +55,7 @@ from nvsaug.render.trust import image_confidence
 from nvsaug.stage import digest as stage_digest
 
 STATE_DIR = ".render_views"
-STAT_COLUMNS = ("confidence", "accumulation", "depth_spread", "trust", "support")
+STAT_COLUMNS = ("confidence", "accumulation", "depth_spread", "trust", "support", "floater")
 
 
 class Renderer(Protocol):
@@ -164,7 +164,8 @@ def render_one(renderer: Renderer, job: tuple[int, str, list], camera: Camera, p
     return {
         "index": idx, "name": name, "confidence": cues["confidence"], "accumulation": cues["accumulation"],
         "depth_spread": cues["depth_spread"], "trust": float(trust.get("trust", float("nan"))),
-        "support": float(trust.get("support", float("nan"))), "rgb": encode_image(name, rgb8), "depth": _png(depth_mm), "acc": _png(acc8),
+        "support": float(trust.get("support", float("nan"))),
+        "floater": float(trust.get("floater", float("nan"))), "rgb": encode_image(name, rgb8), "depth": _png(depth_mm), "acc": _png(acc8),
         "worker": f"{os.uname().nodename}:{os.getpid()}",
     }
 
@@ -450,7 +451,7 @@ def main(conf: RenderViewsConfig, out: Path, renderer: RendererSpec | Renderer, 
     poses = plan.subset(np.array(kept, dtype=int))
     extra = {k: [plan_extra[k][i] for i in kept] for k in plan_extra}
     for k in STAT_COLUMNS:
-        extra[k] = [_fmt(records[plan.images[i]][k]) for i in kept]
+        extra[k] = [_fmt(records[plan.images[i]].get(k, float("nan"))) for i in kept]  # older records lack floater
     if conf.low_confidence == "flag":
         extra["low_confidence"] = [int(records[plan.images[i]]["low_confidence"]) for i in kept]
     counts = {"planned": len(plan), "written": len(kept), "low_confidence": len(low),
@@ -470,7 +471,8 @@ def main(conf: RenderViewsConfig, out: Path, renderer: RendererSpec | Renderer, 
         "products": {"depth": "depth/<stem>.png uint16 millimetres along camera z, 0 = none",
                      "accumulation": "accumulation/<stem>.png uint8 opacity x 255",
                      "confidence": "poses.csv columns confidence, accumulation, depth_spread",
-                     "trust": "poses.csv columns trust (0-1, multi-view support; nvsaug.render.trust), support"},
+                     "trust": "poses.csv columns trust (0-1, multi-view support; nvsaug.render.trust), support, "
+                              "floater (share of unsupported near pixels)"},
     }
     T_bc = src_ds.meta.T_body_camera if src_ds is not None else DEFAULT_T_BODY_CAMERA
     meta = DatasetMeta(out.name, "nvs", cam_out, T_body_camera=T_bc, provenance=prov)

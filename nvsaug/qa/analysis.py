@@ -486,15 +486,20 @@ def flags(dsets: list[QADataset], stats: dict, fid: dict, renderer, conf: QAConf
                     add(q.label, names[i], "floaters", f"relative depth spread {rel[i]:.2f} > "
                         f"{fc.max_depth_spread} ({rel_src})", rel[i], fc.max_depth_spread)
             fmap = per.get("floater_map")
+            flo = q.stat("floater")
             if fmap is not None:
-                for i in np.flatnonzero(fmap > fc.floater_near_fraction):
+                # the depth-only test flags real near structure too (a pillar before the seabed); where the
+                # generator wrote a per-image floater share (render-views: near AND unsupported by the training
+                # views, nvsaug.render.trust) that column decides instead
+                depth_only = np.ones(len(fmap), bool) if flo is None else ~np.isfinite(flo)
+                for i in np.flatnonzero((fmap > fc.floater_near_fraction) & depth_only):
                     add(q.label, names[i], "floaters", f"depth map: {fmap[i]:.1%} of pixels nearer than "
                         f"{fc.floater_depth_ratio}× the median depth", fmap[i], fc.floater_near_fraction)
-            flo = q.stat("floater")
             if flo is not None:
                 for i in np.flatnonzero(flo > fc.floater_near_fraction):
                     add(q.label, names[i], "floaters",
-                        f"floater score {flo[i]:.3f} > {fc.floater_near_fraction} ({q.stats_source['floater']})",
+                        f"floater share {flo[i]:.3f} > {fc.floater_near_fraction} (column {q.stats_source['floater']}: "
+                        "near pixels that no training view saw as a surface)",
                         flo[i], fc.floater_near_fraction)
             if renderer is not None and q.stat("accumulation") is None and q.stat("confidence") is None:
                 idx = even_subsample(len(names), conf.field_check_max_frames)

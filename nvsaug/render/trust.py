@@ -15,6 +15,10 @@ Cues of one render (depth ``d`` along the optical axis, accumulation ``a``, dept
   supported. ``support`` = supported pixels / max(opaque pixels, ``min_opaque``·pixels): a view that renders
   little structure cannot be confirmed either.
 * ``trust`` = ``support`` (chosen by measurement in ``benchmarks/field.py``, moved-* cases).
+* ``floater``: the share of the opaque sampled pixels that are nearer than ``floater_depth_ratio`` × their median
+  depth *and* not supported: a near blob that no training view saw as a surface. A near structure that the
+  training views saw (a pillar in front of the seabed) is supported and is not a floater; the depth-only test
+  (share nearer than ½ the median, the QA report's fallback for datasets without this column) flags it.
 """
 
 from __future__ import annotations
@@ -42,6 +46,7 @@ class TrustConfig:
     min_views: int = 2
     min_opaque: float = 0.5          #: support's denominator is at least this share of the sampled pixels
     max_views: int = 300             #: training views used (evenly spaced over the run)
+    floater_depth_ratio: float = 0.5  #: ``floater``: nearer than this × the median opaque depth (as the QA report)
 
 
 def image_confidence(out, min_accumulation: float = 0.5, spread_rel: float = 0.1) -> dict:
@@ -110,7 +115,8 @@ class TrainingViews:
 
 
 def view_support(views: TrainingViews, T_wc: np.ndarray, camera: Camera, out) -> dict:
-    """``support`` of a render at ``T_wc`` (see module doc), with ``opaque_share`` of the sampled pixels."""
+    """``support`` of a render at ``T_wc`` (see module doc), with ``opaque_share`` of the sampled pixels and the
+    ``floater`` share (unsupported near pixels of the opaque ones)."""
     conf = views.conf
     uu, vv = _grid(camera, conf.grid_w, conf.grid_h)
     H, W = camera.height, camera.width
@@ -121,20 +127,23 @@ def view_support(views: TrainingViews, T_wc: np.ndarray, camera: Camera, out) ->
     opaque = (acc >= conf.min_accumulation) & np.isfinite(depth) & (depth > 0)
     n = opaque.size
     if not opaque.any():
-        return {"support": 0.0, "opaque_share": 0.0}
+        return {"support": 0.0, "opaque_share": 0.0, "floater": 0.0}
     from nvsaug.render.scene import camera_dirs
 
     T_wc = np.asarray(T_wc, np.float64)
     rays = camera_dirs(camera, uu, vv)[opaque]          # z = 1 directions: X = c + R·(ray·depth)
     X = (rays * depth[opaque][:, None]) @ T_wc[:3, :3].T + T_wc[:3, 3]
     counts = views.support_counts(X, T_wc[:3, 3])
-    supported = int((counts >= conf.min_views).sum())
-    return {"support": supported / max(int(opaque.sum()), conf.min_opaque * n), "opaque_share": float(opaque.mean())}
+    ok = counts >= conf.min_views
+    d = depth[opaque]
+    near = d < conf.floater_depth_ratio * np.median(d)
+    return {"support": int(ok.sum()) / max(int(opaque.sum()), conf.min_opaque * n), "opaque_share": float(opaque.mean()),
+            "floater": float(np.mean(near & ~ok))}
 
 
 def view_trust(views: TrainingViews | None, T_wc: np.ndarray, camera: Camera, out) -> dict:
     """``trust`` and the cues it is made of; ``trust`` is NaN when the field has no training poses."""
     if views is None:
-        return {"trust": float("nan"), "support": float("nan"), "opaque_share": float("nan")}
+        return {"trust": float("nan"), "support": float("nan"), "opaque_share": float("nan"), "floater": float("nan")}
     s = view_support(views, T_wc, camera, out)
     return {"trust": float(np.clip(s["support"], 0.0, 1.0)), **s}

@@ -220,3 +220,23 @@ def test_cli_writes_the_report(qa_scene, tmp_path):
     r = CliRunner().invoke(app, ["qa", str(tmp_path), "--out", str(tmp_path / "x")])
     flat = " ".join(re.sub(r"[│╭╮╰╯─]", " ", r.output).split())
     assert r.exit_code == 2 and "not a dataset folder" in flat and len(r.output.strip().splitlines()) == 1
+
+
+def test_floater_column_decides_over_the_depth_only_test(qa_scene, tmp_path):
+    """With render-views' per-image ``floater`` share (near AND unsupported), a view whose depth map is merely near
+    (the planted frame 14) is not flagged, and one whose column is high is, whatever its depth map says."""
+    import shutil
+
+    from nvsaug.dataset import atomic_write_text, poses_to_csv, read_poses_csv
+
+    gen = tmp_path / "gen"
+    shutil.copytree(qa_scene["gen"], gen)
+    poses, extra = read_poses_csv(gen / "poses.csv", keep_extra=True)
+    extra["floater"] = ["0.25" if n == "000003.png" else "0.0" for n in poses.images]
+    atomic_write_text(gen / "poses.csv", poses_to_csv(poses, extra))
+    out = tmp_path / "qa"
+    main(QAConfig(stats_width=96, fidelity_max_frames=2), [qa_scene["real"], gen], out)
+    items = json.loads((out / "report.json").read_text())["flags"]["items"]
+    floaters = {f["image"]: f["reason"] for f in items if f["dataset"] == "gen" and f["flag"] == "floaters"}
+    assert set(floaters) == {"000003.png"}, floaters
+    assert "floater" in floaters["000003.png"]

@@ -1,6 +1,7 @@
 """Sparse-point priors (keypoint depth + free space) and the per-image trust score, on the analytic toy scene."""
 
 import numpy as np
+import pytest
 import torch
 
 from nvsaug.geometry import look_at
@@ -145,3 +146,39 @@ def test_trust_support_needs_the_surface_a_training_view_saw():
     X = np.array([[0.05, 0.0, 2.0], [0.05, 0.0, 1.2], [0.05, 0.0, 2.6]])   # on the wall, floater, behind it
     counts = views.support_counts(X, np.array([0.05, 0.0, 0.0]))
     assert counts.tolist() == [2, 0, 0]
+
+
+def test_floater_share_counts_near_unsupported_pixels_not_near_structure():
+    """A slab 0.8 m ahead of the left quarter of every view, before a wall at 2 m: rendered where the training views
+    saw it, it is supported and no floater, though it is nearer than ½ the median depth; a blob at the same depth
+    in front of the wall, where the training views saw through to the wall, is a floater."""
+    from types import SimpleNamespace
+
+    from nvsaug.dataset import Camera
+    from nvsaug.render.trust import TrainingViews, TrustConfig, view_support
+
+    cam = Camera(64, 48, 50.0, 50.0, 31.5, 23.5)
+
+    def scene_depth(T, c):             # z-depth of the slab (world x < −0.2 at z = 0.8) or the wall (z = 2)
+        u = np.arange(c.width)[None, :].repeat(c.height, 0)
+        x_at_slab = T[0, 3] + 0.8 * (u - c.cx) / c.fx
+        return np.where(x_at_slab < -0.2, 0.8, 2.0)
+
+    class Scene:
+        def render(self, T, c):
+            return SimpleNamespace(depth=scene_depth(T, c), accumulation=np.ones((c.height, c.width)))
+
+    T = np.stack([np.eye(4)] * 3)
+    T[:, 0, 3] = [-0.1, 0.0, 0.1]                              # three views side by side, all looking along +z
+    views = TrainingViews(Scene(), T, cam, TrustConfig())
+    judged = np.eye(4)
+    judged[0, 3] = 0.02
+    depth = scene_depth(judged, cam)
+    near_share = float(np.mean(depth < 1.0))
+    assert 0.15 < near_share < 0.35                            # the depth-only test would call this a floater
+    clean = view_support(views, judged, cam, SimpleNamespace(depth=depth, accumulation=np.ones_like(depth)))
+    assert clean["floater"] < 0.02 and clean["support"] > 0.9, clean
+    blob = depth.copy()
+    blob[10:30, 40:56] = 0.8                                   # in front of the wall: space the views saw through
+    dirty = view_support(views, judged, cam, SimpleNamespace(depth=blob, accumulation=np.ones_like(blob)))
+    assert dirty["floater"] == pytest.approx(20 * 16 / blob.size, abs=0.04), dirty
