@@ -10,6 +10,10 @@ Cases
     basin-sea              the same trajectory in sea turbidity, no enhancement
     basin-sea+clahe        sea turbidity, CLAHE on luminance before feature extraction
     basin-sea+grayworld    sea turbidity, gray-world white balance before feature extraction
+    basin-fisheye          the clear basin through an equidistant fisheye lens (synth --lens fisheye), ingested with
+                           its true calibration as a ROS camera_info YAML (distortion_model: equidistant)
+    basin-fisheye-auto     the same frames without a calibration: ingest --intrinsics auto, recon --intrinsics auto
+                           --camera-model OPENCV_FISHEYE (k1..k4 estimated in bundle adjustment)
     fox                    the real instant-ngp fox images (50 present of 67 listed), aligned to the
                            centres of their transforms.json (imported with nvsaug.exports.import_transforms)
 
@@ -36,23 +40,44 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
 ROOT = Path(__file__).resolve().parent
 OUT = ROOT / "out"
 FOX = ROOT.parent.parent / "shared" / "data" / "fox" / "transforms.json"
-CASES = ["basin-clear", "basin-clear-60s", "basin-overlay", "basin-overlay-nomask", "basin-sea", "basin-sea+clahe", "basin-sea+grayworld", "fox"]
+CASES = ["basin-clear", "basin-clear-60s", "basin-overlay", "basin-overlay-nomask", "basin-sea", "basin-sea+clahe",
+         "basin-sea+grayworld", "basin-fisheye", "basin-fisheye-auto", "fox"]
+
+
+def ros_camera_info_yaml(cam, path: Path) -> Path:
+    """A ROS camera_info YAML of ``cam`` (equidistant for a fisheye, else plumb_bob)."""
+    model = "equidistant" if cam.is_fisheye else "plumb_bob"
+    K = [cam.fx, 0.0, cam.cx, 0.0, cam.fy, cam.cy, 0.0, 0.0, 1.0]
+    path.write_text(f"image_width: {cam.width}\nimage_height: {cam.height}\ncamera_matrix:\n  rows: 3\n  cols: 3\n"
+                    f"  data: {K}\ndistortion_model: {model}\ndistortion_coefficients:\n  rows: 1\n  cols: 4\n"
+                    f"  data: {list(cam.distortion)}\n")
+    return path
 
 
 def synth_dataset(turbidity: str, seconds: float = 20.0, overlay: bool = False,
-                  mask: str = "auto") -> tuple[Path, Path]:
-    """(ingested dataset, gt_camera_poses.csv) of a synthetic basin run (seed 0, 320x240)."""
+                  mask: str = "auto", lens: str = "none", intrinsics: str = "true") -> tuple[Path, Path]:
+    """(ingested dataset, gt_camera_poses.csv) of a synthetic basin run (seed 0, 320x240); with a ``lens``, ingested
+    with its true calibration as a ROS YAML (``intrinsics="true"``) or ``--intrinsics auto``."""
+    from nvsaug.dataset import Camera
     from nvsaug.ingest import IngestConfig
     from nvsaug.ingest import main as ingest
     from nvsaug.synth import SynthConfig
     from nvsaug.synth import main as synth
 
     cache = OUT / "cache"
-    tag = f"basin_{turbidity}_{seconds:g}s" + ("_overlay" if overlay else "")
+    tag = f"basin_{turbidity}_{seconds:g}s" + ("_overlay" if overlay else "") + ("" if lens == "none" else f"_{lens}")
     run = synth(SynthConfig(scene="basin", seconds=seconds, turbidity=turbidity, seed=0, width=320, height=240,
-                            format="ros1", overlay=overlay), cache / f"{tag}_run", progress=False)
-    ds = ingest(IngestConfig(mask=mask), run, cache / (f"{tag}_ds" + ("" if mask == "auto" else f"_mask_{mask}")),
-                quiet=True)
+                            format="ros1", overlay=overlay, lens=lens), cache / f"{tag}_run", progress=False)
+    intr = None
+    if lens != "none":
+        if intrinsics == "true":
+            cam = Camera.from_dict(json.loads((Path(run) / "run.json").read_text())["camera"])
+            intr = str(ros_camera_info_yaml(cam, Path(run) / "true_camera_info.yaml"))
+        else:
+            intr = "auto"
+        tag += f"_{intrinsics}"
+    ds = ingest(IngestConfig(mask=mask, intrinsics=intr), run,
+                cache / (f"{tag}_ds" + ("" if mask == "auto" else f"_mask_{mask}")), quiet=True)
     return Path(ds), Path(run) / "gt_camera_poses.csv"
 
 
@@ -77,11 +102,15 @@ def run_case(name: str, threads: int, keep: bool) -> dict:
     else:
         turb = "sea" if name.startswith("basin-sea") else "clear"
         t0 = time.perf_counter()
+        fisheye = "fisheye" in name
+        auto = name.endswith("-auto")
         ds, truth = synth_dataset(turb, seconds=60.0 if name.endswith("-60s") else 20.0,
-                                  overlay="overlay" in name, mask="none" if name.endswith("-nomask") else "auto")
+                                  overlay="overlay" in name, mask="none" if name.endswith("-nomask") else "auto",
+                                  lens="fisheye" if fisheye else "none", intrinsics="auto" if auto else "true")
         extra["synth_ingest_s"] = round(time.perf_counter() - t0, 1)
         enh = name.split("+")[1] if "+" in name else "none"
-        conf = ReconConfig(matcher="sequential", enhance=enh, num_threads=threads)
+        lens_opts = dict(intrinsics="auto", camera_model="OPENCV_FISHEYE") if auto else {}
+        conf = ReconConfig(matcher="sequential", enhance=enh, num_threads=threads, **lens_opts)
     out = OUT / "recon_runs" / name
     if out.exists() and not keep:
         shutil.rmtree(out)
@@ -103,6 +132,13 @@ def run_case(name: str, threads: int, keep: bool) -> dict:
                    matcher=rep["matcher"], time_s=rep["time_s"], align_scale=ali["scale"],
                    align_inliers=ali["num_inliers"], align_residual=ali["residual_inliers"],
                    truth_error=recon_errors(out, truth))
+        if "fisheye" in name:
+            from nvsaug.dataset import Camera
+
+            true_cam = Camera.from_dict(json.loads((Path(truth).parent / "run.json").read_text())["camera"])
+            est = read_dataset(out / "dataset").meta.camera
+            row["camera"] = {"true": {"model": true_cam.model, "fx": true_cam.fx, "distortion": true_cam.distortion},
+                             "recon": {"model": est.model, "fx": est.fx, "distortion": est.distortion}}
         if name != "fox":
             src = read_dataset(ds).poses
             row["usbl_error"] = pose_errors(src, read_poses_csv(truth))

@@ -206,9 +206,23 @@ def _json_default(o):
 # --------------------------------------------------------------------------------------------
 
 
+CAMERA_MODELS = ("PINHOLE", "OPENCV", "OPENCV_FISHEYE")
+
+
 @dataclass
 class Camera:
-    """Pinhole camera with optional OpenCV distortion ``[k1, k2, p1, p2]`` (model ``OPENCV``)."""
+    """A camera in OpenCV's conventions (pixel centres at integer coordinates), one of ``CAMERA_MODELS``:
+
+    * ``PINHOLE``: ``u = fx·x + cx``, ``v = fy·y + cy`` for normalised coordinates ``(x, y) = (X/Z, Y/Z)``;
+    * ``OPENCV`` (``distortion = [k1, k2, p1, p2]``, plumb-bob / Brown–Conrady): ``r² = x² + y²``,
+      ``x_d = x(1 + k1 r² + k2 r⁴) + 2 p1 x y + p2 (r² + 2x²)``, ``y_d = y(1 + k1 r² + k2 r⁴) + p1 (r² + 2y²) + 2 p2 x y``;
+    * ``OPENCV_FISHEYE`` (``distortion = [k1, k2, k3, k4]``, equidistant; ROS ``equidistant``, COLMAP
+      ``OPENCV_FISHEYE``, ``cv2.fisheye``): ``θ = atan(r)``, ``θ_d = θ(1 + k1 θ² + k2 θ⁴ + k3 θ⁶ + k4 θ⁸)``,
+      ``(x_d, y_d) = (θ_d / r)·(x, y)``;
+
+    then ``u = fx·x_d + cx``, ``v = fy·y_d + cy``. :meth:`pixel_to_normalized` and :meth:`normalized_to_pixel` are
+    the one implementation of these maps (rays of the field, trust's projections, QA's undistortion).
+    """
 
     width: int
     height: int
@@ -221,6 +235,71 @@ class Camera:
 
     def K(self) -> np.ndarray:
         return np.array([[self.fx, 0, self.cx], [0, self.fy, self.cy], [0, 0, 1.0]])
+
+    @property
+    def is_fisheye(self) -> bool:
+        return self.model == "OPENCV_FISHEYE"
+
+    @property
+    def distorted(self) -> bool:
+        return any(abs(float(v)) > 0 for v in self.distortion)
+
+    def _dist(self) -> np.ndarray:
+        return np.asarray((list(self.distortion) + [0.0] * 4)[:4], dtype=np.float64)
+
+    def pixel_to_normalized(self, u, v) -> tuple[np.ndarray, np.ndarray]:
+        """Normalised coordinates ``(X/Z, Y/Z)`` of the rays through pixels ``(u, v)`` (any equal shapes)."""
+        u = np.asarray(u, dtype=np.float64)
+        v = np.asarray(v, dtype=np.float64)
+        if not self.distorted:
+            return (u - self.cx) / self.fx, (v - self.cy) / self.fy
+        import cv2
+
+        pts = np.stack([u.ravel(), v.ravel()], -1)[:, None, :]
+        crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-10)   # OpenCV's default 5 steps leave
+        if self.is_fisheye:                                                  # ~0.05 px at a strong lens's corners
+            und = cv2.fisheye.undistortPoints(pts, self.K(), self._dist().reshape(4, 1), criteria=crit).reshape(-1, 2)
+        else:
+            und = cv2.undistortPoints(pts, self.K(), self._dist(), R=None, P=None, criteria=crit).reshape(-1, 2)
+        return und[:, 0].reshape(u.shape), und[:, 1].reshape(u.shape)
+
+    def normalized_to_pixel(self, x, y) -> tuple[np.ndarray, np.ndarray]:
+        """Pixels ``(u, v)`` of normalised coordinates ``(X/Z, Y/Z)`` (the class doc's distortion, then ``K``)."""
+        x = np.asarray(x, dtype=np.float64)
+        y = np.asarray(y, dtype=np.float64)
+        k1, k2, k3, k4 = self._dist()
+        if not self.distorted:
+            xd, yd = x, y
+        elif self.is_fisheye:
+            r = np.hypot(x, y)
+            th = np.arctan(r)
+            t2 = th * th
+            thd = th * (1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4))))
+            s = np.where(r > 1e-12, thd / np.maximum(r, 1e-12), 1.0)
+            xd, yd = x * s, y * s
+        else:
+            p1, p2 = k3, k4
+            r2 = x * x + y * y
+            rad = 1 + k1 * r2 + k2 * r2 * r2
+            xd = x * rad + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+            yd = y * rad + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+        return self.fx * xd + self.cx, self.fy * yd + self.cy
+
+    def covering_pinhole(self) -> "Camera":
+        """A PINHOLE camera of the same size whose image covers every ray of this one (its border pixels'
+        normalised extent; a fisheye's at most ±80° off the axis): for frustum tests that project with ``K``."""
+        if not self.distorted:
+            return self
+        W, H = self.width, self.height
+        t = np.linspace(0.0, 1.0, 64)
+        u = np.concatenate([t * (W - 1), t * (W - 1), np.zeros_like(t), np.full_like(t, W - 1)])
+        v = np.concatenate([np.zeros_like(t), np.full_like(t, H - 1), t * (H - 1), t * (H - 1)])
+        x, y = self.pixel_to_normalized(u + 0.5 * np.sign(u - self.cx), v + 0.5 * np.sign(v - self.cy))  # outer edges
+        lim = np.tan(np.radians(80.0))
+        x0, x1 = max(float(x.min()), -lim), min(float(x.max()), lim)
+        y0, y1 = max(float(y.min()), -lim), min(float(y.max()), lim)
+        fx, fy = (W - 1) / max(x1 - x0, 1e-9), (H - 1) / max(y1 - y0, 1e-9)
+        return Camera(W, H, fx, fy, -x0 * fx, -y0 * fy, [0.0] * 4, "PINHOLE")
 
     def scaled(self, width: int, height: int) -> "Camera":
         """Intrinsics for the image resized to ``width × height`` (pixel-centre convention)."""
@@ -247,6 +326,13 @@ class Camera:
         if cam.width <= 0 or cam.height <= 0 or cam.fx <= 0 or cam.fy <= 0:
             raise DatasetError(path, f"camera needs positive width, height, fx, fy; got {asdict(cam)}",
                                column="camera")
+        if cam.model not in CAMERA_MODELS:
+            raise DatasetError(path, f"camera model {cam.model!r} is not supported; use one of {', '.join(CAMERA_MODELS)} "
+                               "(OPENCV: distortion [k1, k2, p1, p2]; OPENCV_FISHEYE: [k1, k2, k3, k4])",
+                               column="camera.model")
+        if len(cam.distortion) != 4 or not all(np.isfinite(cam.distortion)):
+            raise DatasetError(path, f"camera distortion must be 4 finite numbers, got {cam.distortion}",
+                               column="camera.distortion")
         return cam
 
 

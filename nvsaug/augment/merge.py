@@ -11,7 +11,7 @@ Merged layout = the shared dataset format, plus
 
 The merged ``kind`` is ``camera`` when every input is a camera set, else ``nvs``; the camera is the first
 input's. Inputs whose intrinsics are not the same camera up to an image rescale
-(``fx/W, fy/H, (cx+½)/W, (cy+½)/H`` equal) are refused unless ``allow_mixed_cameras``.
+(``fx/W, fy/H, (cx+½)/W, (cy+½)/H``, distortion and lens model equal) are refused unless ``allow_mixed_cameras``.
 """
 
 from __future__ import annotations
@@ -52,8 +52,9 @@ def _tag(name: str) -> str:
 
 
 def _norm_intrinsics(cam) -> np.ndarray:
+    """Size-free intrinsics and the lens: ``fx/W, fy/H, (cx+½)/W, (cy+½)/H``, the distortion, and 1 for a fisheye."""
     return np.array([cam.fx / cam.width, cam.fy / cam.height, (cam.cx + 0.5) / cam.width,
-                     (cam.cy + 0.5) / cam.height])
+                     (cam.cy + 0.5) / cam.height, *(list(cam.distortion) + [0.0] * 4)[:4], float(cam.is_fisheye)])
 
 
 def _place(src: Path, dst: Path, how: str) -> None:

@@ -18,6 +18,7 @@ import numpy as np
 
 from nvsaug.dataset import Camera
 
+from .calib import lens_model
 from .config import IngestConfig, IngestError
 from .streams import FramePayload, FrameSource, RunInput, make_stream, order_stamps
 from .navmsgs import depth_value, geodetic_to_enu, navsat_alt, position_row
@@ -115,14 +116,16 @@ def _camera_from_info(msg, where: str, warnings: list[str]) -> Camera:
                           "calibrate the camera or pass --intrinsics camera.json")
     if int(msg.width) <= 0 or int(msg.height) <= 0:
         raise IngestError(f"{where}: width/height are {msg.width}x{msg.height}; pass --intrinsics camera.json")
-    if model not in ("", "plumb_bob", "rational_polynomial"):
-        raise IngestError(f"{where}: distortion_model {model!r} is not supported (plumb_bob only); undistort the "
-                          "images or pass --intrinsics camera.json")
+    if model not in ("", "plumb_bob", "rational_polynomial", "equidistant"):
+        raise IngestError(f"{where}: distortion_model {model!r} is not supported (plumb_bob, rational_polynomial, "
+                          "equidistant); undistort the images or pass --intrinsics camera.json")
+    fisheye = model == "equidistant"
     dist = (D + [0.0] * 4)[:4]
     if any(abs(v) > 1e-12 for v in D[4:]):
-        warnings.append(f"{where}: distortion terms beyond k1,k2,p1,p2 ({D[4:]}) are ignored")
+        warnings.append(f"{where}: distortion terms beyond {'k1..k4' if fisheye else 'k1,k2,p1,p2'} ({D[4:]}) are "
+                        "ignored")
     return Camera(int(msg.width), int(msg.height), float(K[0]), float(K[4]), float(K[2]), float(K[5]), dist,
-                  "OPENCV" if any(dist) else "PINHOLE")
+                  lens_model(dist, fisheye))
 
 
 def _image_payload(msg, msgtype: str, where: str) -> FramePayload:

@@ -1,16 +1,19 @@
 """Read a camera calibration file: ``camera.json``, an OpenCV FileStorage YAML or a ROS ``camera_info`` YAML.
 
-* ``camera.json``: ``{"width", "height", "fx", "fy", "cx", "cy", "distortion": [k1, k2, p1, p2]}``.
+* ``camera.json``: ``{"width", "height", "fx", "fy", "cx", "cy", "distortion": [k1, k2, p1, p2]}`` (or ``"model":
+  "OPENCV_FISHEYE"`` with ``"distortion": [k1, k2, k3, k4]``).
 * OpenCV FileStorage (``%YAML:1.0``, ``!!opencv-matrix``; read with ``cv2.FileStorage``), as written by
   OpenCV's calibration sample: ``camera_matrix`` (3x3), ``dist_coeff`` | ``distortion_coefficients`` |
   ``dist_coeffs`` | ``D`` (k1, k2, p1, p2[, k3 …]), ``image_width`` / ``image_height`` (optional: the frame
-  size is used when missing).
+  size is used when missing), ``distortion_model`` (optional; ``fisheye`` / ``equidistant``: ``cv2.fisheye``'s
+  k1..k4).
 * ROS ``camera_info`` YAML (camera_calibration_parsers): ``image_width``, ``image_height``,
-  ``camera_matrix.data`` (9), ``distortion_model`` (plumb_bob | rational_polynomial),
+  ``camera_matrix.data`` (9), ``distortion_model`` (plumb_bob | rational_polynomial | equidistant: fisheye k1..k4),
   ``distortion_coefficients.data``.
 
 Pixel convention of all three: OpenCV / ROS, pixel centres at integer coordinates (as dataset.json).
-Terms beyond k1, k2, p1, p2 are dropped with a warning when non-zero (dataset.json carries four).
+Terms beyond the first four (k1, k2, p1, p2; a fisheye's k1..k4) are dropped with a warning when non-zero
+(dataset.json carries four; models in :class:`nvsaug.dataset.Camera`).
 """
 
 from __future__ import annotations
@@ -24,10 +27,16 @@ from nvsaug.dataset import Camera
 from .config import IngestError
 
 DIST_KEYS = ("dist_coeff", "distortion_coefficients", "dist_coeffs", "distortion", "D")
+FISHEYE_NAMES = ("equidistant", "fisheye")   # distortion_model of a fisheye (k1..k4) calibration
 CALIB_NAMES = ("camera.json", "camera.yaml", "camera.yml", "camera_info.yaml")
 
 
-def _camera(path: Path, w, h, K, D, warnings: list[str], frame_size) -> Camera:
+def lens_model(dist: list[float], fisheye: bool) -> str:
+    """dataset.json model of a calibration: OPENCV_FISHEYE (equidistant), OPENCV, or PINHOLE without distortion."""
+    return "OPENCV_FISHEYE" if fisheye else ("OPENCV" if any(dist) else "PINHOLE")
+
+
+def _camera(path: Path, w, h, K, D, warnings: list[str], frame_size, fisheye: bool = False) -> Camera:
     K = np.asarray(K, dtype=np.float64).reshape(-1)
     if K.size != 9 or not np.all(np.isfinite(K)):
         raise IngestError(f"{path}, field 'camera_matrix': expected 9 numbers (3x3), got {K.tolist()}")
@@ -41,9 +50,9 @@ def _camera(path: Path, w, h, K, D, warnings: list[str], frame_size) -> Camera:
         warnings.append(f"{path}: camera_matrix skew {K[1]:g} is ignored")
     dist = (D + [0.0] * 4)[:4]
     if any(abs(v) > 1e-12 for v in D[4:]):
-        warnings.append(f"{path}: distortion terms beyond k1,k2,p1,p2 ({D[4:]}) are ignored")
-    return Camera(int(w), int(h), float(K[0]), float(K[4]), float(K[2]), float(K[5]), dist,
-                  "OPENCV" if any(dist) else "PINHOLE")
+        warnings.append(f"{path}: distortion terms beyond {'k1..k4' if fisheye else 'k1,k2,p1,p2'} ({D[4:]}) are "
+                        "ignored")
+    return Camera(int(w), int(h), float(K[0]), float(K[4]), float(K[2]), float(K[5]), dist, lens_model(dist, fisheye))
 
 
 def _read_opencv(path: Path, warnings: list[str], frame_size) -> Camera:
@@ -70,7 +79,13 @@ def _read_opencv(path: Path, warnings: list[str], frame_size) -> Camera:
         def num(key):
             n = fs.getNode(key)
             return None if n.empty() else int(n.real())
-        return _camera(path, num("image_width"), num("image_height"), K, D, warnings, frame_size)
+        mn = fs.getNode("distortion_model")
+        model = (mn.string() if not mn.empty() and mn.isString() else "plumb_bob").strip() or "plumb_bob"
+        if model not in FISHEYE_NAMES + ("plumb_bob", "rational_polynomial", "radtan"):
+            raise IngestError(f"{path}, field 'distortion_model': {model!r} is not supported (plumb_bob, "
+                              f"rational_polynomial, {' / '.join(FISHEYE_NAMES)})")
+        return _camera(path, num("image_width"), num("image_height"), K, D, warnings, frame_size,
+                       fisheye=model in FISHEYE_NAMES)
     finally:
         fs.release()
 
@@ -88,12 +103,13 @@ def _read_ros(path: Path, d: dict, warnings: list[str], frame_size) -> Camera:
                           "YAML (image_width, image_height, camera_matrix.data, distortion_coefficients.data) or an "
                           "OpenCV FileStorage YAML")
     model = str(d.get("distortion_model", "plumb_bob") or "plumb_bob").strip()
-    if model not in ("plumb_bob", "rational_polynomial"):
+    if model not in FISHEYE_NAMES + ("plumb_bob", "rational_polynomial"):
         raise IngestError(f"{path}, field 'distortion_model': {model!r} is not supported (plumb_bob, "
-                          "rational_polynomial); undistort the images, or recalibrate with plumb_bob")
+                          f"rational_polynomial, {' / '.join(FISHEYE_NAMES)}); undistort the images, or recalibrate "
+                          "with plumb_bob")
     try:
         return _camera(path, d.get("image_width"), d.get("image_height"), K, data("distortion_coefficients"),
-                       warnings, frame_size)
+                       warnings, frame_size, fisheye=model in FISHEYE_NAMES)
     except (TypeError, ValueError) as e:
         raise IngestError(f"{path}: non-numeric calibration value ({e})") from None
 

@@ -264,11 +264,15 @@ def heldout_frames(q: QADataset) -> tuple[list[str], str]:
 
 
 def _undistort(img: np.ndarray, cam: Camera) -> np.ndarray:
-    if not any(abs(float(c)) > 0 for c in cam.distortion):
+    """The frame as the same camera without distortion (same K) would see it: each output pixel samples the frame
+    at :meth:`Camera.normalized_to_pixel` of its normalised coordinates."""
+    if not cam.distorted:
         return img
     import cv2
 
-    return cv2.undistort(img, cam.K(), np.asarray(cam.distortion, dtype=np.float64))
+    v, u = np.mgrid[0:cam.height, 0:cam.width].astype(np.float64)
+    mu, mv = cam.normalized_to_pixel((u - cam.cx) / cam.fx, (v - cam.cy) / cam.fy)
+    return cv2.remap(img, mu.astype(np.float32), mv.astype(np.float32), cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
 
 
 def fidelity(renderer, dsets: list[QADataset], conf: QAConfig, lpips_fn: Callable | None,

@@ -26,7 +26,8 @@ def recon(
                                    "one (focal prior 1.2·max(w, h), --camera-model) in bundle adjustment and write it "
                                    "to RECON/dataset/dataset.json"),
     camera_model: str = typer.Option("RADIAL", "--camera-model", help="with --intrinsics auto: RADIAL (f, k1, k2) | "
-                                     "SIMPLE_RADIAL (f, k) | OPENCV (fx, fy, k1, k2, p1, p2)"),
+                                     "SIMPLE_RADIAL (f, k) | OPENCV (fx, fy, k1, k2, p1, p2) | "
+                                     "OPENCV_FISHEYE (fx, fy, k1..k4: wide-angle / fisheye lenses)"),
     align_max_error: float = typer.Option(None, "--align-max-error",
                                           help="alignment inlier threshold in dataset units (default: from the data)"),
     drop_bad_frames: bool = typer.Option(False, "--drop-bad-frames", help="leave out blank/duplicated frames"),

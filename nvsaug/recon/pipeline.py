@@ -53,7 +53,7 @@ from nvsaug.recon.pairs import loop_pairs, sequential_pairs
 
 MATCHERS = ("sequential", "exhaustive", "auto")
 LINKS = ("symlink", "hardlink", "copy")
-AUTO_MODELS = ("SIMPLE_RADIAL", "RADIAL", "OPENCV")
+AUTO_MODELS = ("SIMPLE_RADIAL", "RADIAL", "OPENCV", "OPENCV_FISHEYE")
 STATE_VERSION = 1
 
 
@@ -90,7 +90,7 @@ class ReconConfig:
     intrinsics: str = "dataset"           # dataset | auto: COLMAP's focal prior 1.2·max(w, h) + camera_model,
     #                                       refined in BA; the estimate goes to the recon's dataset.json
     camera_model: str = "RADIAL"          # auto: RADIAL (f, k1, k2) | SIMPLE_RADIAL (f, k) | OPENCV (fx, fy, k1, k2,
-    #                                       p1, p2). RADIAL: on a barrel lens (k1 −0.30, k2 0.09) SIMPLE_RADIAL's one
+    #                                       p1, p2) | OPENCV_FISHEYE (k1..k4). RADIAL: on a barrel lens (k1 −0.30, k2 0.09) SIMPLE_RADIAL's one
     #                                       term trades against f (+19 %) and costs 2.5° of orientation; RADIAL +1 %, 0.17°
     max_reproj_error_px: float = 2.0      # fail above this mean reprojection error (wrong intrinsics)
     intrinsics_tolerance: float | None = 0.15  # fail when BA with free focal moves fx by more (None: off)
@@ -186,6 +186,8 @@ def _colmap_camera(cam: Camera, auto_model: str | None = None) -> tuple[str, str
         return auto_model, ""
     base = [cam.fx, cam.fy, cam.cx + 0.5, cam.cy + 0.5]
     dist = list(cam.distortion) + [0.0] * (4 - len(cam.distortion))
+    if cam.is_fisheye:
+        return "OPENCV_FISHEYE", ",".join(repr(float(v)) for v in base + dist[:4])
     if any(abs(v) > 0 for v in dist):
         return "OPENCV", ",".join(repr(float(v)) for v in base + dist[:4])
     return "PINHOLE", ",".join(repr(float(v)) for v in base)
@@ -201,8 +203,8 @@ def _camera_from_colmap(cam, like: Camera) -> Camera:
         return Camera(w, h, p[0], p[0], p[1] - 0.5, p[2] - 0.5, k + [0.0, 0.0], "OPENCV" if any(k) else "PINHOLE")
     if name == "PINHOLE":
         return Camera(like.width, like.height, p[0], p[1], p[2] - 0.5, p[3] - 0.5, [0.0] * 4, like.model)
-    if name == "OPENCV":
-        return Camera(w, h, p[0], p[1], p[2] - 0.5, p[3] - 0.5, p[4:8].tolist(), "OPENCV")
+    if name in ("OPENCV", "OPENCV_FISHEYE"):
+        return Camera(w, h, p[0], p[1], p[2] - 0.5, p[3] - 0.5, p[4:8].tolist(), name)
     raise ReconError(f"unexpected COLMAP camera model {name}")
 
 

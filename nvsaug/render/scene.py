@@ -5,8 +5,8 @@ sparse points ∪ camera centres, grown by ``bounds_margin``) is ``[−1, 1]³``
 normalised units inside the field; ``t_m = t_n · scale`` metres.
 
 Rays: pixel ``(u, v)`` (integer = pixel centre) of a pinhole camera has the camera-frame direction
-``((u − cx)/fx, (v − cy)/fy, 1)`` (OpenCV axes; OPENCV distortion ``[k1,k2,p1,p2]`` is inverted with
-``cv2.undistortPoints``). Directions are unit vectors in the world frame; ``z_scale = 1/‖d_cam‖`` converts
+``((u − cx)/fx, (v − cy)/fy, 1)`` (OpenCV axes); a distorted lens (OPENCV or OPENCV_FISHEYE) is inverted by
+:meth:`nvsaug.dataset.Camera.pixel_to_normalized`. Directions are unit vectors in the world frame; ``z_scale = 1/‖d_cam‖`` converts
 a distance along the ray to depth along the optical axis.
 """
 
@@ -62,18 +62,9 @@ def scene_box(cam_centres: np.ndarray, points: np.ndarray | None, percentile: fl
 
 
 def camera_dirs(camera: Camera, u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Camera-frame (unnormalised, z = 1) directions of pixels ``(u, v)``; inverts OPENCV distortion."""
-    u = np.asarray(u, dtype=np.float64)
-    v = np.asarray(v, dtype=np.float64)
-    dist = np.asarray(camera.distortion, dtype=np.float64)
-    if np.any(dist != 0):
-        import cv2
-
-        pts = np.stack([u.ravel(), v.ravel()], -1)[:, None, :]
-        und = cv2.undistortPoints(pts, camera.K(), dist).reshape(-1, 2)
-        xn, yn = und[:, 0].reshape(u.shape), und[:, 1].reshape(u.shape)
-    else:
-        xn, yn = (u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy
+    """Camera-frame (unnormalised, z = 1) directions of pixels ``(u, v)``; inverts the lens model
+    (:meth:`nvsaug.dataset.Camera.pixel_to_normalized`: OPENCV or OPENCV_FISHEYE)."""
+    xn, yn = camera.pixel_to_normalized(u, v)
     return np.stack([xn, yn, np.ones_like(xn)], axis=-1)
 
 

@@ -188,7 +188,7 @@ class Trainer:
         self.model = FieldModel(conf, len(data.names), data.box).to(device)
         self.model.trained_images[torch.as_tensor(data.train_idx, dtype=torch.long)] = True
         tr = torch.as_tensor(data.train_idx, dtype=torch.long, device=device)
-        cam = data.camera
+        cam = data.camera.covering_pinhole()       # a distorted lens sees more than its K: frustum of all its rays
         self.seen_share = self.model.grid.mark_seen(data.R_wc[tr], data.centres_n[tr], cam.fx, cam.fy, cam.cx, cam.cy,
                                                     cam.width, cam.height)
         f = self.model.field

@@ -94,8 +94,8 @@ class TrainingViews:
         xc = np.einsum("nji,npj->npi", R, X[None, :, :] - C[:, None, :])        # Rᵀ(X − c_j): (N,P,3)
         z = xc[..., 2]
         with np.errstate(divide="ignore", invalid="ignore"):
-            u = cam.fx * xc[..., 0] / z + cam.cx
-            v = cam.fy * xc[..., 1] / z + cam.cy
+            zs = np.where(z > 1e-3, z, 1.0)
+            u, v = cam.normalized_to_pixel(xc[..., 0] / zs, xc[..., 1] / zs)   # the lens model of the views
         ui, vi = np.round(u), np.round(v)
         inside = (z > 1e-3) & (ui >= 0) & (ui < cam.width) & (vi >= 0) & (vi < cam.height)
         ui = np.where(inside, ui, 0).astype(np.int64)

@@ -25,7 +25,7 @@ def synth(
     overlay: bool = typer.Option(False, "--overlay", help="a burned-in clock (date/time text, top-left) and a "
                                  "fixed occluder (vehicle part, tether stub) in every frame, not in the ground "
                                  "truth: what nvsaug ingest's static-overlay mask must find"),
-    lens: str = typer.Option("none", "--lens", help="none | barrel: frames with a real lens's radial distortion, "
+    lens: str = typer.Option("none", "--lens", help="none | barrel | fisheye: frames with a real lens's distortion, "
                              "logged with a calibration that does not match (and camera_calibration.yaml)"),
 ) -> None:
     """Write a synthetic underwater mapping run (bag or csv folder) plus its ground truth."""

@@ -64,7 +64,7 @@ class SynthConfig:
     sensors: SensorConfig = field(default_factory=SensorConfig)
     lever_arm: tuple[float, float, float] = (0.0, 0.0, 0.0)  # camera centre in the body (FLU) frame, m; the
     #   USBL locates the body origin. Bags carry it in /tf_static (base_link → camera_link → camera_optical_frame)
-    lens: str = "none"  # none | barrel: frames through a real lens's radial distortion, logged with a calibration
+    lens: str = "none"  # none | barrel | fisheye: frames through a real lens's radial distortion, logged with a calibration
     #   that does not match (nvsaug.synth.lens); the true lens is in run.json "camera"
 
     def __post_init__(self):

@@ -1,12 +1,13 @@
 """A real lens for synthetic runs: frames with radial distortion, and the calibration file a user gets with them.
 
-``LENSES[name]`` = OpenCV distortion ``[k1, k2, p1, p2]`` on normalised coordinates (pixel convention of
-dataset.json). ``barrel`` is a wide-angle ROV camera behind a flat port (the pool walls curve at the edges:
-image corners move ≈ 18 % of the half-diagonal at 70° horizontal FOV).
+``LENSES[name]`` = ``(model, distortion)`` in dataset.json's lens models (:class:`nvsaug.dataset.Camera`).
+``barrel`` is a wide-angle ROV camera behind a flat port, OPENCV ``[k1, k2, p1, p2]`` (the pool walls curve at the
+edges: image corners move ≈ 18 % of the half-diagonal at 70° horizontal FOV); ``fisheye`` an equidistant lens,
+OPENCV_FISHEYE ``[k1, k2, k3, k4]`` (at the same focal length it sees ≈ 80° across instead of 70°).
 
 Rendering: the pinhole renderer draws a larger canvas (same focal length, principal point shifted by the
 padding) that covers the undistorted field of the distorted frame; :class:`Distorter` then resamples it,
-output pixel ``u`` ← canvas pixel ``K_canvas · undistort(K⁻¹ u)`` (``cv2.undistortPoints``, iterative).
+output pixel ``u`` ← canvas pixel ``K_canvas · (x, y, 1)`` with ``(x, y)`` = :meth:`Camera.pixel_to_normalized` of ``u``.
 Irradiance is resampled bilinearly, range with the nearest sample (it may be inf).
 
 :func:`mismatched_calibration` writes what the issue's pool run shipped with: an OpenCV FileStorage YAML
@@ -22,21 +23,18 @@ import numpy as np
 
 from nvsaug.dataset import Camera
 
-LENSES = {"barrel": [-0.30, 0.09, 0.0, 0.0]}
+LENSES = {"barrel": ("OPENCV", [-0.30, 0.09, 0.0, 0.0]),
+          "fisheye": ("OPENCV_FISHEYE", [0.04, -0.01, 0.002, 0.0])}
 
 
 class Distorter:
     """Pinhole canvas → distorted frame of camera ``cam`` (``cam.distortion`` = the lens)."""
 
     def __init__(self, cam: Camera):
-        import cv2
-
         self.cam = cam
-        K, D = cam.K(), np.asarray(cam.distortion, dtype=np.float64)
         u, v = np.meshgrid(np.arange(cam.width, dtype=np.float64), np.arange(cam.height, dtype=np.float64))
-        pts = np.stack([u.ravel(), v.ravel()], 1).reshape(-1, 1, 2)
-        crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-9)
-        und = cv2.undistortPoints(pts, K, D, R=None, P=K, criteria=crit).reshape(cam.height, cam.width, 2)
+        x, y = cam.pixel_to_normalized(u, v)
+        und = np.stack([cam.fx * x + cam.cx, cam.fy * y + cam.cy], -1)
         pad_x = int(np.ceil(max(0.0, -und[..., 0].min(), und[..., 0].max() - (cam.width - 1)))) + 2
         pad_y = int(np.ceil(max(0.0, -und[..., 1].min(), und[..., 1].max() - (cam.height - 1)))) + 2
         self.canvas = replace(cam, width=cam.width + 2 * pad_x, height=cam.height + 2 * pad_y, cx=cam.cx + pad_x,

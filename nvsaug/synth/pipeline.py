@@ -133,7 +133,8 @@ def main(conf: SynthConfig, out: Path | str, progress: bool = True) -> Path:
 
             from nvsaug.synth.lens import LENSES, Distorter, mismatched_calibration
 
-            camera = replace(camera, distortion=list(LENSES[conf.lens]), model="OPENCV")
+            model, dist = LENSES[conf.lens]
+            camera = replace(camera, distortion=list(dist), model=model)
             distort = Distorter(camera)
             render_cam = distort.canvas
             log_camera = replace(camera, fx=camera.fx * 10, fy=camera.fy * 10, distortion=[0.0] * 4, model="PINHOLE")

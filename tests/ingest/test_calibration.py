@@ -89,8 +89,12 @@ def test_ros_camera_info_yaml(tmp_path):
     f.write_text(ROS_YAML.format(**CAM))
     cam, _ = read_calibration(f)
     _check(cam)
-    f.write_text(ROS_YAML.format(**CAM).replace("plumb_bob", "equidistant"))
-    with pytest.raises(IngestError, match=r"camera_info.yaml, field 'distortion_model': 'equidistant'"):
+    f.write_text(ROS_YAML.format(**CAM).replace("plumb_bob", "equidistant"))     # a fisheye: k1..k4
+    fish, _ = read_calibration(f)
+    assert fish.model == "OPENCV_FISHEYE" and fish.is_fisheye
+    np.testing.assert_allclose(fish.distortion, DIST)
+    f.write_text(ROS_YAML.format(**CAM).replace("plumb_bob", "kannala_brandt8"))
+    with pytest.raises(IngestError, match=r"camera_info.yaml, field 'distortion_model': 'kannala_brandt8'"):
         read_calibration(f)
     f.write_text("image_width: 64\nfoo: [1, 2\n")
     with pytest.raises(IngestError, match=r"camera_info.yaml: invalid YAML at line"):
@@ -138,3 +142,28 @@ def test_implausible_calibration_fails_before_any_frame_is_written(mini_streams,
     out = main(IngestConfig(intrinsics="auto"), run, tmp_path / "auto", quiet=True)
     cam = read_dataset(out).meta.camera
     assert (cam.fx, cam.fy, cam.cx, cam.cy, cam.model) == (76.8, 76.8, 31.5, 23.5, "PINHOLE")  # 1.2·max(w, h)
+
+
+def test_opencv_filestorage_fisheye_model(tmp_path):
+    f = tmp_path / "fisheye.yaml"
+    f.write_text(OPENCV_YAML.format(dist_key="D", **CAM).replace("calibration_time", 'distortion_model: "fisheye"\n'
+                                                                                     "calibration_time"))
+    cam, _ = read_calibration(f)
+    assert cam.model == "OPENCV_FISHEYE"
+    f.write_text(OPENCV_YAML.format(dist_key="D", **CAM).replace("calibration_time", 'distortion_model: "omni"\n'
+                                                                                     "calibration_time"))
+    with pytest.raises(IngestError, match=r"fisheye.yaml, field 'distortion_model': 'omni'"):
+        read_calibration(f)
+
+
+def test_fisheye_plausibility_uses_the_equidistant_angle():
+    # θ_d = w / 2fx = 1.4 rad at the image edge: a 160° fisheye (as a pinhole the same fx would be 116°)
+    fish = Camera(1280, 720, 1280 / 2.8, 1280 / 2.8, 639.5, 359.5, [0.02, -0.01, 0.0, 0.0], "OPENCV_FISHEYE")
+    assert problems(fish, (1280, 720)) == []
+    from nvsaug.camcheck import hfov_deg
+
+    assert 150.0 < hfov_deg(fish) < 165.0
+    too_wide = Camera(1280, 720, 250.0, 250.0, 639.5, 359.5, [0.0, 0.0, 0.0, 0.0], "OPENCV_FISHEYE")   # 293°
+    assert "horizontal field of view" in problems(too_wide)[0]
+    fold = Camera(1280, 720, 400.0, 400.0, 639.5, 359.5, [-0.5, 0.0, 0.0, 0.0], "OPENCV_FISHEYE")
+    assert "folds over" in problems(fold)[0]

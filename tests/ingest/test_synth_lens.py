@@ -51,3 +51,22 @@ def test_the_logged_calibration_is_refused_and_auto_works(lens_runs, tmp_path):
         main(IngestConfig(intrinsics=str(lens / "camera_calibration.yaml")), lens, tmp_path / "b", quiet=True)
     ds = read_dataset(main(IngestConfig(intrinsics="auto"), lens, tmp_path / "c", quiet=True))
     assert ds.meta.camera.fx == pytest.approx(1.2 * 160)
+
+
+def test_fisheye_lens_frames_undistort_to_the_pinhole_frames(lens_runs, tmp_path):
+    """``--lens fisheye``: the frames are the pinhole frames seen through an equidistant lens (run.json's
+    OPENCV_FISHEYE camera); the QA's undistortion (Camera.normalized_to_pixel) brings them back."""
+    from nvsaug.qa.analysis import _undistort
+
+    _, plain = lens_runs
+    fish = synth(SynthConfig(lens="fisheye", seconds=0.4, width=160, height=120, format="csv"), tmp_path / "fish",
+                 progress=False)
+    cam = Camera.from_dict(json.loads((fish / "run.json").read_text())["camera"])
+    assert cam.model == "OPENCV_FISHEYE" and cam.is_fisheye
+    name = sorted((fish / "frames").iterdir())[0].name
+    a = cv2.imread(str(fish / "frames" / name))
+    b = cv2.imread(str(plain / "frames" / name))
+    und = _undistort(a, cam)
+    inner = (slice(12, -12), slice(12, -12))
+    assert _psnr(und[inner], b[inner]) > 27.0, _psnr(und[inner], b[inner])
+    assert _psnr(a[inner], b[inner]) < _psnr(und[inner], b[inner]) - 4.0
