@@ -7,7 +7,8 @@ Merged layout = the shared dataset format, plus
 - ``poses.csv`` extra columns ``dataset`` (tag), ``dataset_image`` (the name inside that dataset),
   ``dataset_kind`` (camera | nvs), then the inputs' own extra columns (union, empty where absent);
 - ``provenance.json``: per input its path, name, kind, count, camera, T_body_camera, provenance and the
-  sha256 of its poses.csv.
+  sha256 of its poses.csv;
+- ``images_mask.png`` when an input has a static-overlay mask: the AND of the inputs' masks (:func:`merged_mask`).
 
 The merged ``kind`` is ``camera`` when every input is a camera set, else ``nvs``; the camera is the first
 input's. Inputs whose intrinsics are not the same camera up to an image rescale
@@ -125,7 +126,31 @@ def merge(inputs: list[Path], out: Path, conf: MergeConfig | None = None) -> Pat
                                        "provenance_file": "provenance.json",
                                        "per_image_columns": list(BASE_COLUMNS)})
         write_dataset_files(tmp, meta, poses, cols)
+        keep = merged_mask(dss, ref)
+        if keep is not None:
+            from nvsaug.mask import MASK_NAME, write_mask
+
+            write_mask(tmp / MASK_NAME, keep)
     return out
+
+
+def merged_mask(dss, cam) -> np.ndarray | None:
+    """The merged static-overlay mask at ``cam``'s size: the AND of the inputs' ``images_mask.png`` (each resized,
+    nearest), None when no input has one. It covers the renders too: a pose regressor then sees the same blank
+    where a real frame shows its clock (:func:`nvsaug.trainers.data.input_mask`)."""
+    import cv2
+
+    from nvsaug.mask import read_dataset_mask
+
+    keep = None
+    for ds in dss:
+        c = ds.meta.camera
+        m = read_dataset_mask(ds.root, c.width, c.height)
+        if m is None:
+            continue
+        m = cv2.resize(m.astype(np.uint8), (cam.width, cam.height), interpolation=cv2.INTER_NEAREST) > 0
+        keep = m if keep is None else keep & m
+    return keep
 
 
 def split(dataset: Path, mode: str = "random", fractions: tuple[float, float, float] = (0.6, 0.2, 0.2),

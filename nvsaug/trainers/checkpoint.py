@@ -51,7 +51,9 @@ def load_model(path: Path | str, device: str | torch.device = "cpu"):
     ck = read_checkpoint(path)
     conf = PoseTrainConfig.from_dict({**ck["config"], "pretrained": None})
     model = PoseRegressor(conf)
-    model.load_state_dict(ck["state_dict"])
+    sd = dict(ck["state_dict"])
+    sd.setdefault("input_keep", torch.ones_like(model.input_keep))   # models written before the input mask
+    model.load_state_dict(sd)
     conf.pretrained = ck["config"].get("pretrained")
     dev = resolve_device(device) if isinstance(device, str) else device
     return model.to(dev).eval(), conf, PositionNormalizer.from_dict(ck["normalizer"])

@@ -69,6 +69,27 @@ def load_samples(args: list[str | Path]) -> PoseSamples:
         np.concatenate([p.positions for p in parts]), np.concatenate([p.quats for p in parts]))
 
 
+def input_mask(paths: list[Path], size: int) -> np.ndarray | None:
+    """The regressor's input mask (S, S) bool (True = use): the AND of the static-overlay masks
+    (``images_mask.png``, :mod:`nvsaug.mask`) of the datasets that ``paths`` come from, each resized to S×S with
+    any partly masked input pixel masked; None when no dataset has one. A burned-in clock would otherwise teach the
+    network to read the time, which on a survey path tells the position."""
+    import cv2
+
+    from nvsaug.mask import dataset_mask_path, read_mask_file
+
+    keep = None
+    for root in sorted({p.parent.parent for p in paths}):   # <dataset>/images/<name>
+        mp = dataset_mask_path(root)
+        if mp is None:
+            continue
+        cam = read_dataset(root).meta.camera
+        m = read_mask_file(mp, cam.width, cam.height).astype(np.float32)
+        k = cv2.resize(m, (size, size), interpolation=cv2.INTER_AREA) > 0.999
+        keep = k if keep is None else keep & k
+    return keep
+
+
 def load_images(paths: list[Path], size: int, progress: bool = False) -> np.ndarray:
     """(N, size, size, 3) uint8 RGB, each image rescaled directly (no crop)."""
     import cv2

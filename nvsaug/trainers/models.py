@@ -135,14 +135,22 @@ class PoseRegressor(nn.Module):
         self.fc_quat = nn.Linear(hdim, 4)
         with torch.no_grad():  # start near the identity rotation, positions near the centre
             self.fc_quat.bias.copy_(torch.tensor([1.0, 0.0, 0.0, 0.0]))
+        # static-overlay mask of the input (1 = use, 0 = a burned-in clock, a tether: set to the normalised mean, 0,
+        # in every image, real or rendered, at training and at test time); saved in the state dict
+        self.register_buffer("input_keep", torch.ones(1, 1, conf.image_size, conf.image_size))
+
+    def set_input_mask(self, keep) -> None:
+        """``keep`` (S, S) bool/0-1 array at the input size, or None (use every pixel)."""
+        k = torch.ones_like(self.input_keep) if keep is None else torch.as_tensor(keep, dtype=torch.float32)
+        self.input_keep.copy_(k.reshape(self.input_keep.shape))
 
     @property
     def in_channels(self) -> int:
         return 1 if self.conf.colour == "gray" else 3
 
     def encode(self, x: torch.Tensor) -> torch.Tensor:
-        """Deterministic features before dropout (run once per image for MC dropout)."""
-        return self.reduce(self.fc(self.backbone(x)))
+        """Deterministic features before dropout (run once per image for MC dropout); masked input pixels are 0."""
+        return self.reduce(self.fc(self.backbone(x * self.input_keep)))
 
     def head(self, z: torch.Tensor, mc: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
         """Dropout + regressors → (normalised position, raw quaternion). ``mc`` forces dropout on."""

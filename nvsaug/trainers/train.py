@@ -31,7 +31,8 @@ from nvsaug.dataset import atomic_write_json, atomic_write_text
 from nvsaug.files import CheckpointError, torch_load, torch_save_atomic
 from nvsaug.trainers.checkpoint import LAST_FILE, MODEL_FILE, resolve_device, save_model
 from nvsaug.trainers.config import PoseTrainConfig
-from nvsaug.trainers.data import PoseSamples, PoseTensorDataset, PositionNormalizer, load_images, load_samples, to_input_tensor
+from nvsaug.trainers.data import (PoseSamples, PoseTensorDataset, PositionNormalizer, input_mask, load_images,
+                                  load_samples, to_input_tensor)
 from nvsaug.trainers.losses import PoseLoss, position_error, quat_angle_rad_torch
 
 SUMMARY_FILE = "train_summary.json"
@@ -118,7 +119,10 @@ def train_one(conf: PoseTrainConfig, train: PoseSamples, val: PoseSamples | None
     from nvsaug.trainers.models import PoseRegressor
 
     norm = PositionNormalizer.fit(train.positions)
-    model = PoseRegressor(conf).to(dev)
+    model = PoseRegressor(conf)
+    keep = input_mask(train.paths + (val.paths if val is not None else []), conf.image_size)
+    model.set_input_mask(keep)
+    model = model.to(dev)
     loss_fn = PoseLoss(conf.loss, conf.beta, conf.d, conf.approx_angle).to(dev)
     opt = make_optimizer(conf, list(model.parameters()) + list(loss_fn.parameters()))
     jitter = color_jitter(JitterConfig(conf.jitter_brightness, conf.jitter_contrast, conf.jitter_saturation,
@@ -133,7 +137,7 @@ def train_one(conf: PoseTrainConfig, train: PoseSamples, val: PoseSamples | None
         if ck.get("config") != conf.to_dict():
             raise CheckpointError(f"{last}: --resume with a different configuration; use a new --out or the same "
                                   "options")
-        model.load_state_dict(ck["model"])
+        model.load_state_dict({"input_keep": model.input_keep.clone(), **ck["model"]})  # older: no input mask
         loss_fn.load_state_dict(ck["loss"])
         opt.load_state_dict(ck["optimizer"])
         torch.set_rng_state(ck["torch_rng"])

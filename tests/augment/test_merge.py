@@ -87,3 +87,24 @@ def test_cli_merge_split(pillar, d4, tmp_path):
     r = CliRunner().invoke(app, ["split", str(tmp_path / "T"), "--mode", "by-dataset", "--test", "D4"])
     assert r.exit_code == 0, r.output
     assert "test 8" in r.output
+
+
+def test_merge_carries_the_static_overlay_mask(pillar, d4, tmp_path):
+    """A real set with images_mask.png merged with renders of another size: the merged set has the mask, resized to
+    its camera, so the renders are masked where the real frames show their overlay."""
+    import shutil
+
+    import cv2
+
+    _, d1 = pillar
+    masked = tmp_path / "D1m"
+    shutil.copytree(d1, masked, symlinks=True)
+    cam = read_dataset(masked).meta.camera
+    keep = np.full((cam.height, cam.width), 255, np.uint8)
+    keep[: cam.height // 4, : cam.width // 2] = 0
+    cv2.imwrite(str(masked / "images_mask.png"), keep)
+    out = merge([masked, d4], tmp_path / "TRAIN")
+    got = cv2.imread(str(out / "images_mask.png"), cv2.IMREAD_GRAYSCALE)
+    assert got.shape == (cam.height, cam.width)
+    assert got[: cam.height // 4, : cam.width // 2].max() == 0 and got[cam.height // 2:].min() == 255
+    assert not (merge([d1, d4], tmp_path / "PLAIN") / "images_mask.png").exists()

@@ -79,3 +79,44 @@ def test_lr_drop_on_plateau(two_sets, tmp_path):
     assert len(hist) == 6 and drops >= 1  # this seed's val loss stalls from epoch 2 on
     with pytest.raises(ConfigError, match="lr_drop"):
         named_config("custom", lr_drop=1.5)
+
+
+def test_static_overlay_mask_hides_the_clock_from_the_regressor(two_sets, tmp_path):
+    """A dataset with ``images_mask.png`` (a burned-in clock's box): the trained model stores the mask at its input
+    size, and its predictions do not change whatever the masked pixels hold (eval-pose / fuse load the same model)."""
+    import shutil
+
+    import cv2
+    import numpy as np
+
+    from nvsaug.dataset import read_dataset
+    from nvsaug.trainers import train
+    from nvsaug.trainers.checkpoint import load_model
+    from nvsaug.trainers.config import named_config
+    from nvsaug.trainers.data import load_images
+    from nvsaug.trainers.predict import predict_arrays
+
+    a, _ = two_sets
+    ds_dir = tmp_path / "clocked"
+    shutil.copytree(a, ds_dir)
+    cam = read_dataset(ds_dir).meta.camera
+    keep = np.full((cam.height, cam.width), 255, np.uint8)
+    keep[:9, :18] = 0                                           # top-left clock box (a quarter of the width)
+    cv2.imwrite(str(ds_dir / "images_mask.png"), keep)
+    conf = named_config("custom", arch="cnn", backbone="resnet18", image_size=32, epochs=1, batch_size=8, seed=0)
+    out = train.main(conf, [f"{ds_dir}:train"], f"{ds_dir}:val", tmp_path / "m", device="cpu", progress=False)
+    model, mconf, norm = load_model(out, "cpu")
+    k = model.input_keep[0, 0].numpy()
+    assert k[:8, :12].max() == 0 and k[12:, 16:].min() == 1   # 9/36 rows, 18/48 cols → 8, 12 of 32 (area-resized)
+    ds = read_dataset(ds_dir)
+    imgs = load_images([ds.image_path(n) for n in ds.poses.images[:6]], 32)
+    p0, q0 = predict_arrays(model, mconf, norm, imgs, 0, 8, torch.device("cpu"))[:2]
+    tampered = imgs.copy()
+    tampered[:, :8, :12] = np.random.default_rng(0).integers(0, 256, tampered[:, :8, :12].shape)
+    p1, q1 = predict_arrays(model, mconf, norm, tampered, 0, 8, torch.device("cpu"))[:2]
+    np.testing.assert_allclose(p1, p0, atol=1e-5)
+    np.testing.assert_allclose(q1, q0, atol=1e-5)
+    visible = imgs.copy()
+    visible[:, 20:, 20:] = 255 - visible[:, 20:, 20:]         # an unmasked change does move the prediction
+    p2 = predict_arrays(model, mconf, norm, visible, 0, 8, torch.device("cpu"))[0]
+    assert np.abs(p2 - p0).max() > 1e-4
