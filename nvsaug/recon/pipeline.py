@@ -42,7 +42,7 @@ import numpy as np
 
 from nvsaug.errors import ConfigError, NvsaugError
 from nvsaug.dataset import (Camera, Dataset, DatasetError, DatasetMeta, Poses, atomic_write_bytes,
-                            atomic_write_json, atomic_write_text, confined_path, read_dataset,
+                            atomic_write_json, atomic_write_text, confined_path, file_digest, read_dataset,
                             write_dataset_files)
 from nvsaug.geometry import colmap_to_pose, matrix_to_quat, quat_angle_deg
 from nvsaug.camcheck import hfov_deg, problems
@@ -293,7 +293,6 @@ def _step_features(conf: ReconConfig, ds: Dataset, names: list[str], work: Path,
     import pycolmap
 
     model, params = _colmap_camera(camera, conf.camera_model if conf.intrinsics == "auto" else None)
-    from nvsaug.dataset import file_digest
     from nvsaug.mask import dataset_mask_path, read_dataset_mask
 
     mask = dataset_mask_path(ds.root)  # static-overlay mask (nvsaug.mask): no features where it is 0
@@ -403,7 +402,9 @@ def _step_model(conf: ReconConfig, ds: Dataset, names: list[str], work: Path, st
     import pycolmap
 
     min_model = max(3, min(10, len(names) // 5))
-    fp = _digest(["model", match_fp, conf.use_priors, [_poses_digest(ds), list(conf.prior_std_m)]
+    fp = _digest(["model", match_fp, conf.use_priors, [_poses_digest(ds), list(conf.prior_std_m),
+                                                      file_digest(ds.sensors_path()) if ds.sensors_path().is_file()
+                                                      else None]
                   if conf.use_priors else None, conf.refine_intrinsics, conf.intrinsics, conf.seed, min_model])
     sparse = work / "sparse"
     if state.done("model", fp):
@@ -411,16 +412,7 @@ def _step_model(conf: ReconConfig, ds: Dataset, names: list[str], work: Path, st
         return models, {"skipped": True}
     state.invalidate_from("model")
     db = work / "database.db"
-    idx = ds.poses.index()
-    with pycolmap.Database.open(db) as d:
-        d.clear_pose_priors()
-        if conf.use_priors:
-            cov = np.diag(np.square(np.asarray(conf.prior_std_m, dtype=np.float64)))
-            for im in d.read_all_images():
-                pos = ds.poses.positions[idx[im.name]]
-                d.write_pose_prior(pycolmap.PosePrior(
-                    corr_data_id=im.data_id, position=pos.reshape(3, 1), position_covariance=cov,
-                    coordinate_system=pycolmap.PosePriorCoordinateSystem.CARTESIAN))
+    write_position_priors(db, ds, conf.prior_std_m if conf.use_priors else None)
     opts = pycolmap.IncrementalPipelineOptions()
     opts.num_threads = conf.num_threads
     opts.random_seed = conf.seed
@@ -546,6 +538,27 @@ def _check_camera(conf: ReconConfig, ds: Dataset, names: list[str]) -> None:
         raise ReconError(f"{ds.root / 'dataset.json'}: implausible camera intrinsics: {'; '.join(bad)}. Fix 'camera' "
                          "(or re-ingest with --intrinsics FILE calibrated for these frames), or rerun with "
                          "--intrinsics auto to estimate them")
+
+
+def write_position_priors(db: Path, ds: Dataset, default_std: tuple[float, float, float] | None) -> None:
+    """Replace the database's pose priors: each image's dataset position with covariance ``diag(σ²)``, σ from
+    :func:`position_sigmas` (the USBL messages' per-image covariance where ingest kept it, else ``default_std``);
+    ``None``: no priors."""
+    import pycolmap
+
+    idx = ds.poses.index()
+    with pycolmap.Database.open(db) as d:
+        d.clear_pose_priors()
+        if default_std is None:
+            return
+        ims = list(d.read_all_images())
+        sig, _ = position_sigmas(ds, [im.name for im in ims], default_std)
+        sig = np.broadcast_to(np.asarray(sig, dtype=np.float64), (len(ims), 3))
+        for im, sd in zip(ims, sig):
+            pos = ds.poses.positions[idx[im.name]]
+            d.write_pose_prior(pycolmap.PosePrior(
+                corr_data_id=im.data_id, position=pos.reshape(3, 1), position_covariance=np.diag(np.square(sd)),
+                coordinate_system=pycolmap.PosePriorCoordinateSystem.CARTESIAN))
 
 
 def position_sigmas(ds: Dataset, names: list[str], default: tuple[float, float, float]):

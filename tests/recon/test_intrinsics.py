@@ -78,3 +78,44 @@ def test_per_image_sigmas_weight_the_alignment(tmp_path):
     s, where = position_sigmas(read_dataset(d, check_images=False), names[:3], (0.15, 0.15, 0.05))
     np.testing.assert_allclose(s, [[0.02, 0.04, 0.05], [0.4, 0.8, 0.05], [0.02, 0.04, 0.05]])
     assert "per image" in where
+
+
+def test_use_priors_weights_each_image_by_its_usbl_covariance(tmp_path):
+    """--use-priors: the mapping priors carry each image's USBL sigma from sensors.csv (message covariance), and
+    prior_std_m where there is none."""
+    import pycolmap
+
+    from nvsaug.dataset import Camera, Poses
+    from nvsaug.recon.pipeline import write_position_priors
+
+    n = 4
+    names = [f"{i:03d}.jpg" for i in range(n)]
+    pos = np.column_stack([np.arange(n, dtype=float), np.zeros(n), np.full(n, -2.0)])
+    d = tmp_path / "d"
+    write_dataset_files(d, DatasetMeta("t", "camera", Camera(64, 48, 50, 50, 31.5, 23.5)),
+                        Poses(names, np.arange(n, dtype=np.int64), pos, np.tile([1.0, 0, 0, 0], (n, 1))))
+    db = tmp_path / "database.db"
+    with pycolmap.Database.open(db) as dbh:
+        cam_id = dbh.write_camera(pycolmap.Camera.create(1, pycolmap.CameraModelId.PINHOLE, 50.0, 64, 48))
+        for nm in names:
+            dbh.write_image(pycolmap.Image(name=nm, camera_id=cam_id))
+
+    def priors():
+        with pycolmap.Database.open(db) as dbh:
+            ims = {im.data_id: im.name for im in dbh.read_all_images()}
+            return {ims[p.corr_data_id]: (np.asarray(p.position).ravel(), np.diag(np.asarray(p.position_covariance)))
+                    for p in dbh.read_all_pose_priors()}
+
+    write_position_priors(db, read_dataset(d, check_images=False), (0.15, 0.15, 0.05))
+    got = priors()
+    assert sorted(got) == names
+    np.testing.assert_allclose(got["002.jpg"][0], pos[2])
+    np.testing.assert_allclose(got["002.jpg"][1], [0.15 ** 2, 0.15 ** 2, 0.05 ** 2])
+    sig = np.array([0.02, 0.4, 0.1, 0.05])
+    write_sensors_csv(d / "sensors.csv", {"image": names, "t_ns": list(range(n)), "usbl_std_x": sig.tolist(),
+                                          "usbl_std_y": (2 * sig).tolist()})
+    write_position_priors(db, read_dataset(d, check_images=False), (0.15, 0.15, 0.05))
+    got = priors()
+    np.testing.assert_allclose(got["001.jpg"][1], [0.4 ** 2, 0.8 ** 2, 0.05 ** 2])
+    write_position_priors(db, read_dataset(d, check_images=False), None)
+    assert priors() == {}
