@@ -96,7 +96,7 @@ def test_use_priors_weights_each_image_by_its_usbl_covariance(tmp_path):
                         Poses(names, np.arange(n, dtype=np.int64), pos, np.tile([1.0, 0, 0, 0], (n, 1))))
     db = tmp_path / "database.db"
     with pycolmap.Database.open(db) as dbh:
-        cam_id = dbh.write_camera(pycolmap.Camera.create(1, pycolmap.CameraModelId.PINHOLE, 50.0, 64, 48))
+        cam_id = dbh.write_camera(pycolmap.Camera.create_from_model_id(1, pycolmap.CameraModelId.PINHOLE, 50.0, 64, 48))
         for nm in names:
             dbh.write_image(pycolmap.Image(name=nm, camera_id=cam_id))
 
