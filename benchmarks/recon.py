@@ -201,7 +201,10 @@ def main() -> None:
     OUT.mkdir(parents=True, exist_ok=True)
     from nvsaug.dataset import atomic_write_json
 
-    atomic_write_json(OUT / "recon.json", {"cases": rows, "threads": a.threads,
+    prev = json.loads((OUT / "recon.json").read_text()).get("cases", []) if (OUT / "recon.json").is_file() else []
+    ran = {r["case"] for r in rows}
+    rows_all = [r for r in prev if r.get("case") not in ran] + rows      # other cases keep their last result
+    atomic_write_json(OUT / "recon.json", {"cases": rows_all, "threads": a.threads,
                                            "note": "errors: position in metres (fox: transforms.json units), "
                                                    "orientation in degrees; times in seconds, wall clock"})
     print(table(rows))
