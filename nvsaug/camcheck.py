@@ -35,9 +35,7 @@ def hfov_deg(cam: Camera) -> float:
 def _fisheye_theta(cam: Camera, theta_d: float) -> float:
     """θ with ``θ(1 + k1θ² + k2θ⁴ + k3θ⁶ + k4θ⁸) = θ_d`` on the monotonic branch (θ_d itself if it has none)."""
     th = np.linspace(0.0, np.pi, 2001)
-    k = (list(cam.distortion) + [0.0] * 4)[:4]
-    t2 = th * th
-    thd = th * (1 + t2 * (k[0] + t2 * (k[1] + t2 * (k[2] + t2 * k[3]))))
+    thd = cam.fisheye_theta_d(th)
     inc = np.flatnonzero(np.diff(thd) <= 0)
     end = int(inc[0]) + 1 if len(inc) else len(th)
     if theta_d > thd[end - 1]:
@@ -56,16 +54,14 @@ def _corner_shift(cam: Camera) -> tuple[float, float]:
         t2 = th * th
         slope = 1 + t2 * (3 * k[0] + t2 * (5 * k[1] + t2 * (7 * k[2] + t2 * 9 * k[3])))
         return 0.0, float(slope.min())
-    k1, k2, p1, p2 = (list(cam.distortion) + [0.0] * 4)[:4]
+    k1, k2 = (list(cam.distortion) + [0.0] * 4)[:2]
     xs = (np.array([0.0, cam.width - 1.0]) - cam.cx) / cam.fx
     ys = (np.array([0.0, cam.height - 1.0]) - cam.cy) / cam.fy
     x, y = np.meshgrid(xs, ys)
     x, y = x.ravel(), y.ravel()
     r2 = x * x + y * y
-    rad = 1 + k1 * r2 + k2 * r2 * r2
-    xd = x * rad + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
-    yd = y * rad + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-    shift = np.hypot((xd - x) * cam.fx, (yd - y) * cam.fy).max()
+    u, v = cam.normalized_to_pixel(x, y)                   # the OPENCV map of dataset.Camera
+    shift = np.hypot(u - (cam.fx * x + cam.cx), v - (cam.fy * y + cam.cy)).max()
     r = np.linspace(0, np.sqrt(r2.max()), 200)
     slope = 1 + 3 * k1 * r ** 2 + 5 * k2 * r ** 4
     return float(shift / (0.5 * np.hypot(cam.width, cam.height))), float(slope.min())

@@ -272,9 +272,7 @@ class Camera:
             xd, yd = x, y
         elif self.is_fisheye:
             r = np.hypot(x, y)
-            th = np.arctan(r)
-            t2 = th * th
-            thd = th * (1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4))))
+            thd = self.fisheye_theta_d(np.arctan(r))
             s = np.where(r > 1e-12, thd / np.maximum(r, 1e-12), 1.0)
             xd, yd = x * s, y * s
         else:
@@ -284,6 +282,12 @@ class Camera:
             xd = x * rad + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
             yd = y * rad + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
         return self.fx * xd + self.cx, self.fy * yd + self.cy
+
+    def fisheye_theta_d(self, theta):
+        """The equidistant map ``θ_d = θ(1 + k1θ² + k2θ⁴ + k3θ⁶ + k4θ⁸)`` of this camera's ``[k1..k4]``."""
+        k1, k2, k3, k4 = self._dist()
+        t2 = np.asarray(theta, dtype=np.float64) ** 2
+        return theta * (1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4))))
 
     def covering_pinhole(self) -> "Camera":
         """A PINHOLE camera of the same size whose image covers every ray of this one (its border pixels'
