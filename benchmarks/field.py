@@ -27,11 +27,13 @@ Cases
                  noise-free true render; every variant in ``--variants`` (``VARIANTS``) is trained on the same
                  RECON. Reported: held-out PSNR, moved mean / median / min / share < 20 dB, fog walls, the trust
                  score's Spearman ρ against PSNR and the precision / recall of ``trust ≥ 0.5``.
+                 ``--field-seeds 0,1,2`` trains each variant with several seeds and adds their spread (min–max).
 
 Usage: ``python benchmarks/field.py [--cases throughput,basin,fox] [--minutes 10] [--threads 2]``;
 a smoke run: ``--cases throughput,basin --minutes 0.5 --quick``. Prints a table and writes
 ``benchmarks/out/field.json``; synthetic runs, RECON and fields are cached under ``benchmarks/out/field_cache``
-(fields are retrained on every run; ``--fresh`` also redoes synth/ingest/recon).
+(fields are retrained on every run unless ``--reuse`` scores finished ones again; ``--fresh`` also redoes
+synth/ingest/recon).
 """
 
 from __future__ import annotations
@@ -176,6 +178,11 @@ def _train(conf, inputs: Path, out: Path, minutes: float) -> tuple[Path, float]:
     t0 = time.perf_counter()
     train_field(conf, inputs, out, progress=False)
     return out, time.perf_counter() - t0
+
+
+def _trained_minutes(field_dir: Path) -> float | None:
+    """The ``minutes`` budget a finished field was trained with (None: a step-count run)."""
+    return json.loads((field_dir / "config.json").read_text())["config"].get("minutes")
 
 
 def _evaluate(field_dir: Path, ckpt: Path | None, poses: np.ndarray, camera, truth: np.ndarray) -> dict:
@@ -558,12 +565,14 @@ def score_views(r, poses: np.ndarray, camera, truth: np.ndarray, truth_depth: np
 
 
 def moved_case(name: str, minutes: float, threads: int, fresh: bool, eval_width: int, preset_name: str,
-               variants: list[str], n_views: int, iters: int | None = None, reuse: bool = False) -> dict:
+               variants: list[str], n_views: int, iters: int | None = None, reuse: bool = False,
+               field_seeds: tuple[int, ...] = (0,)) -> dict:
     """Train each variant on the case's RECON; score held-out on-path views and ``n_views`` moved views.
 
     ``iters``: train a fixed number of steps instead of ``minutes`` (equal work for every variant on a shared
     machine; the step rate on idle cores converts it to minutes), scored once at the end. ``reuse``: score a
-    variant's finished field of the same step count again instead of training it (a scoring change)."""
+    variant's finished field of the same step count or minutes again instead of training it (a scoring change).
+    ``field_seeds``: train each variant with these seeds (seed s > 0 is reported as variant ``<v>@seed<s>``)."""
     from nvsaug.geometry import mean_rotation
     from nvsaug.render.config import preset
 
@@ -587,9 +596,10 @@ def moved_case(name: str, minutes: float, threads: int, fresh: bool, eval_width:
                                                  np.maximum(-z_run.min() + T_mv[:, 2, 3], 0))),
            "depth_offsets": extra["depth_offset"].tolist(), "standoff_shifts": extra["standoff_shift"].tolist(),
            "variants": {}}
-    for v in variants:
-        conf = preset(preset_name, threads=threads, **VARIANTS[v])
-        field_dir = CACHE / f"{name}_{v}_field"
+    for v, seed in [(v, seed) for v in variants for seed in field_seeds]:
+        conf = preset(preset_name, threads=threads, seed=seed, **VARIANTS[v])
+        key, tag = (v, v) if seed == 0 else (f"{v}@seed{seed}", f"{v}_s{seed}")
+        field_dir = CACHE / f"{name}_{tag}_field"
         done = field_dir / "eval.json"
         if iters and reuse and done.is_file() and json.loads(done.read_text()).get("step") == iters:
             wall = float(json.loads(done.read_text())["elapsed_s"])
@@ -601,8 +611,10 @@ def moved_case(name: str, minutes: float, threads: int, fresh: bool, eval_width:
             train_field(replace(conf, max_iters=iters, minutes=None, checkpoint_every=0, eval_every=0), rec_dir,
                         field_dir, progress=False)
             wall = time.perf_counter() - t0
+        elif reuse and done.is_file() and (field_dir / "field.pt").is_file() and _trained_minutes(field_dir) == minutes:
+            wall = float(json.loads(done.read_text())["elapsed_s"])
         else:
-            field_dir, wall = _train(conf, rec_dir, CACHE / f"{name}_{v}_field", minutes)
+            field_dir, wall = _train(conf, rec_dir, field_dir, minutes)
         cfg = json.loads((field_dir / "config.json").read_text())
         held = [names.index(n) for n in cfg["eval"] if n in names]
         truth_h, truth_hd = true_views(sc["scene"], sc["turbidity"], T_gt[held], W, H)
@@ -620,8 +632,8 @@ def moved_case(name: str, minutes: float, threads: int, fresh: bool, eval_width:
             mv = score_views(r, T_mv_field, cam, truth, truth_d, ref)
             res["at"][m if isinstance(m, str) else f"{m:g}"] = {"heldout_psnr": hv["summary"]["psnr_mean"], "moved": mv["summary"],
                                    "moved_views": mv["views"]}
-        row["variants"][v] = res
-        print(f"   {name} {v}: " + json.dumps({m: {"heldout": round(a["heldout_psnr"], 2),
+        row["variants"][key] = res
+        print(f"   {name} {key}: " + json.dumps({m: {"heldout": round(a["heldout_psnr"], 2),
               **{k: (round(x, 3) if isinstance(x, float) else x) for k, x in a["moved"].items() if k != "spearman"},
               "spearman_trust": round(a["moved"]["spearman"]["trust"], 3)} for m, a in res["at"].items()}), flush=True)
     return row
@@ -644,6 +656,22 @@ def moved_tables(rows: list[dict]) -> str:
                              f"{mv['share_below_20'] * 100:.0f} % | {mv['fog_walls']} | {mv['spearman']['trust']:.2f} | "
                              f"{mv['spearman']['confidence']:.2f} | {mv['kept_share'] * 100:.0f} % | "
                              f"{mv['kept_min_psnr']:.2f} | {mv['precision']:.2f} | {mv['recall']:.2f} |")
+    spread = []
+    for r in rows:                   # variants trained with several seeds (--field-seeds): range at each time mark
+        by_base: dict = {}
+        for v, res in r.get("variants", {}).items():
+            for m, a in res["at"].items():
+                by_base.setdefault((v.split("@")[0], m), []).append(a["moved"])
+        for (v, m), mvs in by_base.items():
+            if len(mvs) > 1:
+                rng = lambda k: f"{min(x[k] for x in mvs):.2f}–{max(x[k] for x in mvs):.2f}"   # noqa: E731
+                spread.append(f"| {r['case']} | {v} | {m} | {len(mvs)} | {rng('psnr_mean')} | {rng('psnr_min')} | "
+                              f"{rng('kept_share')} | {rng('kept_min_psnr')} | "
+                              f"{sum(x['kept_below_20'] for x in mvs)} | {rng('recall')} |")
+    if spread:
+        lines += ["", "Spread over field seeds (min–max)", "",
+                  "| case | variant | min | seeds | moved mean | worst | kept share | kept worst | kept < 20 dB (sum) | "
+                  "recall |", "|---|---|---|---|---|---|---|---|---|---|", *spread]
     return "\n".join(lines)
 
 
@@ -718,9 +746,11 @@ def main() -> None:
     ap.add_argument("--iters", type=int, default=None, help="moved-* cases: train this many steps instead of "
                     "--minutes (equal work per variant on a loaded machine)")
     ap.add_argument("--seeds", type=int, default=5, help="seeds case: number of seeds")
+    ap.add_argument("--field-seeds", default="0", help="moved-* cases: train every variant with each of these seeds "
+                    "(comma list; the spread of kept share and worst view over seeds)")
     ap.add_argument("--seed-minutes", type=float, default=3.0, help="seeds case: training minutes per seed")
-    ap.add_argument("--reuse", action="store_true", help="moved-* cases with --iters: score finished fields of "
-                    "that step count again instead of retraining them")
+    ap.add_argument("--reuse", action="store_true", help="moved-* cases: score finished fields of the same "
+                    "step count (--iters) or minutes again instead of retraining them (a scoring change)")
     a = ap.parse_args()
     cases = a.cases.split(",")
     for c in cases:
@@ -741,7 +771,7 @@ def main() -> None:
         try:
             if c.startswith("moved-"):
                 row = moved_case(c, a.minutes, a.threads, a.fresh, a.eval_width, a.preset, a.variants.split(","),
-                                 a.views, a.iters, a.reuse)
+                                 a.views, a.iters, a.reuse, tuple(int(x) for x in a.field_seeds.split(",")))
             elif c == "seeds":
                 row = seeds_case(a.seed_minutes, a.threads, a.fresh, a.eval_width, a.preset, a.seeds)
             elif c == "basin":

@@ -20,8 +20,8 @@ def render_views(
     width: int = typer.Option(224, "--width"),
     height: int = typer.Option(224, "--height"),
     min_confidence: float = typer.Option(0.0, "--min-confidence", help="renders below are dropped or flagged"),
-    min_trust: float = typer.Option(0.0, "--min-trust", help="renders whose trust (0-1: multi-view support of the "
-                                    "rendered surface) is below are dropped or flagged; 0.5 keeps views that "
+    min_trust: float = typer.Option(0.0, "--min-trust", help="renders whose trust (0-1: how much of the view the "
+                                    "training views confirm) is below are dropped or flagged; 0.5 keeps views that "
                                     "measured >= 20 dB (benchmarks/field.py)"),
     low_confidence: str = typer.Option("drop", "--low-confidence", help="drop | flag"),
     workers: int = typer.Option(1, "--workers", help="local worker processes (or Ray actors with --ray)"),

@@ -6,7 +6,8 @@ Output layout (the shared dataset format plus per-image render products)::
       dataset.json        kind "nvs", camera = source camera scaled to W×H, provenance (renderer digest,
                           source dataset, posegen parameters and counts, render settings, counts)
       poses.csv           image,t_ns,x,y,z,qw,qx,qy,qz + the input's extra columns (e.g. source_image)
-                          + confidence, accumulation, depth_spread, trust, support, floater [, low_confidence]
+                          + confidence, accumulation, depth_spread, trust, support, unsupported, observed, floater
+                            [, low_confidence]
       images/<name>       RGB render (PNG unless the input name says otherwise)
       depth/<stem>.png    uint16 depth along camera z in millimetres, 0 = no depth (accumulation below
                           ``depth_min_accumulation``); values clipped to 65 535 mm
@@ -18,8 +19,8 @@ Per-image confidence (accumulated opacity and depth spread):
 ``confidence = mean_p[ a(p) · 1(a(p) ≥ a_min ∧ σ_d(p) ≤ ρ·d(p)) ]`` with accumulation ``a``, depth ``d``,
 depth spread ``σ_d`` (the field's depth_std), ``ρ = spread_rel``: the opaque, sharply localised fraction of
 the image. ``depth_spread`` = median relative spread ``σ_d/d`` over opaque pixels. Renders with
-``confidence < min_confidence`` or ``trust < min_trust`` (``trust``: the multi-view support of the rendered
-surface, :mod:`nvsaug.render.trust`; NaN for renderers without training views) are dropped (``low_confidence="drop"``) or kept with ``low_confidence=1``
+``confidence < min_confidence`` or ``trust < min_trust`` (``trust``: 0.5 where a fifth of the image is surface
+that the training views do not confirm, :mod:`nvsaug.render.trust`; NaN for renderers without training views) are dropped (``low_confidence="drop"``) or kept with ``low_confidence=1``
 (``"flag"``); both are counted.
 
 Resume: each image's files are written atomically (temp + rename), then its record; an image counts as
@@ -55,7 +56,7 @@ from nvsaug.render.trust import image_confidence
 from nvsaug.stage import digest as stage_digest
 
 STATE_DIR = ".render_views"
-STAT_COLUMNS = ("confidence", "accumulation", "depth_spread", "trust", "support", "floater")
+STAT_COLUMNS = ("confidence", "accumulation", "depth_spread", "trust", "support", "unsupported", "observed", "floater")
 
 
 class Renderer(Protocol):
@@ -70,7 +71,7 @@ class RenderViewsConfig:
     width: int = 224
     height: int = 224
     min_confidence: float = 0.0
-    #: renders with trust below this (nvsaug.render.trust: multi-view support of the rendered surface) are dropped /
+    #: renders with trust below this (nvsaug.render.trust: how much of the view the training views confirm) are dropped /
     #: flagged like low confidence ones
     min_trust: float = 0.0
     low_confidence: str = "drop"          #: "drop" | "flag"
@@ -164,8 +165,7 @@ def render_one(renderer: Renderer, job: tuple[int, str, list], camera: Camera, p
     return {
         "index": idx, "name": name, "confidence": cues["confidence"], "accumulation": cues["accumulation"],
         "depth_spread": cues["depth_spread"], "trust": float(trust.get("trust", float("nan"))),
-        "support": float(trust.get("support", float("nan"))),
-        "floater": float(trust.get("floater", float("nan"))), "rgb": encode_image(name, rgb8), "depth": _png(depth_mm), "acc": _png(acc8),
+        **{k: float(trust.get(k, float("nan"))) for k in ("support", "unsupported", "observed", "floater")}, "rgb": encode_image(name, rgb8), "depth": _png(depth_mm), "acc": _png(acc8),
         "worker": f"{os.uname().nodename}:{os.getpid()}",
     }
 
@@ -474,8 +474,9 @@ def main(conf: RenderViewsConfig, out: Path, renderer: RendererSpec | Renderer, 
         "products": {"depth": "depth/<stem>.png uint16 millimetres along camera z, 0 = none",
                      "accumulation": "accumulation/<stem>.png uint8 opacity x 255",
                      "confidence": "poses.csv columns confidence, accumulation, depth_spread",
-                     "trust": "poses.csv columns trust (0-1, multi-view support; nvsaug.render.trust), support, "
-                              "floater (share of unsupported near pixels)"},
+                     "trust": "poses.csv columns trust (0-1; nvsaug.render.trust), support, unsupported (share "
+                              "of the image that is unconfirmed surface), observed (share confirmed by the "
+                              "training views), floater (share of unsupported near pixels)"},
     }
     T_bc = src_ds.meta.T_body_camera if src_ds is not None else DEFAULT_T_BODY_CAMERA
     meta = DatasetMeta(out.name, "nvs", cam_out, T_body_camera=T_bc, provenance=prov)

@@ -32,8 +32,9 @@ class Thresholds:
 class FlagConfig:
     """Per-image flag rules (each flag in the report carries its rule and value)."""
 
-    min_trust: float = 0.5               # generated: per-image trust column below → low trust (the view's surface
-                                         #   lacks multi-view support; predicts PSNR < 20 dB, benchmarks/field.py)
+    min_trust: float = 0.5               # generated: per-image trust column below → low trust (a fifth of the view is
+                                         #   surface the training views do not confirm; predicts PSNR < 20 dB,
+                                         #   benchmarks/field.py)
     min_confidence: float = 0.3          # generated: per-image confidence column below → low confidence
                                          #   (used only when the dataset has no trust column)
     min_accumulation: float = 0.2        # generated: mean accumulated opacity below → near-empty render

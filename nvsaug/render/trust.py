@@ -14,7 +14,22 @@ Cues of one render (depth ``d`` along the optical axis, accumulation ``a``, dept
   density that the training views saw from metres away) and surfaces that no training view saw well are not
   supported. ``support`` = supported pixels / max(opaque pixels, ``min_opaque``·pixels): a view that renders
   little structure cannot be confirmed either.
-* ``trust`` = ``support`` (chosen by measurement in ``benchmarks/field.py``, moved-* cases).
+* ``unsupported`` ``u`` = unsupported opaque pixels / sampled pixels: the share of the image where the render shows
+  a surface that the training views do not confirm. Its error dominates a view's: on benchmarks/field.py's pillar
+  (40 moved views, 10-min field) unsupported pixels carry 3–10× the squared error of supported ones, and the
+  Spearman correlation of −u with the true PSNR is 0.80 (0.41 for ``support``).
+* ``observed`` ``o``: the share of sampled pixels that the training views confirm, i.e. supported opaque pixels plus
+  transparent pixels whose ray, sampled at ``ray_samples`` depths on [0.1, ``ray_range``]·(median training depth),
+  lies everywhere in space that a training view saw through (in front of its rendered surface, or where it
+  rendered none) and crosses no surface that ``min_views`` training views saw (a render that misses a surface).
+* ``trust`` = ``2^(−u / u_half) · min(1, o / o_min)``: 1 for a fully confirmed view, 0.5 where ``u_half`` (0.2) of
+  the image is unconfirmed surface, 0.25 at 0.4; never flat, so bad views stay ranked too. ``u_half`` was chosen by
+  measurement on the moved-* cases of benchmarks/field.py (numbers in the README). The factor ``o / o_min``
+  (``o_min`` = 0.1) scales down a view that sees almost nothing the training views saw, e.g. open water that no
+  training view looked into: an empty render there cannot be confirmed. Transparent pixels do not enter ``u``:
+  unobserved water renders as medium colour and is right there (basin: 20–30 % of the pixels of good moved views,
+  squared error < 0.001), and the crossed-surface test is noisy in haze (turbid: 20–30 % of the pixels of views at
+  33–43 dB), so it only decides ``o``.
 * ``floater``: the share of the opaque sampled pixels that are nearer than ``floater_depth_ratio`` × their median
   depth *and* not supported: a near blob that no training view saw as a surface. A near structure that the
   training views saw (a pillar in front of the seabed) is supported and is not a floater; the depth-only test
@@ -47,6 +62,10 @@ class TrustConfig:
     min_opaque: float = 0.5          #: support's denominator is at least this share of the sampled pixels
     max_views: int = 300             #: training views used (evenly spaced over the run)
     floater_depth_ratio: float = 0.5  #: ``floater``: nearer than this × the median opaque depth (as the QA report)
+    unsupported_half: float = 0.2    #: u_half: the unsupported share at which ``trust`` = 0.5
+    min_observed: float = 0.1        #: o_min
+    ray_samples: int = 12            #: depths per transparent ray for ``observed``
+    ray_range: float = 2.0           #: … up to this × the median depth of the training views
 
 
 def image_confidence(out, min_accumulation: float = 0.5, spread_rel: float = 0.1) -> dict:
@@ -84,11 +103,13 @@ class TrainingViews:
             d = np.where(np.asarray(r.accumulation) >= conf.min_accumulation, np.asarray(r.depth), 0.0)
             depths.append(d.astype(np.float32))
         self.depth = np.stack(depths) if depths else np.zeros((0, h, w), np.float32)
+        seen = self.depth[self.depth > 0]
+        self.median_depth = float(np.median(seen)) if seen.size else float("nan")
 
-    def support_counts(self, X: np.ndarray, c_new: np.ndarray) -> np.ndarray:
-        """Number of training views that see each world point ``X`` (P,3) unoccluded, from a comparable distance
-        and angle to the judged camera centre ``c_new``."""
-        conf, cam = self.conf, self.camera
+    def _project(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(z, D, inside), each (N,P): the z-depth of world points ``X`` (P,3) in every training view, that view's
+        rendered depth at their pixel (0 = no surface) and whether they project into it in front of the camera."""
+        cam = self.camera
         R = self.T_wc[:, :3, :3]
         C = self.T_wc[:, :3, 3]
         xc = np.einsum("nji,npj->npi", R, X[None, :, :] - C[:, None, :])        # Rᵀ(X − c_j): (N,P,3)
@@ -100,7 +121,14 @@ class TrainingViews:
         inside = (z > 1e-3) & (ui >= 0) & (ui < cam.width) & (vi >= 0) & (vi < cam.height)
         ui = np.where(inside, ui, 0).astype(np.int64)
         vi = np.where(inside, vi, 0).astype(np.int64)
-        D = self.depth[np.arange(len(C))[:, None], vi, ui]
+        return z, self.depth[np.arange(len(C))[:, None], vi, ui], inside
+
+    def support_counts(self, X: np.ndarray, c_new: np.ndarray) -> np.ndarray:
+        """Number of training views that see each world point ``X`` (P,3) unoccluded, from a comparable distance
+        and angle to the judged camera centre ``c_new``."""
+        conf = self.conf
+        C = self.T_wc[:, :3, 3]
+        z, D, inside = self._project(X)
         # on the surface that view j saw: not behind it (occluded) and not in front of it (in the free space that
         # view j saw through, where a floater or a haze blob of the render sits)
         visible = inside & (D > 0) & (np.abs(z - D) <= conf.occlusion_tol * D)
@@ -113,10 +141,27 @@ class TrainingViews:
         close_angle = cosang >= np.cos(np.radians(conf.max_angle_deg))
         return (visible & comparable & close_angle).sum(0)
 
+    def free_rays(self, origin: np.ndarray, dirs: np.ndarray, chunk: int = 4096) -> np.ndarray:
+        """Whether each ray ``origin + z·dirs`` (dirs (P,3) with unit optical-axis component) is confirmed empty: at
+        every sampled z on [0.1, ``ray_range``]·``median_depth`` some training view saw the point as free space, and
+        fewer than ``min_views`` saw a surface there."""
+        conf = self.conf
+        if not np.isfinite(self.median_depth) or not len(dirs):
+            return np.zeros(len(dirs), bool)
+        zk = np.geomspace(0.1, conf.ray_range, conf.ray_samples) * self.median_depth
+        X = (origin[None, None, :] + dirs[:, None, :] * zk[None, :, None]).reshape(-1, 3)
+        free = np.empty(len(X), bool)
+        for a in range(0, len(X), chunk):
+            z, D, inside = self._project(X[a:a + chunk])
+            on = inside & (D > 0) & (np.abs(z - D) <= conf.occlusion_tol * D)
+            seen_free = inside & ((D == 0) | (z < (1.0 - conf.occlusion_tol) * D))
+            free[a:a + chunk] = (seen_free.sum(0) >= 1) & (on.sum(0) < conf.min_views)
+        return free.reshape(len(dirs), conf.ray_samples).all(1)
+
 
 def view_support(views: TrainingViews, T_wc: np.ndarray, camera: Camera, out) -> dict:
-    """``support`` of a render at ``T_wc`` (see module doc), with ``opaque_share`` of the sampled pixels and the
-    ``floater`` share (unsupported near pixels of the opaque ones)."""
+    """``support``, ``unsupported`` and ``observed`` of a render at ``T_wc`` (see module doc), with ``opaque_share``
+    of the sampled pixels and the ``floater`` share (unsupported near pixels of the opaque ones)."""
     conf = views.conf
     uu, vv = _grid(camera, conf.grid_w, conf.grid_h)
     H, W = camera.height, camera.width
@@ -126,24 +171,33 @@ def view_support(views: TrainingViews, T_wc: np.ndarray, camera: Camera, out) ->
     acc = np.asarray(out.accumulation, np.float64)[vi, ui]
     opaque = (acc >= conf.min_accumulation) & np.isfinite(depth) & (depth > 0)
     n = opaque.size
-    if not opaque.any():
-        return {"support": 0.0, "opaque_share": 0.0, "floater": 0.0}
     from nvsaug.render.scene import camera_dirs
 
     T_wc = np.asarray(T_wc, np.float64)
-    rays = camera_dirs(camera, uu, vv)[opaque]          # z = 1 directions: X = c + R·(ray·depth)
-    X = (rays * depth[opaque][:, None]) @ T_wc[:3, :3].T + T_wc[:3, 3]
-    counts = views.support_counts(X, T_wc[:3, 3])
-    ok = counts >= conf.min_views
+    rays = camera_dirs(camera, uu, vv) @ T_wc[:3, :3].T     # z = 1 directions in the world: X = c + ray·depth
+    c = T_wc[:3, 3]
+    empty = views.free_rays(c, rays[~opaque])
+    if not opaque.any():
+        return {"support": 0.0, "unsupported": 0.0, "observed": float(empty.sum()) / n, "opaque_share": 0.0,
+                "floater": 0.0}
+    X = rays[opaque] * depth[opaque][:, None] + c
+    ok = views.support_counts(X, c) >= conf.min_views
     d = depth[opaque]
     near = d < conf.floater_depth_ratio * np.median(d)
-    return {"support": int(ok.sum()) / max(int(opaque.sum()), conf.min_opaque * n), "opaque_share": float(opaque.mean()),
-            "floater": float(np.mean(near & ~ok))}
+    return {"support": int(ok.sum()) / max(int(opaque.sum()), conf.min_opaque * n),
+            "unsupported": float((~ok).sum()) / n, "observed": float(ok.sum() + empty.sum()) / n,
+            "opaque_share": float(opaque.mean()), "floater": float(np.mean(near & ~ok))}
+
+
+def trust_score(unsupported: float, observed: float, conf: TrustConfig = TrustConfig()) -> float:
+    """``trust = 2^(−u / u_half) · min(1, o / o_min)`` (module doc)."""
+    return float(2.0 ** (-unsupported / conf.unsupported_half) * min(1.0, observed / conf.min_observed))
 
 
 def view_trust(views: TrainingViews | None, T_wc: np.ndarray, camera: Camera, out) -> dict:
     """``trust`` and the cues it is made of; ``trust`` is NaN when the field has no training poses."""
     if views is None:
-        return {"trust": float("nan"), "support": float("nan"), "opaque_share": float("nan"), "floater": float("nan")}
+        return {"trust": float("nan"), "support": float("nan"), "unsupported": float("nan"),
+                "observed": float("nan"), "opaque_share": float("nan"), "floater": float("nan")}
     s = view_support(views, T_wc, camera, out)
-    return {"trust": float(np.clip(s["support"], 0.0, 1.0)), **s}
+    return {"trust": trust_score(s["unsupported"], s["observed"], views.conf), **s}

@@ -121,10 +121,61 @@ def test_trust_low_for_unobserved_view(tiny_field):
     t_away = r.trust(away, cam, r.render(away, cam))
     print("trust near", t_near, "away", t_away)
     # support needs the rendered surface to agree (±12 %) with the depth that ≥ 2 training views rendered; the tiny
-    # field's depth is within 10-27 % (test_field.py), so a third of the near view's pixels pass
-    assert t_near["trust"] > 0.3, t_near
-    assert t_away["trust"] < 0.15, t_away
-    assert t_near["trust"] > t_away["trust"] + 0.3
+    # field's depth is within 10-27 % (test_field.py), so a third of the near view's pixels pass; the view of the
+    # ceiling has no confirmed pixel
+    assert t_near["observed"] > 0.3 and t_near["support"] > 0.3, t_near
+    assert t_away["observed"] < 0.05 and t_away["trust"] < 0.05, t_away
+    assert t_near["unsupported"] < t_away["unsupported"] - 0.3
+
+
+def test_trust_of_exact_renders_keeps_the_seen_wall_and_rejects_blank_unseen_and_near_views():
+    """Training views see a wall 2 m ahead. A neighbour that renders the wall is trusted (1); the same view
+    rendered empty (the field missed the wall the views saw), a view of the sky that no training view looked into
+    (rendered empty: right or wrong, nothing confirms it), and a view 4× nearer to the wall than any training view
+    (it needs 4× their resolution) are not."""
+    from types import SimpleNamespace
+
+    from nvsaug.dataset import Camera
+    from nvsaug.render.trust import TrainingViews, TrustConfig, trust_score, view_trust
+
+    class Wall:
+        def render(self, T, cam):
+            return SimpleNamespace(depth=np.full((cam.height, cam.width), 2.0 - T[2, 3]),
+                                   accumulation=np.ones((cam.height, cam.width)))
+
+    cam = Camera(64, 48, 50.0, 50.0, 31.5, 23.5)
+    T = np.stack([np.eye(4)] * 3)
+    T[:, 0, 3] = [-0.1, 0.0, 0.1]
+    views = TrainingViews(Wall(), T, cam, TrustConfig())
+    assert views.median_depth == pytest.approx(2.0)
+    judged = np.eye(4)
+    judged[0, 3] = 0.03
+    seen = view_trust(views, judged, cam, Wall().render(judged, cam))
+    assert seen["trust"] == pytest.approx(1.0) and seen["observed"] > 0.95, seen
+    empty = SimpleNamespace(depth=np.zeros((48, 64)), accumulation=np.zeros((48, 64)))
+    blank = view_trust(views, judged, cam, empty)
+    assert blank["observed"] < 0.05 and blank["trust"] == 0.0, blank
+    sky = look_at(np.zeros(3), np.array([0.0, 0.0, -1.0]), up=(0.0, 1.0, 0.0))   # looking away from the wall
+    assert view_trust(views, sky, cam, empty)["trust"] == 0.0
+    close = np.eye(4)
+    close[2, 3] = 1.5                                                      # 0.5 m from the wall, the views 2 m
+    near = view_trust(views, close, cam, Wall().render(close, cam))
+    assert near["unsupported"] > 0.95 and near["trust"] < 0.05, near
+    # a strip of wall (x < −0.7 m) beside open water that every training view saw through: the water is confirmed,
+    # so the view is trusted though only a fifth of it is surface (the multi-view support alone gives 0.41)
+    class Strip:
+        def render(self, T, cam):
+            x = T[0, 3] + 2.0 * (np.arange(cam.width)[None, :].repeat(cam.height, 0) - cam.cx) / cam.fx
+            wall = x < -0.7
+            return SimpleNamespace(depth=np.where(wall, 2.0, 0.0), accumulation=wall.astype(float))
+
+    strip_views = TrainingViews(Strip(), T, cam, TrustConfig())
+    strip = view_trust(strip_views, judged, cam, Strip().render(judged, cam))
+    assert 0.15 < strip["opaque_share"] < 0.25 and strip["support"] < 0.5, strip
+    assert strip["observed"] > 0.95 and strip["trust"] == pytest.approx(1.0), strip
+    # the score itself: 0.5 at u = u_half, and a view with little confirmed content is scaled down
+    assert trust_score(0.2, 1.0) == pytest.approx(0.5) and trust_score(0.4, 1.0) == pytest.approx(0.25)
+    assert trust_score(0.0, 0.05) == pytest.approx(0.5) and trust_score(0.0, 0.0) == 0.0
 
 
 def test_trust_support_needs_the_surface_a_training_view_saw():
