@@ -1082,6 +1082,8 @@ def run(conf: PaperConfig, cache: Path, out_dir: Path, quick: bool) -> dict:
 def parse_args(argv: list[str] | None) -> tuple[PaperConfig, argparse.Namespace]:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true", help="tiny runs / renders / training (smoke test, in-process)")
+    p.add_argument("--name", default=None, help="output names: benchmarks/out/<name>.json, <name>_plots/, "
+                    "<name>_cache/ (default paper, or paper_quick with --quick)")
     p.add_argument("--cache", type=Path, default=None, help="default benchmarks/out/paper_cache[_quick]")
     p.add_argument("--fresh", action="store_true", help="delete the cache first")
     p.add_argument("--turbidity", choices=("clear", "sea"), default=None,
@@ -1102,7 +1104,7 @@ def parse_args(argv: list[str] | None) -> tuple[PaperConfig, argparse.Namespace]
 def main(argv: list[str] | None = None) -> dict:
     conf, a = parse_args(argv)
     out_dir = ROOT / "benchmarks" / "out"
-    name = "paper_quick" if a.quick else "paper"
+    name = a.name or ("paper_quick" if a.quick else "paper")
     cache = a.cache or out_dir / f"{name}_cache"
     if a.fresh and cache.exists():
         shutil.rmtree(cache)
