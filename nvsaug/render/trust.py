@@ -16,8 +16,9 @@ Cues of one render (depth ``d`` along the optical axis, accumulation ``a``, dept
   little structure cannot be confirmed either.
 * ``unsupported`` ``u`` = unsupported opaque pixels / sampled pixels: the share of the image where the render shows
   a surface that the training views do not confirm. Its error dominates a view's: on benchmarks/field.py's pillar
-  (40 moved views, 10-min field) unsupported pixels carry 3–10× the squared error of supported ones, and the
-  Spearman correlation of −u with the true PSNR is 0.80 (0.41 for ``support``).
+  (40 moved views, 10-min field) the five views below 20 dB have a mean squared error of 0.022–0.036 on their
+  unsupported pixels and 0.0006–0.012 on their supported ones, and the Spearman correlation of −u with the true
+  PSNR is 0.80 (0.41 for ``support``).
 * ``observed`` ``o``: the share of sampled pixels that the training views confirm, i.e. supported opaque pixels plus
   transparent pixels whose ray, sampled at ``ray_samples`` depths on [0.1, ``ray_range``]·(median training depth),
   lies everywhere in space that a training view saw through (in front of its rendered surface, or where it
