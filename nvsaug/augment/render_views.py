@@ -52,11 +52,11 @@ from nvsaug.dataset import (
     poses_to_csv, read_dataset, read_poses_csv, write_dataset_files,
 )
 from nvsaug.geometry import DEFAULT_T_BODY_CAMERA
-from nvsaug.render.trust import image_confidence
+from nvsaug.render.trust import TRUST_COLUMNS, image_confidence
 from nvsaug.stage import digest as stage_digest
 
 STATE_DIR = ".render_views"
-STAT_COLUMNS = ("confidence", "accumulation", "depth_spread", "trust", "support", "unsupported", "observed", "floater")
+STAT_COLUMNS = ("confidence", "accumulation", "depth_spread") + TRUST_COLUMNS
 
 
 class Renderer(Protocol):
@@ -164,8 +164,8 @@ def render_one(renderer: Renderer, job: tuple[int, str, list], camera: Camera, p
     acc8 = (acc * 255.0 + 0.5).astype(np.uint8)
     return {
         "index": idx, "name": name, "confidence": cues["confidence"], "accumulation": cues["accumulation"],
-        "depth_spread": cues["depth_spread"], "trust": float(trust.get("trust", float("nan"))),
-        **{k: float(trust.get(k, float("nan"))) for k in ("support", "unsupported", "observed", "floater")}, "rgb": encode_image(name, rgb8), "depth": _png(depth_mm), "acc": _png(acc8),
+        "depth_spread": cues["depth_spread"], **{k: float(trust.get(k, float("nan"))) for k in TRUST_COLUMNS},
+        "rgb": encode_image(name, rgb8), "depth": _png(depth_mm), "acc": _png(acc8),
         "worker": f"{os.uname().nodename}:{os.getpid()}",
     }
 

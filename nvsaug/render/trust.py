@@ -46,6 +46,10 @@ import numpy as np
 from nvsaug.dataset import Camera
 
 
+#: the per-image trust cues that render-views writes as poses.csv columns
+TRUST_COLUMNS = ("trust", "support", "unsupported", "observed", "floater")
+
+
 @dataclass(frozen=True)
 class TrustConfig:
     grid_w: int = 32                 #: sampled pixels per row of the judged view
@@ -107,9 +111,11 @@ class TrainingViews:
         seen = self.depth[self.depth > 0]
         self.median_depth = float(np.median(seen)) if seen.size else float("nan")
 
-    def _project(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(z, D, inside), each (N,P): the z-depth of world points ``X`` (P,3) in every training view, that view's
-        rendered depth at their pixel (0 = no surface) and whether they project into it in front of the camera."""
+    def _project(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(z, D, inside, on), each (N,P): the z-depth of world points ``X`` (P,3) in every training view, that
+        view's rendered depth at their pixel (0 = no surface), whether they project into it in front of the camera,
+        and whether they lie on the surface it saw there (``|z − D| ≤ τ·D``): not behind it (occluded) and not in
+        front of it (in the free space that view saw through, where a floater or a haze blob of a render sits)."""
         cam = self.camera
         R = self.T_wc[:, :3, :3]
         C = self.T_wc[:, :3, 3]
@@ -122,17 +128,15 @@ class TrainingViews:
         inside = (z > 1e-3) & (ui >= 0) & (ui < cam.width) & (vi >= 0) & (vi < cam.height)
         ui = np.where(inside, ui, 0).astype(np.int64)
         vi = np.where(inside, vi, 0).astype(np.int64)
-        return z, self.depth[np.arange(len(C))[:, None], vi, ui], inside
+        D = self.depth[np.arange(len(C))[:, None], vi, ui]
+        return z, D, inside, inside & (D > 0) & (np.abs(z - D) <= self.conf.occlusion_tol * D)
 
     def support_counts(self, X: np.ndarray, c_new: np.ndarray) -> np.ndarray:
         """Number of training views that see each world point ``X`` (P,3) unoccluded, from a comparable distance
         and angle to the judged camera centre ``c_new``."""
         conf = self.conf
         C = self.T_wc[:, :3, 3]
-        z, D, inside = self._project(X)
-        # on the surface that view j saw: not behind it (occluded) and not in front of it (in the free space that
-        # view j saw through, where a floater or a haze blob of the render sits)
-        visible = inside & (D > 0) & (np.abs(z - D) <= conf.occlusion_tol * D)
+        _, _, _, visible = self._project(X)
         r_new = np.linalg.norm(X - c_new, axis=-1)                                # (P,)
         to_j = X[None] - C[:, None]                                               # (N,P,3)
         r_j = np.linalg.norm(to_j, axis=-1)
@@ -153,8 +157,7 @@ class TrainingViews:
         X = (origin[None, None, :] + dirs[:, None, :] * zk[None, :, None]).reshape(-1, 3)
         free = np.empty(len(X), bool)
         for a in range(0, len(X), chunk):
-            z, D, inside = self._project(X[a:a + chunk])
-            on = inside & (D > 0) & (np.abs(z - D) <= conf.occlusion_tol * D)
+            z, D, inside, on = self._project(X[a:a + chunk])
             seen_free = inside & ((D == 0) | (z < (1.0 - conf.occlusion_tol) * D))
             free[a:a + chunk] = (seen_free.sum(0) >= 1) & (on.sum(0) < conf.min_views)
         return free.reshape(len(dirs), conf.ray_samples).all(1)
@@ -198,7 +201,6 @@ def trust_score(unsupported: float, observed: float, conf: TrustConfig = TrustCo
 def view_trust(views: TrainingViews | None, T_wc: np.ndarray, camera: Camera, out) -> dict:
     """``trust`` and the cues it is made of; ``trust`` is NaN when the field has no training poses."""
     if views is None:
-        return {"trust": float("nan"), "support": float("nan"), "unsupported": float("nan"),
-                "observed": float("nan"), "opaque_share": float("nan"), "floater": float("nan")}
+        return {k: float("nan") for k in TRUST_COLUMNS + ("opaque_share",)}
     s = view_support(views, T_wc, camera, out)
     return {"trust": trust_score(s["unsupported"], s["observed"], views.conf), **s}
