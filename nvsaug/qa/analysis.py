@@ -458,7 +458,7 @@ def flags(dsets: list[QADataset], stats: dict, fid: dict, renderer, conf: QAConf
                 for i in np.flatnonzero(trust < fc.min_trust):
                     add(q.label, names[i], "low_trust",
                         f"trust {trust[i]:.3f} < {fc.min_trust} ({q.stats_source['trust']}): the rendered surface "
-                        "was not seen by ≥ 2 training views from a comparable distance and angle", trust[i],
+                        "was not seen by ≥ 2 training views from as near and a comparable angle", trust[i],
                         fc.min_trust)
             conf_col = q.stat("confidence") if trust is None or not np.isfinite(trust).any() else None
             if conf_col is not None:

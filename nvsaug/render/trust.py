@@ -5,21 +5,25 @@ Cues of one render (depth ``d`` along the optical axis, accumulation ``a``, dept
 * ``confidence`` = ``mean_p[a(p) · 1(a(p) ≥ a_min ∧ σ_d(p) ≤ ρ·d(p))]``: the opaque, sharply localised share of
   the image (``a_min = 0.5``, ``ρ = 0.1``); ``accumulation`` = mean ``a``; ``neg_depth_spread`` = −median
   ``σ_d/d`` over opaque pixels.
-* multi-view ``support``: on a grid of pixels, the surface point ``X = c + R·(K⁻¹[u,v,1]ᵀ·d)`` of every opaque
-  pixel is *supported* when at least ``min_views`` training cameras j saw it, i.e. it projects into image j in
-  front of the camera and lies on the surface that view j saw there (``|z_j(X) − D_j(u_j, v_j)| ≤ τ·D_j`` with
-  ``D_j`` the field's own depth map of training view j, which must be opaque: behind it X was occluded, in front of
-  it X sits in space that view j saw through, so a floater is not supported), from a comparable distance
-  (``1/r ≤ ‖X − c_j‖ / ‖X − c‖ ≤ r``) and angle (``∠(X − c, X − c_j) ≤ θ_max``). A fog wall (a camera inside
-  density that the training views saw from metres away) and surfaces that no training view saw well are not
-  supported. ``support`` = supported pixels / max(opaque pixels, ``min_opaque``·pixels): a view that renders
-  little structure cannot be confirmed either.
-* ``unsupported`` ``u`` = unsupported opaque pixels / sampled pixels: the share of the image where the render shows
-  a surface that the training views do not confirm. Its error dominates a view's: on benchmarks/field.py's pillar
-  (40 moved views, 10-min field) the five views below 20 dB have a mean squared error of 0.022–0.036 on their
-  unsupported pixels and 0.0006–0.012 on their supported ones, and the Spearman correlation of −u with the true
-  PSNR is 0.80 (0.41 for ``support``).
-* ``observed`` ``o``: the share of sampled pixels that the training views confirm, i.e. supported opaque pixels plus
+* multi-view confirmation: on a grid of pixels, the surface point ``X = c + R·(K⁻¹[u,v,1]ᵀ·d)`` of every opaque
+  pixel is *seen* by training camera j when it projects into image j in front of the camera and lies on the surface
+  that view j saw there (``|z_j(X) − D_j(u_j, v_j)| ≤ τ·D_j`` with ``D_j`` the field's own depth map of training view
+  j, which must be opaque: behind it X was occluded, in front of it X sits in space that view j saw through, so a
+  floater is not seen), from within ``θ_max`` of the judged ray (``∠(X − c, X − c_j) ≤ θ_max``). Its *nearness*
+  ``ρ`` is the ``min_views``-th smallest range ratio ``‖X − c_j‖ / ‖X − c‖`` over the views that saw it (∞ when
+  fewer did), and its unconfirmed weight is ``w = clip((ρ − 1)/(r − 1), 0, 1)``: 0 when two training views were at
+  least as near, 1 when the judged view is ``r``× (1.5) nearer than the second-nearest of them or they did not see
+  it. Nearer than its views, a render needs detail they did not record and (with a lamp) light they never saw: on
+  benchmarks/field.py's pillar (40 moved views, 10-min field) the squared error of seen pixels is 0.0019 at
+  ρ 0.8–1, 0.0056 at 1–1.25, 0.0084 at 1.25–1.5 and 0.018 at 1.5–2; farther views (ρ < 1) stay good (0.0031 at
+  0.5–0.67), so they are not penalised. A fog wall (a camera inside density that the training views saw from metres
+  away) and surfaces that no training view saw get w = 1. ``support`` = Σ(1 − w) / max(opaque pixels,
+  ``min_opaque``·pixels): a view that renders little structure cannot be confirmed either.
+* ``unsupported`` ``u`` = Σ w / sampled pixels: the share of the image where the render shows a surface that the
+  training views do not confirm. Its error dominates a view's. On the pillar the Spearman correlation of ``trust``
+  with the true PSNR is 0.93 with the graded w, 0.81 with a hard cut at ``1/r ≤ ρ ≤ r`` (0.41 for ``support``
+  alone); on basin 0.66 vs 0.35, on turbid water 0.86 vs 0.02.
+* ``observed`` ``o``: the share of sampled pixels that the training views confirm, i.e. Σ(1 − w) over opaque pixels plus
   transparent pixels whose ray, sampled at ``ray_samples`` depths on [0.1, ``ray_range``]·(median training depth),
   lies everywhere in space that a training view saw through (in front of its rendered surface, or where it
   rendered none) and crosses no surface that ``min_views`` training views saw (a render that misses a surface).
@@ -32,8 +36,8 @@ Cues of one render (depth ``d`` along the optical axis, accumulation ``a``, dept
   squared error < 0.001), and the crossed-surface test is noisy in haze (turbid: 20–30 % of the pixels of views at
   33–43 dB), so it only decides ``o``.
 * ``floater``: the share of the opaque sampled pixels that are nearer than ``floater_depth_ratio`` × their median
-  depth *and* not supported: a near blob that no training view saw as a surface. A near structure that the
-  training views saw (a pillar in front of the seabed) is supported and is not a floater; the depth-only test
+  depth *and* unconfirmed (w = 1): a near blob that no training view saw as a surface. A near structure that the
+  training views saw (a pillar in front of the seabed) is confirmed and is not a floater; the depth-only test
   (share nearer than ½ the median, the QA report's fallback for datasets without this column) flags it.
 """
 
@@ -58,9 +62,9 @@ class TrustConfig:
     min_accumulation: float = 0.5    #: a_min: a pixel carries a surface
     spread_rel: float = 0.1          #: ρ of ``confidence``
     occlusion_tol: float = 0.12      #: τ: relative depth tolerance of the on-the-surface test
-    # r: a view 1.5× nearer than every training view needs 1.5× their resolution. On benchmarks/field.py's pillar
-    # (lamp field, 40 moved views) r = 2 / τ = 0.08 kept 4 views < 20 dB (ρ 0.17, precision 0.85, recall 0.67);
-    # r = 1.5 / τ = 0.12 keeps 1 (ρ 0.58, precision 0.95, recall 0.58); basin and turbid keep 100 % either way
+    # r of the unconfirmed weight w = clip((ρ − 1)/(r − 1), 0, 1). Measured on benchmarks/field.py's moved-* cases
+    # (40 views each, 10-min fields; pillar: 5 views < 20 dB): r = 1.3 / 1.5 / 1.75 with u_half 0.2 keep 55 / 60 /
+    # 70 % of the pillar views with 0 / 0 / 1 below 20 dB; basin, turbid and transients keep 90–100 / 95–100 / 100 %
     max_distance_ratio: float = 1.5
     max_angle_deg: float = 40.0      #: θ_max
     min_views: int = 2
@@ -131,20 +135,33 @@ class TrainingViews:
         D = self.depth[np.arange(len(C))[:, None], vi, ui]
         return z, D, inside, inside & (D > 0) & (np.abs(z - D) <= self.conf.occlusion_tol * D)
 
-    def support_counts(self, X: np.ndarray, c_new: np.ndarray) -> np.ndarray:
-        """Number of training views that see each world point ``X`` (P,3) unoccluded, from a comparable distance
-        and angle to the judged camera centre ``c_new``."""
+    def nearness(self, X: np.ndarray, c_new: np.ndarray) -> np.ndarray:
+        """``ρ`` of each world point ``X`` (P,3) seen from the judged camera centre ``c_new``: the ``min_views``-th
+        smallest range ratio ``‖X − c_j‖ / ‖X − c_new‖`` over the training views j that saw X unoccluded (on their
+        surface) from within ``θ_max`` of the judged ray. ρ ≤ 1: ``min_views`` training views were at least as near
+        as the judged one; ρ = 1.5: the judged view is 1.5× nearer than the second-nearest of them; ``inf``: fewer
+        than ``min_views`` views saw X."""
         conf = self.conf
         C = self.T_wc[:, :3, 3]
         _, _, _, visible = self._project(X)
         r_new = np.linalg.norm(X - c_new, axis=-1)                                # (P,)
         to_j = X[None] - C[:, None]                                               # (N,P,3)
         r_j = np.linalg.norm(to_j, axis=-1)
-        ratio = r_j / np.maximum(r_new, 1e-9)[None]
-        comparable = (ratio <= conf.max_distance_ratio) & (ratio >= 1.0 / conf.max_distance_ratio)
         cosang = np.einsum("npi,pi->np", to_j, X - c_new) / np.maximum(r_j * r_new[None], 1e-12)
-        close_angle = cosang >= np.cos(np.radians(conf.max_angle_deg))
-        return (visible & comparable & close_angle).sum(0)
+        seen = visible & (cosang >= np.cos(np.radians(conf.max_angle_deg)))
+        ratio = np.where(seen, r_j / np.maximum(r_new, 1e-9)[None], np.inf)
+        k = conf.min_views
+        if len(C) < k:
+            return np.full(len(X), np.inf)
+        return np.partition(ratio, k - 1, axis=0)[k - 1]
+
+    def unconfirmed(self, X: np.ndarray, c_new: np.ndarray) -> np.ndarray:
+        """Weight ``w = clip((ρ − 1)/(r − 1), 0, 1)`` (``r`` = ``max_distance_ratio``) of each surface point: 0 when
+        ``min_views`` training views saw it from as near as the judged view, 1 when it is ``r``× nearer than they
+        were or fewer saw it."""
+        r = self.conf.max_distance_ratio
+        rho = self.nearness(X, c_new)
+        return np.where(np.isfinite(rho), np.clip((rho - 1.0) / (r - 1.0), 0.0, 1.0), 1.0)
 
     def free_rays(self, origin: np.ndarray, dirs: np.ndarray, chunk: int = 4096) -> np.ndarray:
         """Whether each ray ``origin + z·dirs`` (dirs (P,3) with unit optical-axis component) is confirmed empty: at
@@ -185,12 +202,12 @@ def view_support(views: TrainingViews, T_wc: np.ndarray, camera: Camera, out) ->
         return {"support": 0.0, "unsupported": 0.0, "observed": float(empty.sum()) / n, "opaque_share": 0.0,
                 "floater": 0.0}
     X = rays[opaque] * depth[opaque][:, None] + c
-    ok = views.support_counts(X, c) >= conf.min_views
+    w = views.unconfirmed(X, c)                         # 0 = confirmed … 1 = unconfirmed surface point
     d = depth[opaque]
     near = d < conf.floater_depth_ratio * np.median(d)
-    return {"support": int(ok.sum()) / max(int(opaque.sum()), conf.min_opaque * n),
-            "unsupported": float((~ok).sum()) / n, "observed": float(ok.sum() + empty.sum()) / n,
-            "opaque_share": float(opaque.mean()), "floater": float(np.mean(near & ~ok))}
+    return {"support": float((1.0 - w).sum()) / max(int(opaque.sum()), conf.min_opaque * n),
+            "unsupported": float(w.sum()) / n, "observed": float((1.0 - w).sum() + empty.sum()) / n,
+            "opaque_share": float(opaque.mean()), "floater": float(np.mean(near & (w >= 1.0)))}
 
 
 def trust_score(unsupported: float, observed: float, conf: TrustConfig = TrustConfig()) -> float:

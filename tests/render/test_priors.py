@@ -120,12 +120,12 @@ def test_trust_low_for_unobserved_view(tiny_field):
     t_near = r.trust(near, cam, r.render(near, cam))
     t_away = r.trust(away, cam, r.render(away, cam))
     print("trust near", t_near, "away", t_away)
-    # support needs the rendered surface to agree (±12 %) with the depth that ≥ 2 training views rendered; the tiny
-    # field's depth is within 10-27 % (test_field.py), so a third of the near view's pixels pass; the view of the
-    # ceiling has no confirmed pixel
-    assert t_near["observed"] > 0.3 and t_near["support"] > 0.3, t_near
+    # support needs the rendered surface to agree (±12 %) with the depth that ≥ 2 training views rendered, seen
+    # from as near; the tiny field's depth is within 10-27 % (test_field.py), so a quarter of the near view's pixels
+    # pass (0.24); the view of the ceiling has no confirmed pixel
+    assert t_near["observed"] > 0.2 and t_near["support"] > 0.2, t_near
     assert t_away["observed"] < 0.05 and t_away["trust"] < 0.05, t_away
-    assert t_near["unsupported"] < t_away["unsupported"] - 0.3
+    assert t_near["unsupported"] < t_away["unsupported"] - 0.2
 
 
 def test_trust_of_exact_renders_keeps_the_seen_wall_and_rejects_blank_unseen_and_near_views():
@@ -151,7 +151,7 @@ def test_trust_of_exact_renders_keeps_the_seen_wall_and_rejects_blank_unseen_and
     judged = np.eye(4)
     judged[0, 3] = 0.03
     seen = view_trust(views, judged, cam, Wall().render(judged, cam))
-    assert seen["trust"] == pytest.approx(1.0) and seen["observed"] > 0.95, seen
+    assert seen["trust"] == pytest.approx(1.0, abs=0.02) and seen["observed"] > 0.95, seen
     empty = SimpleNamespace(depth=np.zeros((48, 64)), accumulation=np.zeros((48, 64)))
     blank = view_trust(views, judged, cam, empty)
     assert blank["observed"] < 0.05 and blank["trust"] == 0.0, blank
@@ -161,6 +161,12 @@ def test_trust_of_exact_renders_keeps_the_seen_wall_and_rejects_blank_unseen_and
     close[2, 3] = 1.5                                                      # 0.5 m from the wall, the views 2 m
     near = view_trust(views, close, cam, Wall().render(close, cam))
     assert near["unsupported"] > 0.95 and near["trust"] < 0.05, near
+    # graded nearness: 1.6 m from the wall, 1.25× nearer than the views on the axis (less off it), a surface point
+    # weighs at most w = (1.25 − 1)/(1.5 − 1) = 0.5 as unconfirmed: 0.35 < u ≤ 0.5, trust ≥ 2^(−0.5/0.2) = 0.18
+    closer = np.eye(4)
+    closer[2, 3] = 0.4
+    half = view_trust(views, closer, cam, Wall().render(closer, cam))
+    assert 0.35 < half["unsupported"] <= 0.5 and 0.17 < half["trust"] < 0.3, half
     # a strip of wall (x < −0.7 m) beside open water that every training view saw through: the water is confirmed,
     # so the view is trusted though only a fifth of it is surface (the multi-view support alone gives 0.41)
     class Strip:
@@ -172,7 +178,7 @@ def test_trust_of_exact_renders_keeps_the_seen_wall_and_rejects_blank_unseen_and
     strip_views = TrainingViews(Strip(), T, cam, TrustConfig())
     strip = view_trust(strip_views, judged, cam, Strip().render(judged, cam))
     assert 0.15 < strip["opaque_share"] < 0.25 and strip["support"] < 0.5, strip
-    assert strip["observed"] > 0.95 and strip["trust"] == pytest.approx(1.0), strip
+    assert strip["observed"] > 0.95 and strip["trust"] == pytest.approx(1.0, abs=0.02), strip
     # the score itself: 0.5 at u = u_half, and a view with little confirmed content is scaled down
     assert trust_score(0.2, 1.0) == pytest.approx(0.5) and trust_score(0.4, 1.0) == pytest.approx(0.25)
     assert trust_score(0.0, 0.05) == pytest.approx(0.5) and trust_score(0.0, 0.0) == 0.0
@@ -195,8 +201,9 @@ def test_trust_support_needs_the_surface_a_training_view_saw():
     T[1, 0, 3] = 0.1                    # two views 10 cm apart, both looking along +z
     views = TrainingViews(Wall(), T, cam, TrustConfig())
     X = np.array([[0.05, 0.0, 2.0], [0.05, 0.0, 1.2], [0.05, 0.0, 2.6]])   # on the wall, floater, behind it
-    counts = views.support_counts(X, np.array([0.05, 0.0, 0.0]))
-    assert counts.tolist() == [2, 0, 0]
+    rho = views.nearness(X, np.array([0.05, 0.0, 0.0]))
+    assert rho[0] == pytest.approx(1.0, abs=0.01) and np.isinf(rho[1:]).all(), rho
+    assert views.unconfirmed(X, np.array([0.05, 0.0, 0.0])).tolist() == pytest.approx([0.0, 1.0, 1.0], abs=0.02)
 
 
 def test_floater_share_counts_near_unsupported_pixels_not_near_structure():
