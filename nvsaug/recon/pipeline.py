@@ -87,7 +87,8 @@ class ReconConfig:
     max_image_size: int = 1600            # SIFT on images downscaled to this longest side
     max_num_features: int = 8192
     refine_intrinsics: bool = False       # refine focal/distortion in BA (else the dataset's are fixed)
-    intrinsics: str = "dataset"           # dataset | auto: COLMAP's focal prior 1.2·max(w, h) + camera_model,
+    intrinsics: str = "dataset"           # dataset | auto: COLMAP's focal prior 1.2·max(w, h) (OPENCV_FISHEYE:
+    #                                       fisheye_focal_prior, a 120° diagonal field of view) + camera_model,
     #                                       refined in BA; the estimate goes to the recon's dataset.json
     camera_model: str = "RADIAL"          # auto: RADIAL (f, k1, k2) | SIMPLE_RADIAL (f, k) | OPENCV (fx, fy, k1, k2,
     #                                       p1, p2) | OPENCV_FISHEYE (k1..k4). RADIAL: on a barrel lens (k1 −0.30, k2 0.09) SIMPLE_RADIAL's one
@@ -177,11 +178,33 @@ class _State:
         atomic_write_json(self.path, self.d)
 
 
+#: diagonal field of view (degrees) of the equidistant focal prior of ``--intrinsics auto --camera-model OPENCV_FISHEYE``
+FISHEYE_PRIOR_DIAG_FOV_DEG = 120.0
+
+
+def fisheye_focal_prior(width: int, height: int) -> float:
+    """``f = ½·√(w² + h²) / (½·FOV_diag)`` (equidistant ``r = f·θ``, FOV_diag = 120°).
+
+    Without a prior focal length COLMAP verifies matches with a fundamental matrix in pixels, which a fisheye breaks
+    (benchmarks/recon.py basin-fisheye-auto, 320×240, true f = 228.5 px: 0 of 1282 pairs verified). With a prior it
+    verifies with an essential matrix in the lens's normalised coordinates (945 of 945 pairs, for any prior from 80 to
+    480 px), and the mapper refines f, k1..k4: from 191 px (this prior) or 200 px it registered 100 of 100 frames at
+    f = 228.8 px; from COLMAP's pinhole default 1.2·max(w, h) = 384 px it diverged (2 frames).
+    """
+    import math
+
+    return 0.5 * math.hypot(width, height) / math.radians(0.5 * FISHEYE_PRIOR_DIAG_FOV_DEG)
+
+
 def _colmap_camera(cam: Camera, auto_model: str | None = None) -> tuple[str, str]:
     """COLMAP model name and parameter string (principal point shifted by +0.5 px).
 
-    ``auto_model``: that model with no parameters, so COLMAP sets its prior from the image size.
+    ``auto_model``: that model with no parameters, so COLMAP sets its prior from the image size, except
+    ``OPENCV_FISHEYE``, which starts from :func:`fisheye_focal_prior` at the image centre with k = 0.
     """
+    if auto_model == "OPENCV_FISHEYE":
+        f = fisheye_focal_prior(cam.width, cam.height)
+        return auto_model, ",".join(repr(float(v)) for v in (f, f, cam.width / 2, cam.height / 2, 0, 0, 0, 0))
     if auto_model is not None:
         return auto_model, ""
     base = [cam.fx, cam.fy, cam.cx + 0.5, cam.cy + 0.5]

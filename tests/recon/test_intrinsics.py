@@ -119,3 +119,30 @@ def test_use_priors_weights_each_image_by_its_usbl_covariance(tmp_path):
     np.testing.assert_allclose(got["001.jpg"][1], [0.4 ** 2, 0.8 ** 2, 0.05 ** 2])
     write_position_priors(db, read_dataset(d, check_images=False), None)
     assert priors() == {}
+
+
+def test_auto_intrinsics_registers_a_fisheye_run(tmp_path):
+    """Frames through an equidistant fisheye (synth --lens fisheye), no usable calibration: ingest --intrinsics
+    auto, recon --intrinsics auto --camera-model OPENCV_FISHEYE. From COLMAP's pinhole default (no focal prior) no
+    pair verified; from the 120°-diagonal fisheye prior (191 px here) BA lands on the lens's 228.5 px."""
+    from nvsaug.dataset import Camera
+    from nvsaug.ingest import IngestConfig
+    from nvsaug.ingest import main as ingest
+    from nvsaug.camcheck import hfov_deg
+    from nvsaug.recon.pipeline import fisheye_focal_prior
+    from nvsaug.synth import SynthConfig
+    from nvsaug.synth import main as synth
+
+    run = synth(SynthConfig(lens="fisheye", seconds=4.0, format="csv"), tmp_path / "run", progress=False)
+    true = Camera.from_dict(json.loads((run / "run.json").read_text())["camera"])
+    assert true.model == "OPENCV_FISHEYE"
+    ds = ingest(IngestConfig(intrinsics="auto"), run, tmp_path / "ds", quiet=True)
+    assert fisheye_focal_prior(true.width, true.height) == pytest.approx(191.0, abs=0.1)
+    out = main(ReconConfig(num_threads=2, intrinsics="auto", camera_model="OPENCV_FISHEYE"), ds, tmp_path / "out")
+    rep = json.loads((out / "report.json").read_text())
+    est = read_dataset(out / "dataset").meta.camera
+    assert rep["intrinsics"]["colmap_model"] == "OPENCV_FISHEYE" and est.model == "OPENCV_FISHEYE"
+    assert rep["registered"] >= 0.9 * len(read_dataset(ds).poses)
+    # 20 frames pin f along the path (fx: 0.5 % off) better than across it (fy: 6 %); the field of view is right
+    assert est.fx == pytest.approx(true.fx, rel=0.05) and est.fy == pytest.approx(true.fy, rel=0.1), est
+    assert rep["intrinsics"]["hfov_deg"] == pytest.approx(hfov_deg(true), abs=3.0), (rep["intrinsics"], hfov_deg(true))
