@@ -511,6 +511,55 @@ def measure_gaps(conf: PaperConfig, data: dict, cache: Path, tables: list[str]) 
     return out
 
 
+def measure_fidelity(conf: PaperConfig, data: dict, cache: Path, tables: list[str]) -> dict:
+    """PSNR of every D4 / D7 render (``{key}_all``: trusted or not) against a noise-free true render at its pose,
+    beside its trust, per posegen depth offset; cached. Truth: the basin at the runs' camera (``width × height``,
+    70° hfov), area-resampled to the render size, as the render's intrinsics are that camera scaled."""
+    import cv2
+    from scipy.stats import spearmanr
+
+    from nvsaug.dataset import atomic_write_text, read_dataset, read_poses_csv
+    from nvsaug.synth import render_true_views
+
+    out = {}
+    for key, run in [(k, RENDERED[k]) for k, t in (("D4", "general"), ("D7", "sea")) if t in tables]:
+        src = cache / f"{key}_all"
+        if not (src / "poses.csv").is_file() or str((data["rendered"].get(key) or {}).get("source", "")).startswith("mesh"):
+            continue
+        ck = {"poses": file_digest(src / "poses.csv"), "size": [conf.width, conf.height], "v": 1}
+        path = cache / f"fidelity_{key}.json"
+        saved = read_json(path)
+        if saved and saved.get("key") == ck:
+            out[key] = saved["fidelity"]
+            continue
+        ds = read_dataset(src)
+        poses, extra = read_poses_csv(src / "poses.csv", keep_extra=True)
+        truth = render_true_views("basin", poses.matrices(), conf.width, conf.height, turbidity=RUNS[run][2])
+        cam = ds.meta.camera
+        psnr = []
+        for name, t in zip(poses.images, truth):
+            img = ds.load_image(name).astype(np.float64)
+            t = cv2.resize(t, (cam.width, cam.height), interpolation=cv2.INTER_AREA).astype(np.float64)
+            psnr.append(float(10 * np.log10(255.0 ** 2 / max(np.mean((img - t) ** 2), 1e-12))))
+        psnr = np.array(psnr)
+        trust = np.array(extra.get("trust", [np.nan] * len(psnr)), dtype=float)
+        offs = np.array(extra.get("depth_offset", [0.0] * len(psnr)), dtype=float)
+        kept = trust >= conf.min_trust
+
+        def summ(m):
+            return {"n": int(m.sum()), "psnr_mean": float(psnr[m].mean()) if m.any() else None,
+                    "psnr_min": float(psnr[m].min()) if m.any() else None, "below_20db": int((psnr[m] < 20).sum()),
+                    "trusted": int((m & kept).sum())}
+
+        f = {"all": summ(np.ones(len(psnr), bool)), "trusted": summ(kept),
+             "by_depth_offset": {f"{o:g}": summ(offs == o) for o in sorted(set(offs.tolist()))},
+             "spearman_trust_psnr": float(spearmanr(trust, psnr).statistic) if np.isfinite(trust).all() else None,
+             "min_trust": conf.min_trust}
+        atomic_write_text(path, json.dumps({"key": ck, "fidelity": f}))
+        out[key] = f
+    return out
+
+
 # ----------------------------------------------------------------------------------------------------------
 # rows, models, chains
 # ----------------------------------------------------------------------------------------------------------
@@ -880,6 +929,15 @@ def print_tables(res: dict) -> None:
         tg.add_row("hue of cast (°)", *[f"{v['hue_deg']['real']:.1f}" for v in g["vs"].values()],
                    f"{first['hue_deg']['generated']:.1f}", *[f"{v['hue_deg']['diff']:+.1f}°" for v in g["vs"].values()])
         con.print(tg)
+    for gen, f in (res.get("fidelity") or {}).items():
+        tf = Table(title=f"{gen} renders against true renders at their poses (PSNR dB), per depth offset; "
+                         f"Spearman(trust, PSNR) {f['spearman_trust_psnr']:.2f}")
+        for c in ("depth offset (m)", "renders", "PSNR mean", "worst", "< 20 dB", f"trust ≥ {f['min_trust']}"):
+            tf.add_column(c, justify="right")
+        for lbl, v in [*f["by_depth_offset"].items(), ("all", f["all"]), ("trusted", f["trusted"])]:
+            tf.add_row(lbl, str(v["n"]), *(f"{v[k]:.2f}" if v[k] is not None else "—" for k in ("psnr_mean", "psnr_min")),
+                       str(v["below_20db"]), str(v["trusted"]))
+        con.print(tf)
     for k, v in res["data"]["rendered"].items():
         s = v["selection"]
         con.print(f"{k} ({v['source']}): {s['kept']} views kept of {s['wanted']} wanted; trust ≥ {s['min_trust']}: "
@@ -1025,6 +1083,7 @@ def run(conf: PaperConfig, cache: Path, out_dir: Path, quick: bool) -> dict:
     t_data = time.perf_counter() - t0
     gaps = measure_gaps(conf, data, cache, tables)
     res["gaps"] = gaps
+    res["fidelity"] = measure_fidelity(conf, data, cache, tables)
     row_sets: dict[str, tuple[Row, ...]] = {}
     built: dict = {}
     recs: dict = {}

@@ -24,7 +24,8 @@ class DemoConfig:
     field_minutes: float = 3.0     # wall-clock training budget of the field
     depth_offsets: str = "-0.5,0.5"
     standoff_offsets: str = "-0.5,0,0.5"
-    views: int = 48                # rendered views in the augmented set (D4-style)
+    views: int = 48                # poses rendered for the augmented set (D4-style)
+    min_trust: float = 0.5         # D4 keeps the renders with trust ≥ this (render-views --min-trust; 0 keeps all)
     size: int = 224                # pose-regressor input size
     fidelity_frames: int = 12      # QA: held-out real frames rendered
     fidelity_width: int = 160      # QA: their render width
@@ -62,7 +63,7 @@ def steps(conf: DemoConfig, out: Path) -> list[tuple[str, Callable[[], Path]]]:
         ("recon (SfM + USBL alignment)", lambda: recon_main(ReconConfig(), d1, recon)),
         ("train the field", lambda: stages.train_field(field_conf, recon, field, overwrite=True, progress=False)),
         ("render new views (D4)", lambda: stages.render_views(
-            RenderViewsConfig(width=conf.size, height=conf.size, overwrite=True), d4, RendererSpec("field", str(field)),
+            RenderViewsConfig(width=conf.size, height=conf.size, min_trust=conf.min_trust, overwrite=True), d4, RendererSpec("field", str(field)),
             source=recon / "dataset", posegen=posegen, points=recon / "points3D.ply", progress=False)),
         ("merge real + generated", lambda: stages.merge(MergeConfig(overwrite=True), [d1, d4], train)),
         ("QA report", lambda: stages.qa(QAConfig(fidelity_max_frames=conf.fidelity_frames,

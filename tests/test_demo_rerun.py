@@ -8,7 +8,8 @@ import pytest
 from nvsaug.demo import DemoConfig, main
 from nvsaug.stage import MARKER
 
-SMALL = dict(seconds=6.0, field_minutes=0.05, views=4, size=32, fidelity_frames=2, fidelity_width=32)
+# min_trust 0: a 3-second field is not trusted anywhere, and this test is about the stage markers
+SMALL = dict(seconds=6.0, field_minutes=0.05, views=4, size=32, fidelity_frames=2, fidelity_width=32, min_trust=0.0)
 # what proves each stage finished: the stage marker (rewritten only by a new run: compared with its mtime),
 # or for synth / ingest / recon (their own step caches) the file they write last (compared by content)
 DONE = {"run": "run.json", "D1": "ingest_report.json", "recon": "alignment.json", "field": MARKER, "D4": MARKER,
