@@ -4,6 +4,8 @@ Cases
     basin-clear            synthetic 20 s clear basin run, ingested at 5 Hz (100 frames), sequential matching
     basin-clear-60s        the same scene and seed over 60 s (300 frames, ≈ 115 USBL fixes): the alignment floor
                            (the USBL's mean error over the run, see nvsaug.recon.evaluate) falls like 1/√fixes
+    basin-clear-540        108 s: 540 frames, the size of the paper's NVS set (issue 13's target: < 10 min on 2
+                           cores); every case reports the recon's peak resident memory
     basin-overlay          the clear basin with a burned-in clock and a fixed occluder (synth --overlay), ingested
                            with its detected static-overlay mask (images_mask.png: no SIFT features there)
     basin-overlay-nomask   the same run ingested with --mask none: features on the overlay match across frames
@@ -40,7 +42,7 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
 ROOT = Path(__file__).resolve().parent
 OUT = ROOT / "out"
 FOX = ROOT.parent.parent / "shared" / "data" / "fox" / "transforms.json"
-CASES = ["basin-clear", "basin-clear-60s", "basin-overlay", "basin-overlay-nomask", "basin-sea", "basin-sea+clahe",
+CASES = ["basin-clear", "basin-clear-60s", "basin-clear-540", "basin-overlay", "basin-overlay-nomask", "basin-sea", "basin-sea+clahe",
          "basin-sea+grayworld", "basin-fisheye", "basin-fisheye-auto", "fox"]
 
 
@@ -89,6 +91,35 @@ def fox_dataset() -> tuple[Path, Path, int]:
     return out, out / "poses.csv", missing
 
 
+class PeakRSS:
+    """Peak resident memory (MB) of this process while the block runs: ``/proc/self/statm`` sampled every 0.2 s
+    (Linux; ``None`` elsewhere). COLMAP runs in-process, so this is the recon's memory."""
+
+    def __enter__(self):
+        import threading
+
+        self.peak_mb, self._stop = None, threading.Event()
+        self._t = threading.Thread(target=self._sample, daemon=True)
+        self._t.start()
+        return self
+
+    def _sample(self) -> None:
+        page = os.sysconf("SC_PAGE_SIZE") if hasattr(os, "sysconf") else 4096
+        while True:
+            try:
+                rss = int(Path("/proc/self/statm").read_text().split()[1]) * page / 2 ** 20
+                self.peak_mb = rss if self.peak_mb is None else max(self.peak_mb, rss)
+            except (OSError, ValueError, IndexError):
+                return
+            if self._stop.wait(0.2):
+                return
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._t.join()
+        return False
+
+
 def run_case(name: str, threads: int, keep: bool) -> dict:
     from nvsaug.dataset import read_dataset, read_poses_csv
     from nvsaug.recon import ReconConfig, ReconError, main
@@ -104,7 +135,8 @@ def run_case(name: str, threads: int, keep: bool) -> dict:
         t0 = time.perf_counter()
         fisheye = "fisheye" in name
         auto = name.endswith("-auto")
-        ds, truth = synth_dataset(turb, seconds=60.0 if name.endswith("-60s") else 20.0,
+        seconds = 60.0 if name.endswith("-60s") else 108.0 if name.endswith("-540") else 20.0
+        ds, truth = synth_dataset(turb, seconds=seconds,
                                   overlay="overlay" in name, mask="none" if name.endswith("-nomask") else "auto",
                                   lens="fisheye" if fisheye else "none", intrinsics="auto" if auto else "true")
         extra["synth_ingest_s"] = round(time.perf_counter() - t0, 1)
@@ -116,13 +148,15 @@ def run_case(name: str, threads: int, keep: bool) -> dict:
         shutil.rmtree(out)
     row = {"case": name, "dataset": str(ds), **extra}
     t0 = time.perf_counter()
-    try:
-        main(conf, ds, out)
-        row["status"] = "ok"
-    except ReconError as e:
-        row["status"] = "failed"
-        row["error"] = str(e)
+    with PeakRSS() as mem:
+        try:
+            main(conf, ds, out)
+            row["status"] = "ok"
+        except ReconError as e:
+            row["status"] = "failed"
+            row["error"] = str(e)
     row["wall_s"] = round(time.perf_counter() - t0, 1)
+    row["peak_rss_mb"] = mem.peak_mb
     if row["status"] == "ok":
         rep = json.loads((out / "report.json").read_text())
         ali = json.loads((out / "alignment.json").read_text())
@@ -163,14 +197,14 @@ def _fmt(x, spec):
 
 def table(rows: list[dict]) -> str:
     head = ("case", "imgs", "reg", "reproj px", "align rmse", "pos err med", "floor", "rot err med", "USBL pos/rot",
-            "feat s", "match s", "map s", "total s")
+            "feat s", "match s", "map s", "total s", "peak MB")
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         if r["status"] != "ok":
             why = (f" ({r['keypoints_mean']:.0f} keypoints/img, {r['verified_pairs']}/{r['pairs']} pairs verified)"
                    if r.get("keypoints_mean") is not None and r.get("verified_pairs") is not None else "")
             lines.append(f"| {r['case']} | {r.get('images', '-')} | FAILED{why} | "
-                         + " | ".join(["-"] * (len(head) - 4)) + f" | {r['wall_s']:.0f} |")
+                         + " | ".join(["-"] * (len(head) - 5)) + f" | {r['wall_s']:.0f} | {_fmt(r.get('peak_rss_mb'), '.0f')} |")
             continue
         t, te = r["time_s"], r["truth_error"]
         usbl = r.get("usbl_error")
@@ -180,7 +214,8 @@ def table(rows: list[dict]) -> str:
             f"{r['reproj_px']:.2f} | {_fmt(r['align_residual']['rmse'], '.4f')} | "
             f"{te['position_m']['median']:.4f} | {_fmt(r.get('alignment_floor_m'), '.4f')} | "
             f"{te['orientation_deg']['median']:.3f}° | {u} | "
-            f"{t.get('features', 0):.0f} | {t.get('matches', 0):.0f} | {t.get('model', 0):.0f} | {r['wall_s']:.0f} |")
+            f"{t.get('features', 0):.0f} | {t.get('matches', 0):.0f} | {t.get('model', 0):.0f} | {r['wall_s']:.0f} | "
+            f"{_fmt(r.get('peak_rss_mb'), '.0f')} |")
     return "\n".join(lines)
 
 

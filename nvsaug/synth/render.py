@@ -26,6 +26,12 @@ def default_camera(width: int, height: int, hfov_deg: float = 70.0) -> Camera:
     return Camera(width, height, float(fx), float(fx), (width - 1) / 2.0, (height - 1) / 2.0)
 
 
+#: a fresh OSMesa context every this many frames. The lit render of one context keeps ≈ 15.6 MB per frame at 320×240
+#: (the basin scene; 1.9 MB depth-only), so a 108 s run (1,080 frames) grew synth to 19 GB; deleting the context
+#: frees it. Recycling every 25 frames: 2.9 MB per frame over 150 frames (the last chunk's), 45 s for them.
+RECYCLE_EVERY = 25
+
+
 class Renderer:
     def __init__(self, scene: Scene, camera: Camera, water_Kd: float = 0.12, lamp_intensity: float | None = None):
         pyrender = load_pyrender()
@@ -53,6 +59,7 @@ class Renderer:
         T_sun[:3, :3] = np.array([[1.0, 0, 0], [0, 0.9397, -0.3420], [0, 0.3420, 0.9397]])  # 20° off vertical, -z down
         self.sun_node = self.s.add(self.sun, pose=T_sun)
         self.r = pyrender.OffscreenRenderer(c.width, c.height)
+        self.frames = 0
         self.norms = ray_norms(c.width, c.height, c.fx, c.fy, c.cx, c.cy)
 
     def render(self, T_wc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -62,6 +69,10 @@ class Renderer:
         self.s.set_pose(self.lamp_node, T_gl)
         depth_below = max(0.0, -float(T_wc[2, 3]))
         self.sun.intensity = 2.5 * float(np.exp(-self.water_Kd * depth_below))
+        if self.frames and self.frames % RECYCLE_EVERY == 0:  # bounded memory (RECYCLE_EVERY)
+            self.r.delete()
+            self.r = self.pr.OffscreenRenderer(self.camera.width, self.camera.height)
+        self.frames += 1
         color, depth = self.r.render(self.s)
         J = color.astype(np.float32) / 255.0
         return J, range_from_depth(depth, self.norms)

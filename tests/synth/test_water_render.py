@@ -89,3 +89,23 @@ def test_render_depth_lands_on_mesh_at_projected_pixels():
     dist = rs.compute_distance(o3d.core.Tensor(pts.astype(np.float32))).numpy()
     # depth buffer precision + silhouette pixels: most points are within 2 cm of the surface
     assert np.median(dist) < 0.01 and np.mean(dist < 0.03) > 0.85
+
+
+def test_renderer_memory_stays_bounded_over_many_frames():
+    """One OSMesa context keeps ≈ 15 MB per lit 320×240 frame; the renderer recycles its context every
+    RECYCLE_EVERY frames, so 60 frames grow the process by far less than 60 × 15 MB, and the frames are unchanged."""
+    from nvsaug.synth.render import RECYCLE_EVERY, Renderer, default_camera
+    from nvsaug.synth.scene import build_scene
+
+    rss_mb = lambda: int(open("/proc/self/statm").read().split()[1]) * 4096 / 2 ** 20  # noqa: E731
+    T = np.eye(4)
+    T[:3, :3] = [[0, 0, 1], [-1, 0, 0], [0, -1, 0]]   # looking along +x, level
+    T[2, 3] = -1.5
+    with Renderer(build_scene("basin"), default_camera(320, 240)) as r:
+        first, _ = r.render(T)
+        before = rss_mb()
+        for _ in range(2 * RECYCLE_EVERY + 10):
+            J, _ = r.render(T)
+        grown = rss_mb() - before
+    assert grown < 8.0 * (2 * RECYCLE_EVERY + 10), grown
+    np.testing.assert_array_equal(J, first)          # a recycled context renders the same image
