@@ -64,7 +64,8 @@ class TrustConfig:
     occlusion_tol: float = 0.12      #: τ: relative depth tolerance of the on-the-surface test
     # r of the unconfirmed weight w = clip((ρ − 1)/(r − 1), 0, 1). Measured on benchmarks/field.py's moved-* cases
     # (40 views each, 10-min fields; pillar: 5 views < 20 dB): r = 1.3 / 1.5 / 1.75 with u_half 0.2 keep 55 / 60 /
-    # 70 % of the pillar views with 0 / 0 / 1 below 20 dB; basin, turbid and transients keep 90–100 / 95–100 / 100 %
+    # 70 % of the pillar views with 0 / 0 / 1 below 20 dB, and 90 / 100 / 100 % of basin's, 85 / 95 / 100 % of
+    # turbid's, 90 / 100 / 100 % of transients' (all ≥ 28 dB)
     max_distance_ratio: float = 1.5
     max_angle_deg: float = 40.0      #: θ_max
     min_views: int = 2
