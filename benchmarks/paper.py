@@ -515,10 +515,11 @@ def measure_fidelity(conf: PaperConfig, data: dict, cache: Path, tables: list[st
     """PSNR of every D4 / D7 render (``{key}_all``: trusted or not) against a noise-free true render at its pose,
     beside its trust, per posegen depth offset; cached. Truth: the basin at the runs' camera (``width × height``,
     70° hfov), area-resampled to the render size, as the render's intrinsics are that camera scaled."""
-    import cv2
     from scipy.stats import spearmanr
 
     from nvsaug.dataset import atomic_write_text, read_dataset, read_poses_csv
+    from nvsaug.qa.metrics import psnr as image_psnr
+    from nvsaug.qa.metrics import resize
     from nvsaug.synth import render_true_views
 
     out = {}
@@ -536,12 +537,8 @@ def measure_fidelity(conf: PaperConfig, data: dict, cache: Path, tables: list[st
         poses, extra = read_poses_csv(src / "poses.csv", keep_extra=True)
         truth = render_true_views("basin", poses.matrices(), conf.width, conf.height, turbidity=RUNS[run][2])
         cam = ds.meta.camera
-        psnr = []
-        for name, t in zip(poses.images, truth):
-            img = ds.load_image(name).astype(np.float64)
-            t = cv2.resize(t, (cam.width, cam.height), interpolation=cv2.INTER_AREA).astype(np.float64)
-            psnr.append(float(10 * np.log10(255.0 ** 2 / max(np.mean((img - t) ** 2), 1e-12))))
-        psnr = np.array(psnr)
+        psnr = np.array([image_psnr(ds.load_image(name), resize(t, cam.width, cam.height))
+                         for name, t in zip(poses.images, truth)])
         trust = np.array(extra.get("trust", [np.nan] * len(psnr)), dtype=float)
         offs = np.array(extra.get("depth_offset", [0.0] * len(psnr)), dtype=float)
         kept = trust >= conf.min_trust

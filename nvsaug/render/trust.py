@@ -144,6 +144,9 @@ class TrainingViews:
         than ``min_views`` views saw X."""
         conf = self.conf
         C = self.T_wc[:, :3, 3]
+        k = conf.min_views
+        if len(C) < k:
+            return np.full(len(X), np.inf)
         _, _, _, visible = self._project(X)
         r_new = np.linalg.norm(X - c_new, axis=-1)                                # (P,)
         to_j = X[None] - C[:, None]                                               # (N,P,3)
@@ -151,9 +154,6 @@ class TrainingViews:
         cosang = np.einsum("npi,pi->np", to_j, X - c_new) / np.maximum(r_j * r_new[None], 1e-12)
         seen = visible & (cosang >= np.cos(np.radians(conf.max_angle_deg)))
         ratio = np.where(seen, r_j / np.maximum(r_new, 1e-9)[None], np.inf)
-        k = conf.min_views
-        if len(C) < k:
-            return np.full(len(X), np.inf)
         return np.partition(ratio, k - 1, axis=0)[k - 1]
 
     def unconfirmed(self, X: np.ndarray, c_new: np.ndarray) -> np.ndarray:
