@@ -86,6 +86,8 @@ class ReconConfig:
     loop_max_distance: float | None = None
     max_image_size: int = 1600            # SIFT on images downscaled to this longest side
     max_num_features: int = 8192
+    ba_global_ratio: float = 1.25         # global BA when the model grew by this factor (COLMAP: 1.1); with redundant
+    #                                       points left out of it: 540 frames map in 323 s instead of 514 s, same model
     refine_intrinsics: bool = False       # refine focal/distortion in BA (else the dataset's are fixed)
     intrinsics: str = "dataset"           # dataset | auto: COLMAP's focal prior 1.2·max(w, h) (OPENCV_FISHEYE:
     #                                       fisheye_focal_prior, a 120° diagonal field of view) + camera_model,
@@ -121,6 +123,9 @@ class ReconConfig:
             raise ConfigError(f"--intrinsics must be dataset or auto, got {self.intrinsics!r}")
         if self.camera_model not in AUTO_MODELS:
             raise ConfigError(f"--camera-model must be one of {AUTO_MODELS}, got {self.camera_model!r}")
+        if not self.ba_global_ratio > 1.0:
+            raise ConfigError(f"ba_global_ratio must be above 1 (the model's growth between global BAs), "
+                              f"got {self.ba_global_ratio}")
 
 
 # --------------------------------------------------------------------------------------------
@@ -428,7 +433,8 @@ def _step_model(conf: ReconConfig, ds: Dataset, names: list[str], work: Path, st
     fp = _digest(["model", match_fp, conf.use_priors, [_poses_digest(ds), list(conf.prior_std_m),
                                                       file_digest(ds.sensors_path()) if ds.sensors_path().is_file()
                                                       else None]
-                  if conf.use_priors else None, conf.refine_intrinsics, conf.intrinsics, conf.seed, min_model])
+                  if conf.use_priors else None, conf.refine_intrinsics, conf.intrinsics, conf.seed, min_model,
+                  conf.ba_global_ratio])
     sparse = work / "sparse"
     if state.done("model", fp):
         models = [pycolmap.Reconstruction(str(sparse / k)) for k in state.get("model")["dirs"]]
@@ -441,6 +447,8 @@ def _step_model(conf: ReconConfig, ds: Dataset, names: list[str], work: Path, st
     opts.random_seed = conf.seed
     opts.min_model_size = min_model
     opts.multiple_models = True
+    opts.ba_global_frames_ratio = opts.ba_global_points_ratio = conf.ba_global_ratio
+    opts.mapper.ba_global_ignore_redundant_points3D = True
     refine = conf.refine_intrinsics or conf.intrinsics == "auto"
     opts.ba_refine_focal_length = refine
     opts.ba_refine_extra_params = refine
@@ -530,6 +538,10 @@ def focal_check(rec) -> dict:
     opts.refine_extra_params = True
     opts.refine_principal_point = False
     opts.print_summary = False
+    # the model has converged already; only f and the distortion move: 1e-6 relative cost change stops it in a few
+    # iterations (540 frames: 21 s instead of 124 s for the same f to 1e-4)
+    opts.ceres.solver_options.function_tolerance = 1e-6
+    opts.ceres.solver_options.max_num_iterations = 25
     with _colmap_log():
         pycolmap.bundle_adjustment(cp, opts)
     f1 = float(cp.cameras[cam_id].params[0])

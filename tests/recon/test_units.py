@@ -179,3 +179,13 @@ def test_ply_round_trip(tmp_path):
 
     pc = o3d.io.read_point_cloud(str(p))
     assert np.allclose(np.asarray(pc.points), xyz) and np.allclose(np.asarray(pc.colors) * 255, rgb)
+
+
+def test_global_ba_ratio_must_let_the_model_grow():
+    from nvsaug.errors import ConfigError
+    from nvsaug.recon import ReconConfig
+
+    ReconConfig(ba_global_ratio=1.1).validate()            # COLMAP's own default is accepted
+    for bad in (1.0, 0.5):
+        with pytest.raises(ConfigError, match="ba_global_ratio"):
+            ReconConfig(ba_global_ratio=bad).validate()
