@@ -83,12 +83,15 @@ def throughput(presets: list[str], threads: int, quick: bool) -> list[dict]:
 
     from nvsaug.render.config import preset
     from nvsaug.render.field import Field, inference_mode
+    from nvsaug.render.trainer import FINEST_RESOLUTION_DEFAULT
 
     torch.set_num_threads(threads)
     rows = []
     for name in presets:
         for fused in (True, False):
             conf = replace(preset(name), use_fused=fused)
+            if conf.max_resolution is None:   # set from the data when training; speed barely depends on it
+                conf = replace(conf, max_resolution=FINEST_RESOLUTION_DEFAULT)
             field = Field(conf, n_images=100)
             if fused and not field.grid.fused_active:
                 rows.append({"preset": name, "impl": "fused", "status": "kernel unavailable"})
@@ -434,6 +437,7 @@ VARIANTS = {
     "water": dict(water_medium=True, depth_weight=0.0, free_space_weight=0.0, lamp=False),
     "water-fs": dict(water_medium=True, lamp=False),
     "water-fs-lamp": dict(water_medium=True, lamp=True),                 # the defaults
+    "water-fs-lamp-r512": dict(water_medium=True, lamp=True, max_resolution=512),   # the finest level before s10
     "water-fs-lamp-robust": dict(water_medium=True, lamp=True, robust=True),
 }
 

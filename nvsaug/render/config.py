@@ -2,10 +2,11 @@
 
 Presets (``--preset``):
 
-* ``cpu-fast``    — small cache-resident hash tables (2^15 entries/level, 12 levels), 64³ occupancy
+* ``cpu-fast``    — small cache-resident hash tables (2^15 entries/level, 12 levels; the finest level's cell is half
+  a training pixel at the scene's median range, see ``max_resolution``), 64³ occupancy
   grid, 2048 rays/iter, 32 fine samples/ray: trains in minutes on 2 CPU cores.
 * ``cpu-quality`` — 16 levels, 2^16 entries, 96³ grid, 4096 rays, 48 samples.
-* ``gpu``         — nerfacto-like sizes (16 levels, 2^19 entries, res 16→2048), 8192 rays, 64 samples.
+* ``gpu``         — nerfacto-like sizes (16 levels, 2^19 entries), 8192 rays, 64 samples.
 """
 
 from __future__ import annotations
@@ -21,7 +22,8 @@ class FieldConfig:
     features_per_level: int = 2
     log2_table_size: int = 15
     base_resolution: int = 16
-    max_resolution: int = 512
+    max_resolution: int | None = None  # finest level (cells across the contracted grid); None: from the data, a
+    #                                    cell = half a training pixel at the median keypoint range (trainer.finest_resolution)
     # --- MLPs -----------------------------------------------------------------------------
     hidden_dim: int = 64
     geo_feat_dim: int = 15
@@ -113,9 +115,9 @@ class FieldConfig:
 
 PRESETS: dict[str, dict] = {
     "cpu-fast": {},
-    "cpu-quality": dict(levels=16, log2_table_size=16, max_resolution=1024, grid_resolution=96,
+    "cpu-quality": dict(levels=16, log2_table_size=16, grid_resolution=96,
                         rays_per_batch=4096, fine_samples=48, coarse_steps_inner=192, image_max_width=480),
-    "gpu": dict(levels=16, log2_table_size=19, max_resolution=2048, grid_resolution=128,
+    "gpu": dict(levels=16, log2_table_size=19, grid_resolution=128,
                 rays_per_batch=8192, fine_samples=64, coarse_steps_inner=256, image_max_width=1920,
                 max_iters=20000, lr=1e-2, lr_final=1e-3, use_fused=False, hidden_dim=64, appearance_dim=32,
                 checkpoint_every=2000, eval_every=1000),

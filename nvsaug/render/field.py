@@ -160,6 +160,9 @@ class Field(nn.Module):
     def __init__(self, conf: FieldConfig, n_images: int):
         super().__init__()
         self.conf = conf
+        if conf.max_resolution is None:
+            raise ConfigError("FieldConfig.max_resolution is None: the trainer sets it from the data "
+                              "(nvsaug.render.trainer.finest_resolution); give a number to build a field without data")
         self.grid = HashGrid(conf.levels, conf.features_per_level, conf.log2_table_size, conf.base_resolution,
                              conf.max_resolution, use_fused=conf.use_fused)
         self.density_mlp = mlp(self.grid.out_dim, conf.hidden_dim, 1 + conf.geo_feat_dim, 1)

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -181,8 +181,32 @@ def _save(path: Path, obj: dict) -> None:
     torch_save_atomic(obj, path)
 
 
+#: finest-level bounds (cells across the contracted grid) and the value without keypoint depths
+FINEST_RESOLUTION_RANGE = (512, 8192)
+FINEST_RESOLUTION_DEFAULT = 4096
+
+
+def finest_resolution(fx: float, ranges_n: torch.Tensor | None) -> int:
+    """The hash grid's finest resolution ``N = 8·f_x / t̃``, clipped to :data:`FINEST_RESOLUTION_RANGE`.
+
+    The grid spans the contracted cube, 4 normalised units (``u = (contract(x) + 2)/4``), and a training pixel at
+    the median keypoint range ``t̃`` (normalised) is ``t̃/f_x`` wide: the finest cell is half a training pixel there
+    (two samples per pixel). A fixed 512 made the cell 2–3 training pixels on the synthetic basin and pillar: 3-min
+    demo fields rendered held-out views at 0.22× the truth's sharpness (variance of the Laplacian), and 0.35× at
+    4096, with the same PSNR.
+    """
+    lo, hi = FINEST_RESOLUTION_RANGE
+    if ranges_n is None or len(ranges_n) == 0:
+        return FINEST_RESOLUTION_DEFAULT
+    t = float(ranges_n.float().median())
+    return int(np.clip(round(8.0 * fx / max(t, 1e-6)), lo, hi))
+
+
 class Trainer:
     def __init__(self, conf: FieldConfig, data: TrainData, device: torch.device):
+        if conf.max_resolution is None:
+            obs = data.depth_obs
+            conf = replace(conf, max_resolution=finest_resolution(data.camera.fx, obs.t if obs is not None else None))
         self.conf, self.data, self.device = conf, data, device
         torch.manual_seed(conf.seed)
         self.model = FieldModel(conf, len(data.names), data.box).to(device)
@@ -399,9 +423,12 @@ def train_field(conf: FieldConfig, recon_or_dataset: Path, out: Path, resume: bo
             start_state = max(states, key=lambda s: s["step"])
     elif final.is_file() and conf.minutes is None:
         st = torch_load(final, "cpu", "field checkpoint", "remove it or pick another --out")
-        if st["step"] >= conf.max_iters and st["config"] == {**conf.to_dict(), "device": st["config"]["device"]}:
+        auto = {"max_resolution": st["config"].get("max_resolution")} if conf.max_resolution is None else {}
+        if st["step"] >= conf.max_iters and st["config"] == {**conf.to_dict(), "device": st["config"]["device"], **auto}:
             return final
     box = SceneBox.from_dict(start_state["box"]) if start_state else None
+    if start_state is not None and conf.max_resolution is None:   # resume the grid it was built with
+        conf = replace(conf, max_resolution=start_state["config"].get("max_resolution"))
     data = load_data(recon_or_dataset, conf, device, box)
     trainer = Trainer(conf, data, device)
     if start_state is not None:
@@ -411,7 +438,7 @@ def train_field(conf: FieldConfig, recon_or_dataset: Path, out: Path, resume: bo
             old.unlink()
         (out / "train_log.jsonl").unlink(missing_ok=True)
     atomic_write_json(out / "config.json", {
-        "config": conf.to_dict(), "box": data.box.to_dict(), "source_camera": data.source_camera.__dict__,
+        "config": trainer.conf.to_dict(), "box": data.box.to_dict(), "source_camera": data.source_camera.__dict__,
         "train_camera": data.camera.__dict__, "images": data.names, "train": [data.names[i] for i in data.train_idx],
         "eval": [data.names[i] for i in data.eval_idx],
         "train_poses": [np.round(data.T_wc[i], 9).tolist() for i in data.train_idx],
