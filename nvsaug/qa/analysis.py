@@ -376,10 +376,20 @@ def depth_map_floaters(path: Path, conf: QAConfig) -> float:
     return float(np.mean(v < conf.flags.floater_depth_ratio * np.median(v)))
 
 
+def stats_size(sizes: list[tuple[int, int]], width: int) -> tuple[int, int]:
+    """Common size ``(W, H)`` for the image statistics: the first dataset's aspect at ``width``, shrunk so that
+    no dataset's images (``sizes``: their ``(w, h)``) are upsampled on either axis.
+
+    Upsampling blurs: a 224² D4 resized to 256×192 beside 320×240 frames measured a sharpness ratio of 0.29, and
+    0.50 at 224×168, where both are only downsampled."""
+    w0, h0 = sizes[0]
+    W, H = float(width), width * h0 / w0
+    k = min([1.0] + [min(w / W, h / H) for w, h in sizes])
+    return max(8, int(W * k)), max(8, int(H * k))
+
+
 def image_statistics(dsets: list[QADataset], conf: QAConfig, n_gallery: int = 6) -> dict:
-    first = dsets[0].ds.meta.camera
-    W = conf.stats_width
-    H = max(8, int(round(W * first.height / first.width)))
+    W, H = stats_size([(q.ds.meta.camera.width, q.ds.meta.camera.height) for q in dsets], conf.stats_width)
     out: dict[str, Any] = {"size": [W, H], "datasets": {}}
     for q in dsets:
         idx = even_subsample(len(q.names), conf.max_images_per_dataset)

@@ -52,7 +52,8 @@ class FlagConfig:
 class QAConfig:
     """``nvsaug qa`` settings. Images are resampled (area) before statistics so datasets compare."""
 
-    stats_width: int = 256                # images → stats_width × (width·aspect of the first dataset)
+    stats_width: int = 256                # images → stats_width × (width·aspect of the first dataset), smaller
+    #                                       where a dataset would be upsampled (analysis.stats_size)
     max_images_per_dataset: int = 0       # 0 = all images (stats, hashes, blur); else an even subsample
     fidelity_max_frames: int = 24         # held-out real frames rendered (evenly spaced)
     fidelity_width: int = 320             # render width for fidelity (height keeps the camera aspect)

@@ -133,3 +133,22 @@ def test_lpips_from_a_weights_file(tmp_path):
     torch.save({k: v for k, v in sd.items() if not k.startswith("lin")}, tmp_path / "bad.pth")
     with pytest.raises(LpipsWeightsError, match="bad.pth.*lin0"):
         LPIPS(tmp_path / "bad.pth")
+
+
+def test_stats_size_never_upsamples_so_a_squashed_copy_keeps_its_sharpness():
+    import cv2
+
+    from nvsaug.qa.analysis import stats_size
+
+    real = _texture(240, 320, seed=3)
+    gen = cv2.resize(real, (224, 224), interpolation=cv2.INTER_AREA)   # a D4-style 224² copy of the same frame
+    assert stats_size([(320, 240), (224, 224)], 256) == (224, 168)
+    assert stats_size([(320, 240), (640, 480)], 256) == (256, 192)    # nothing upsampled: the width asked for
+
+    def ratio(W, H):
+        return M.image_stats(M.resize(gen, W, H))["sharpness"] / M.image_stats(M.resize(real, W, H))["sharpness"]
+
+    # the same frame: 0.80 (two area resamples average the pixel noise a little), against 0.46 at the old size,
+    # which upsampled the copy 1.14× in x
+    assert ratio(*stats_size([(320, 240), (224, 224)], 256)) > 0.75
+    assert ratio(256, 192) < 0.6
