@@ -144,7 +144,8 @@ def _camera_from_transforms(d: dict, path: Path, first_image: Path | None) -> Ca
 
 
 def _resolve_frame_image(base: Path, file_path: str) -> Path | None:
-    p = (base / file_path).resolve() if not os.path.isabs(file_path) else Path(file_path)
+    # lexical, not resolve(): the frame's name is its path under ``base``, also when a folder on the way is a link
+    p = Path(os.path.normpath(base / file_path)) if not os.path.isabs(file_path) else Path(file_path)
     if p.is_file():
         return p
     for ext in (".png", ".jpg", ".jpeg", ".JPG", ".PNG"):  # NeRF-synthetic style paths omit the extension

@@ -57,6 +57,15 @@ def test_import_counts_missing_images(tmp_path):
     assert missing == 1 and len(back.poses) == 4
 
 
+def test_import_through_a_linked_folder_keeps_the_frame_names(tmp_path):
+    root = make_dataset(tmp_path / "d", n=3)
+    tj = export_transforms(root)
+    (tmp_path / "link").symlink_to(root, target_is_directory=True)     # a data folder reached through a link
+    back, missing = import_transforms(tmp_path / "link" / tj.name, tmp_path / "imported")
+    assert missing == 0 and back.poses.images == read_dataset(root).poses.images
+    assert back.load_image(back.poses.images[0]).shape[:2] == (back.meta.camera.height, back.meta.camera.width)
+
+
 @pytest.mark.skipif(not FOX.is_file(), reason=f"fox data not found at {FOX}")
 def test_fox_import(tmp_path):
     ds, missing = import_transforms(FOX, tmp_path / "fox")
