@@ -203,7 +203,9 @@ def finest_resolution(fx: float, ranges_n: torch.Tensor | None) -> int:
 
 
 class Trainer:
-    def __init__(self, conf: FieldConfig, data: TrainData, device: torch.device):
+    def __init__(self, conf: FieldConfig, data: TrainData, device: torch.device, resolution_from_data: bool = False):
+        #: the finest level was derived from the data (``max_resolution=None``), not given; stored in the checkpoint
+        self.resolution_from_data = resolution_from_data or conf.max_resolution is None
         if conf.max_resolution is None:
             obs = data.depth_obs
             conf = replace(conf, max_resolution=finest_resolution(data.camera.fx, obs.t if obs is not None else None))
@@ -245,7 +247,8 @@ class Trainer:
     def state(self) -> dict:
         return {"step": self.step, "elapsed": self.elapsed, "model": self.model.state_dict(),
                 "opt": self.opt.state_dict(), "robust": self.robust.state_dict(), "config": self.conf.to_dict(),
-                "box": self.data.box.to_dict(), "n_images": len(self.data.names)}
+                "box": self.data.box.to_dict(), "n_images": len(self.data.names),
+                "max_resolution_from_data": self.resolution_from_data}
 
     def load_state(self, st: dict) -> None:
         self.model.load_state_dict(st["model"])
@@ -423,14 +426,19 @@ def train_field(conf: FieldConfig, recon_or_dataset: Path, out: Path, resume: bo
             start_state = max(states, key=lambda s: s["step"])
     elif final.is_file() and conf.minutes is None:
         st = torch_load(final, "cpu", "field checkpoint", "remove it or pick another --out")
+        # max_resolution=None asks for the level derived from the data: a field built at a given level is not that
         auto = {"max_resolution": st["config"].get("max_resolution")} if conf.max_resolution is None else {}
-        if st["step"] >= conf.max_iters and st["config"] == {**conf.to_dict(), "device": st["config"]["device"], **auto}:
+        derived_ok = conf.max_resolution is not None or bool(st.get("max_resolution_from_data", False))
+        if (st["step"] >= conf.max_iters and derived_ok
+                and st["config"] == {**conf.to_dict(), "device": st["config"]["device"], **auto}):
             return final
     box = SceneBox.from_dict(start_state["box"]) if start_state else None
+    from_data = False
     if start_state is not None and conf.max_resolution is None:   # resume the grid it was built with
+        from_data = bool(start_state.get("max_resolution_from_data", False))
         conf = replace(conf, max_resolution=start_state["config"].get("max_resolution"))
     data = load_data(recon_or_dataset, conf, device, box)
-    trainer = Trainer(conf, data, device)
+    trainer = Trainer(conf, data, device, resolution_from_data=from_data)
     if start_state is not None:
         trainer.load_state(start_state)
     if not resume:

@@ -54,3 +54,17 @@ def test_resume_keeps_the_resolution_the_grid_was_built_with(toy_scene, tmp_path
     assert json.loads((out / "config.json").read_text())["config"]["max_resolution"] == 200
     assert torch.load(out / "field.pt", weights_only=True)["step"] == 4
     assert int(load_field(out, device="cpu").model.field.grid.res[-1]) == 200
+
+
+def test_a_field_built_at_a_given_level_is_retrained_when_the_level_is_left_to_the_data(toy_scene, tmp_path):
+    from nvsaug.render.api import train_field
+
+    out = tmp_path / "F"
+    train_field(tiny_conf(max_resolution=200, max_iters=2), toy_scene, out, progress=False)
+    assert torch.load(out / "field.pt", weights_only=True)["max_resolution_from_data"] is False
+    train_field(tiny_conf(max_resolution=None, max_iters=2), toy_scene, out, progress=False)   # not "done": retrain
+    st = torch.load(out / "field.pt", weights_only=True)
+    assert st["config"]["max_resolution"] == FINEST_RESOLUTION_DEFAULT and st["max_resolution_from_data"] is True
+    before = (out / "field.pt").stat().st_mtime_ns
+    train_field(tiny_conf(max_resolution=None, max_iters=2), toy_scene, out, progress=False)   # now it is done
+    assert (out / "field.pt").stat().st_mtime_ns == before
