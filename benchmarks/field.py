@@ -23,10 +23,14 @@ Cases
     moved-*      poses moved out of the mapped volume (``moved_poses``: depth U(−0.75, 0.75) m, standoff
                  U(−0.6, 0.6) m, orientation kept) on a basin (clear), pillar (clear), turbid (basin in sea
                  water) and transients (clear basin with ``synth --transients`` in the mapping frames) run. Each
-                 moved pose is mapped into RECON through its source frame (``via_source``) and scored against a
-                 noise-free true render; every variant in ``--variants`` (``VARIANTS``) is trained on the same
-                 RECON. Reported: held-out PSNR, moved mean / median / min / share < 20 dB, fog walls, the trust
-                 score's Spearman ρ against PSNR and the precision / recall of ``trust ≥ 0.5``.
+                 moved pose is mapped into RECON by the similarity that registers the true scene onto the
+                 RECON's sparse points seen by its source frame (``structure_similarities``, ``via_structure``)
+                 and scored against a noise-free true render; every variant in ``--variants`` (``VARIANTS``) is
+                 trained on the same RECON. Reported: held-out PSNR, moved mean / median / min / share < 20 dB,
+                 fog walls, the trust score's Spearman ρ against PSNR and the precision / recall of
+                 ``trust ≥ 0.5``; beside them the moved mean / min with the older mapping through the source
+                 frame's pose (``via_source``, sessions ≤ 10) and the SfM deformation that separates the two
+                 (local scale and rotation against the similarity fitted to all camera centres).
                  ``--field-seeds 0,1,2`` trains each variant with several seeds and adds their spread (min–max).
 
 Usage: ``python benchmarks/field.py [--cases throughput,basin,fox] [--minutes 10] [--threads 2]``;
@@ -233,6 +237,66 @@ def via_source(T_target: np.ndarray, src: np.ndarray, T_gt: np.ndarray, T_rec: n
         Rf = T_rec[k, :3, :3] @ T_gt[k, :3, :3].T @ T[:3, :3]
         out.append(make_T(Rf, T_rec[k, :3, 3] + s * R @ (T[:3, 3] - T_gt[k, :3, 3])))
     return np.stack(out)
+
+
+def structure_similarities(rec_dir: Path, names: list[str], T_gt: np.ndarray, frames: list[int],
+                           true_depths: np.ndarray, camera) -> dict[int, dict]:
+    """Per frame k, the similarity ``X_rec ≈ s R X_true + t`` fitted to the sparse points that k observes.
+
+    ``X_rec`` is a point of the RECON's sparse model, ``X_true`` the true surface point under the same keypoint
+    (k's true z-depth ``true_depths[i]`` back-projected from its true pose). Three rounds drop pairs beyond 3× the
+    median residual (keypoints on a depth edge). SfM leaves low-frequency modes that the images hardly constrain:
+    on the pillar run the true and the reconstructed poses reproject the sparse points equally well (0.26 px
+    median) although the local frames turn 0.45–0.87° against the fit to all camera centres and the structure is
+    0.8 % larger than the path. Through this similarity the true scene and the field's scene coincide near the
+    source frame (a moved view's shift against the truth: < 0.5 px, from 1–3 px through ``via_source``), so the
+    moved views score the field, and the deformation is reported with the RECON."""
+    import pycolmap
+
+    model = pycolmap.Reconstruction(str(rec_dir / "sparse"))
+    by_name = {im.name: im for im in model.images.values()}
+    K_inv = np.linalg.inv(np.array([[camera.fx, 0, camera.cx], [0, camera.fy, camera.cy], [0, 0, 1.0]]))
+    out = {}
+    for k, dep in zip(frames, true_depths):
+        X_rec, X_true = [], []
+        H, W = dep.shape
+        for p in by_name[names[k]].points2D:
+            u, v = int(p.xy[0]), int(p.xy[1])
+            if not p.has_point3D() or not (0 <= u < W and 0 <= v < H) or dep[v, u] <= 0:
+                continue
+            x_cam = dep[v, u] * (K_inv @ np.array([p.xy[0] - 0.5, p.xy[1] - 0.5, 1.0]))   # COLMAP: centre at +0.5
+            X_true.append(T_gt[k, :3, :3] @ x_cam + T_gt[k, :3, 3])
+            X_rec.append(model.points3D[p.point3D_id].xyz)
+        X_true, X_rec = np.asarray(X_true), np.asarray(X_rec)
+        if len(X_true) < 10:
+            raise RuntimeError(f"frame {names[k]}: {len(X_true)} sparse points on the true surface, need ≥ 10")
+        keep = np.ones(len(X_true), bool)
+        for _ in range(3):
+            sk, Rk, tk = _umeyama(X_true[keep], X_rec[keep])
+            res = np.linalg.norm(sk * X_true @ Rk.T + tk - X_rec, axis=1)
+            keep = res <= max(3.0 * float(np.median(res[keep])), 1e-9)
+        out[k] = {"s": sk, "R": Rk, "t": tk, "residual": float(np.median(res[keep])), "points": int(keep.sum())}
+    return out
+
+
+def via_structure(T_target: np.ndarray, src: np.ndarray, sims: dict[int, dict]) -> np.ndarray:
+    """True-frame poses ``T_target`` in RECON through their source frame's structure similarity:
+    ``R_f = R_k R_target``, ``p_f = s_k R_k p_target + t_k``."""
+    from nvsaug.geometry import make_T
+
+    return np.stack([make_T(sims[k]["R"] @ T[:3, :3], sims[k]["s"] * sims[k]["R"] @ T[:3, 3] + sims[k]["t"])
+                     for T, k in zip(T_target, src)])
+
+
+def sfm_deformation(sims: dict[int, dict], s: float, R: np.ndarray) -> dict:
+    """How far the local structure similarities stray from the one fitted to all camera centres (s, R)."""
+    from scipy.spatial.transform import Rotation
+
+    ang = [float(np.degrees(Rotation.from_matrix(v["R"] @ R.T).magnitude())) for v in sims.values()]
+    ratio = [v["s"] / s for v in sims.values()]
+    return {"frames": len(sims), "local_rotation_deg_median": float(np.median(ang)), "local_rotation_deg_max": max(ang),
+            "local_scale_ratio_median": float(np.median(ratio)), "local_scale_ratio_range": [min(ratio), max(ratio)],
+            "residual_mm_median": float(np.median([v["residual"] for v in sims.values()]) / s * 1e3)}
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -589,7 +653,11 @@ def moved_case(name: str, minutes: float, threads: int, fresh: bool, eval_width:
     T_mv, extra = moved_poses(run_dir, T_gt, names, rec.meta.camera, n_views)
     R = mean_rotation(T_gt[:, :3, :3], T_rec[:, :3, :3])     # offsets rotate like the frames, not the centres
     src = np.array([names.index(n) for n in extra["source_image"]])
-    T_mv_field = via_source(T_mv, src, T_gt, T_rec, s, R)
+    T_mv_pose = via_source(T_mv, src, T_gt, T_rec, s, R)
+    frames = sorted(set(src.tolist()))
+    _, src_depth = true_views(sc["scene"], sc["turbidity"], T_gt[frames], rec.meta.camera.width, rec.meta.camera.height)
+    sims = structure_similarities(rec_dir, names, T_gt, frames, src_depth, rec.meta.camera)
+    T_mv_field = via_structure(T_mv, src, sims)
     truth, truth_d = true_views(sc["scene"], sc["turbidity"], T_mv, W, H)
     truth_d = truth_d * s
     z_run = T_gt[:, 2, 3]
@@ -599,7 +667,7 @@ def moved_case(name: str, minutes: float, threads: int, fresh: bool, eval_width:
            "moved_depth_beyond_m": float(np.max(np.maximum(-T_mv[:, 2, 3] + z_run.max(), 0) +
                                                  np.maximum(-z_run.min() + T_mv[:, 2, 3], 0))),
            "depth_offsets": extra["depth_offset"].tolist(), "standoff_shifts": extra["standoff_shift"].tolist(),
-           "variants": {}}
+           "mapping": "via_structure", "sfm_deformation": sfm_deformation(sims, s, R), "variants": {}}
     for v, seed in [(v, seed) for v in variants for seed in field_seeds]:
         conf = preset(preset_name, threads=threads, seed=seed, **VARIANTS[v])
         key, tag = (v, v) if seed == 0 else (f"{v}@seed{seed}", f"{v}_s{seed}")
@@ -634,8 +702,11 @@ def moved_case(name: str, minutes: float, threads: int, fresh: bool, eval_width:
             hv = score_views(r, T_rec[held], cam, truth_h, truth_hd * s)
             ref = float(np.median(truth_hd[truth_hd > 0]) * s)
             mv = score_views(r, T_mv_field, cam, truth, truth_d, ref)
-            res["at"][m if isinstance(m, str) else f"{m:g}"] = {"heldout_psnr": hv["summary"]["psnr_mean"], "moved": mv["summary"],
-                                   "moved_views": mv["views"]}
+            p_pose = np.array([_psnr(r.render(T, cam).rgb, gt) for T, gt in zip(T_mv_pose, truth)])
+            res["at"][m if isinstance(m, str) else f"{m:g}"] = {
+                "heldout_psnr": hv["summary"]["psnr_mean"], "moved": mv["summary"], "moved_views": mv["views"],
+                "moved_via_source": {"psnr_mean": float(p_pose.mean()), "psnr_min": float(p_pose.min()),
+                                     "psnr": p_pose.tolist()}}
         row["variants"][key] = res
         print(f"   {name} {key}: " + json.dumps({m: {"heldout": round(a["heldout_psnr"], 2),
               **{k: (round(x, 3) if isinstance(x, float) else x) for k, x in a["moved"].items() if k != "spearman"},
@@ -646,8 +717,8 @@ def moved_case(name: str, minutes: float, threads: int, fresh: bool, eval_width:
 def moved_tables(rows: list[dict]) -> str:
     lines = ["Moved poses (depth offset ±0.75 m, standoff ±0.6 m; true renders; trust kept = trust ≥ 0.5)", "",
              "| case | variant | min | steps | held-out | moved mean | median | min | < 20 dB | fog walls | "
-             "ρ(trust) | ρ(conf) | kept | kept min | precision | recall |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "ρ(trust) | ρ(conf) | kept | kept min | precision | recall | via pose: mean / min |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if r.get("status") != "ok":
             lines.append(f"| {r['case']} | {r.get('status')}: {r.get('error', '')} |")
@@ -655,11 +726,20 @@ def moved_tables(rows: list[dict]) -> str:
         for v, res in r["variants"].items():
             for m, a in res["at"].items():
                 mv = a["moved"]
+                vs = a.get("moved_via_source")
+                vp = f"{vs['psnr_mean']:.2f} / {vs['psnr_min']:.2f}" if vs else "–"
                 lines.append(f"| {r['case']} | {v} | {m} | {res['train']['steps']} | {a['heldout_psnr']:.2f} | "
                              f"{mv['psnr_mean']:.2f} | {mv['psnr_median']:.2f} | {mv['psnr_min']:.2f} | "
                              f"{mv['share_below_20'] * 100:.0f} % | {mv['fog_walls']} | {mv['spearman']['trust']:.2f} | "
                              f"{mv['spearman']['confidence']:.2f} | {mv['kept_share'] * 100:.0f} % | "
-                             f"{mv['kept_min_psnr']:.2f} | {mv['precision']:.2f} | {mv['recall']:.2f} |")
+                             f"{mv['kept_min_psnr']:.2f} | {mv['precision']:.2f} | {mv['recall']:.2f} | {vp} |")
+    for r in rows:
+        d = r.get("sfm_deformation")
+        if d:
+            lines.append(f"\n{r['case']}: moved poses mapped {r.get('mapping', 'via_source')}; SfM's local frames against "
+                         f"the fit to all camera centres: rotation {d['local_rotation_deg_median']:.2f}° median "
+                         f"({d['local_rotation_deg_max']:.2f}° max), scale ×{d['local_scale_ratio_median']:.4f}, "
+                         f"structure residual {d['residual_mm_median']:.1f} mm ({d['frames']} source frames)")
     spread = []
     for r in rows:                   # variants trained with several seeds (--field-seeds): range at each time mark
         by_base: dict = {}

@@ -6,6 +6,7 @@ Cases
                            (the USBL's mean error over the run, see nvsaug.recon.evaluate) falls like 1/√fixes
     basin-clear-540        108 s: 540 frames, the size of the paper's NVS set (issue 13's target: < 10 min on 2
                            cores); every case reports the recon's peak resident memory
+    basin-clear-2000       400 s: 2,000 frames (issue 13's long-run target: < 30 min on 2 cores)
     basin-overlay          the clear basin with a burned-in clock and a fixed occluder (synth --overlay), ingested
                            with its detected static-overlay mask (images_mask.png: no SIFT features there)
     basin-overlay-nomask   the same run ingested with --mask none: features on the overlay match across frames
@@ -42,7 +43,7 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
 ROOT = Path(__file__).resolve().parent
 OUT = ROOT / "out"
 FOX = ROOT.parent.parent / "shared" / "data" / "fox" / "transforms.json"
-CASES = ["basin-clear", "basin-clear-60s", "basin-clear-540", "basin-overlay", "basin-overlay-nomask", "basin-sea", "basin-sea+clahe",
+CASES = ["basin-clear", "basin-clear-60s", "basin-clear-540", "basin-clear-2000", "basin-overlay", "basin-overlay-nomask", "basin-sea", "basin-sea+clahe",
          "basin-sea+grayworld", "basin-fisheye", "basin-fisheye-auto", "fox"]
 
 
@@ -135,7 +136,7 @@ def run_case(name: str, threads: int, keep: bool) -> dict:
         t0 = time.perf_counter()
         fisheye = "fisheye" in name
         auto = name.endswith("-auto")
-        seconds = 60.0 if name.endswith("-60s") else 108.0 if name.endswith("-540") else 20.0
+        seconds = {"-60s": 60.0, "-540": 108.0, "-2000": 400.0}.get(name[name.rfind("-"):], 20.0)
         ds, truth = synth_dataset(turb, seconds=seconds,
                                   overlay="overlay" in name, mask="none" if name.endswith("-nomask") else "auto",
                                   lens="fisheye" if fisheye else "none", intrinsics="auto" if auto else "true")
