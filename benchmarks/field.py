@@ -23,14 +23,15 @@ Cases
     moved-*      poses moved out of the mapped volume (``moved_poses``: depth U(−0.75, 0.75) m, standoff
                  U(−0.6, 0.6) m, orientation kept) on a basin (clear), pillar (clear), turbid (basin in sea
                  water) and transients (clear basin with ``synth --transients`` in the mapping frames) run. Each
-                 moved pose is mapped into RECON by the similarity that registers the true scene onto the
-                 RECON's sparse points seen by its source frame (``structure_similarities``, ``via_structure``)
-                 and scored against a noise-free true render; every variant in ``--variants`` (``VARIANTS``) is
+                 moved pose is kept relative to its source camera in RECON, its offset scaled like the depth
+                 of the sparse points that camera sees (``via_source_camera``), and scored against a noise-free
+                 true render; every variant in ``--variants`` (``VARIANTS``) is
                  trained on the same RECON. Reported: held-out PSNR, moved mean / median / min / share < 20 dB,
                  fog walls, the trust score's Spearman ρ against PSNR and the precision / recall of
                  ``trust ≥ 0.5``; beside them the moved mean / min with the older mapping through the source
-                 frame's pose (``via_source``, sessions ≤ 10) and the SfM deformation that separates the two
-                 (local scale and rotation against the similarity fitted to all camera centres).
+                 frame's pose and the similarity fitted to all camera centres (``via_source``, sessions ≤ 10),
+                 and the SfM deformation that separates the two (the source frames' rotation and depth scale
+                 against that similarity).
                  ``--field-seeds 0,1,2`` trains each variant with several seeds and adds their spread (min–max).
 
 Usage: ``python benchmarks/field.py [--cases throughput,basin,fox] [--minutes 10] [--threads 2]``;
@@ -239,64 +240,66 @@ def via_source(T_target: np.ndarray, src: np.ndarray, T_gt: np.ndarray, T_rec: n
     return np.stack(out)
 
 
-def structure_similarities(rec_dir: Path, names: list[str], T_gt: np.ndarray, frames: list[int],
-                           true_depths: np.ndarray, camera) -> dict[int, dict]:
-    """Per frame k, the similarity ``X_rec ≈ s R X_true + t`` fitted to the sparse points that k observes.
+def source_depth_scales(rec_dir: Path, names: list[str], T_rec: np.ndarray, frames: list[int],
+                        true_depths: np.ndarray) -> dict[int, float]:
+    """Per frame k, the ratio of the RECON's depth to the true depth of the sparse points that k observes.
 
-    ``X_rec`` is a point of the RECON's sparse model, ``X_true`` the true surface point under the same keypoint
-    (k's true z-depth ``true_depths[i]`` back-projected from its true pose). Three rounds drop pairs beyond 3× the
-    median residual (keypoints on a depth edge). SfM leaves low-frequency modes that the images hardly constrain:
-    on the pillar run the true and the reconstructed poses reproject the sparse points equally well (0.26 px
-    median) although the local frames turn 0.45–0.87° against the fit to all camera centres and the structure is
-    0.8 % larger than the path. Through this similarity the true scene and the field's scene coincide near the
-    source frame (a moved view's shift against the truth: < 0.5 px, from 1–3 px through ``via_source``), so the
-    moved views score the field, and the deformation is reported with the RECON."""
+    The RECON depth is the z of the sparse point in k's reconstructed camera, the true one the z-depth under the
+    keypoint in k's true view (``true_depths[i]``, 0 = no hit); the median over k's points after dropping ratios
+    more than 3 MADs from it (keypoints on a depth edge). SfM leaves low-frequency modes that the images hardly
+    constrain: on the pillar run the true and the reconstructed poses reproject the sparse points equally well
+    (0.26 px median) although the frames turn 0.42° median against the truth and the structure is 0.8 % larger
+    than the fit to the camera centres says."""
     import pycolmap
 
     model = pycolmap.Reconstruction(str(rec_dir / "sparse"))
     by_name = {im.name: im for im in model.images.values()}
-    K_inv = np.linalg.inv(np.array([[camera.fx, 0, camera.cx], [0, camera.fy, camera.cy], [0, 0, 1.0]]))
     out = {}
     for k, dep in zip(frames, true_depths):
-        X_rec, X_true = [], []
+        T_cw = np.linalg.inv(T_rec[k])
         H, W = dep.shape
+        ratios = []
         for p in by_name[names[k]].points2D:
-            u, v = int(p.xy[0]), int(p.xy[1])
-            if not p.has_point3D() or not (0 <= u < W and 0 <= v < H) or dep[v, u] <= 0:
-                continue
-            x_cam = dep[v, u] * (K_inv @ np.array([p.xy[0] - 0.5, p.xy[1] - 0.5, 1.0]))   # COLMAP: centre at +0.5
-            X_true.append(T_gt[k, :3, :3] @ x_cam + T_gt[k, :3, 3])
-            X_rec.append(model.points3D[p.point3D_id].xyz)
-        X_true, X_rec = np.asarray(X_true), np.asarray(X_rec)
-        if len(X_true) < 10:
-            raise RuntimeError(f"frame {names[k]}: {len(X_true)} sparse points on the true surface, need ≥ 10")
-        keep = np.ones(len(X_true), bool)
-        for _ in range(3):
-            sk, Rk, tk = _umeyama(X_true[keep], X_rec[keep])
-            res = np.linalg.norm(sk * X_true @ Rk.T + tk - X_rec, axis=1)
-            keep = res <= max(3.0 * float(np.median(res[keep])), 1e-9)
-        out[k] = {"s": sk, "R": Rk, "t": tk, "residual": float(np.median(res[keep])), "points": int(keep.sum())}
+            u, v = int(p.xy[0]), int(p.xy[1])          # COLMAP: pixel (u, v) spans [u, u+1)
+            if p.has_point3D() and 0 <= u < W and 0 <= v < H and dep[v, u] > 0:
+                z_rec = (T_cw[:3, :3] @ model.points3D[p.point3D_id].xyz + T_cw[:3, 3])[2]
+                ratios.append(z_rec / dep[v, u])
+        r = np.asarray(ratios)
+        if len(r) < 10:
+            raise RuntimeError(f"frame {names[k]}: {len(r)} sparse points on the true surface, need ≥ 10")
+        med = float(np.median(r))
+        mad = float(np.median(np.abs(r - med))) + 1e-12
+        out[k] = float(np.median(r[np.abs(r - med) <= 3 * 1.4826 * mad]))
     return out
 
 
-def via_structure(T_target: np.ndarray, src: np.ndarray, sims: dict[int, dict]) -> np.ndarray:
-    """True-frame poses ``T_target`` in RECON through their source frame's structure similarity:
-    ``R_f = R_k R_target``, ``p_f = s_k R_k p_target + t_k``."""
-    from nvsaug.geometry import make_T
+def via_source_camera(T_target: np.ndarray, src: np.ndarray, T_gt: np.ndarray, T_rec: np.ndarray,
+                      scales: dict[int, float]) -> np.ndarray:
+    """True-frame poses ``T_target`` in RECON, kept relative to their source camera k:
+    ``T_f = T_rec,k · [R_rel | s_k p_rel]`` with ``[R_rel | p_rel] = T_gt,k⁻¹ T_target`` and ``s_k`` k's depth
+    scale (``source_depth_scales``). The orientation is ``via_source``'s; the offset turns with frame k's own
+    orientation and is scaled like the structure k sees, not by the similarity fitted to all camera centres. At zero
+    offset it is k's reconstructed pose, the pose the field was trained at. Through ``via_source`` the moved pillar
+    views landed 1–3 px off the truth (phase correlation): horizontally for standoff moves, from k's 0.4–0.9° of
+    rotation against that fit, and vertically for depth moves, from the 0.8 % of scale."""
+    out = []
+    for T, k in zip(T_target, src):
+        rel = np.linalg.inv(T_gt[k]) @ T
+        rel[:3, 3] *= scales[k]
+        out.append(T_rec[k] @ rel)
+    return np.stack(out)
 
-    return np.stack([make_T(sims[k]["R"] @ T[:3, :3], sims[k]["s"] * sims[k]["R"] @ T[:3, 3] + sims[k]["t"])
-                     for T, k in zip(T_target, src)])
 
-
-def sfm_deformation(sims: dict[int, dict], s: float, R: np.ndarray) -> dict:
-    """How far the local structure similarities stray from the one fitted to all camera centres (s, R)."""
+def sfm_deformation(T_gt: np.ndarray, T_rec: np.ndarray, scales: dict[int, float], s: float, R: np.ndarray) -> dict:
+    """How far the source frames' own rotation and depth scale stray from the similarity fitted to all camera
+    centres (s, R)."""
     from scipy.spatial.transform import Rotation
 
-    ang = [float(np.degrees(Rotation.from_matrix(v["R"] @ R.T).magnitude())) for v in sims.values()]
-    ratio = [v["s"] / s for v in sims.values()]
-    return {"frames": len(sims), "local_rotation_deg_median": float(np.median(ang)), "local_rotation_deg_max": max(ang),
-            "local_scale_ratio_median": float(np.median(ratio)), "local_scale_ratio_range": [min(ratio), max(ratio)],
-            "residual_mm_median": float(np.median([v["residual"] for v in sims.values()]) / s * 1e3)}
+    ang = [float(np.degrees(Rotation.from_matrix(T_rec[k, :3, :3] @ T_gt[k, :3, :3].T @ R.T).magnitude()))
+           for k in scales]
+    ratio = [v / s for v in scales.values()]
+    return {"frames": len(scales), "local_rotation_deg_median": float(np.median(ang)), "local_rotation_deg_max": max(ang),
+            "local_scale_ratio_median": float(np.median(ratio)), "local_scale_ratio_range": [min(ratio), max(ratio)]}
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -656,8 +659,8 @@ def moved_case(name: str, minutes: float, threads: int, fresh: bool, eval_width:
     T_mv_pose = via_source(T_mv, src, T_gt, T_rec, s, R)
     frames = sorted(set(src.tolist()))
     _, src_depth = true_views(sc["scene"], sc["turbidity"], T_gt[frames], rec.meta.camera.width, rec.meta.camera.height)
-    sims = structure_similarities(rec_dir, names, T_gt, frames, src_depth, rec.meta.camera)
-    T_mv_field = via_structure(T_mv, src, sims)
+    scales = source_depth_scales(rec_dir, names, T_rec, frames, src_depth)
+    T_mv_field = via_source_camera(T_mv, src, T_gt, T_rec, scales)
     truth, truth_d = true_views(sc["scene"], sc["turbidity"], T_mv, W, H)
     truth_d = truth_d * s
     z_run = T_gt[:, 2, 3]
@@ -667,7 +670,7 @@ def moved_case(name: str, minutes: float, threads: int, fresh: bool, eval_width:
            "moved_depth_beyond_m": float(np.max(np.maximum(-T_mv[:, 2, 3] + z_run.max(), 0) +
                                                  np.maximum(-z_run.min() + T_mv[:, 2, 3], 0))),
            "depth_offsets": extra["depth_offset"].tolist(), "standoff_shifts": extra["standoff_shift"].tolist(),
-           "mapping": "via_structure", "sfm_deformation": sfm_deformation(sims, s, R), "variants": {}}
+           "mapping": "via_source_camera", "sfm_deformation": sfm_deformation(T_gt, T_rec, scales, s, R), "variants": {}}
     for v, seed in [(v, seed) for v in variants for seed in field_seeds]:
         conf = preset(preset_name, threads=threads, seed=seed, **VARIANTS[v])
         key, tag = (v, v) if seed == 0 else (f"{v}@seed{seed}", f"{v}_s{seed}")
@@ -738,8 +741,8 @@ def moved_tables(rows: list[dict]) -> str:
         if d:
             lines.append(f"\n{r['case']}: moved poses mapped {r.get('mapping', 'via_source')}; SfM's local frames against "
                          f"the fit to all camera centres: rotation {d['local_rotation_deg_median']:.2f}° median "
-                         f"({d['local_rotation_deg_max']:.2f}° max), scale ×{d['local_scale_ratio_median']:.4f}, "
-                         f"structure residual {d['residual_mm_median']:.1f} mm ({d['frames']} source frames)")
+                         f"({d['local_rotation_deg_max']:.2f}° max), depth scale ×{d['local_scale_ratio_median']:.4f} "
+                         f"({d['frames']} source frames)")
     spread = []
     for r in rows:                   # variants trained with several seeds (--field-seeds): range at each time mark
         by_base: dict = {}
