@@ -252,11 +252,13 @@ def source_depth_scales(rec_dir: Path, names: list[str], T_rec: np.ndarray, fram
     than the fit to the camera centres says."""
     import pycolmap
 
+    from nvsaug.geometry import invert_T
+
     model = pycolmap.Reconstruction(str(rec_dir / "sparse"))
     by_name = {im.name: im for im in model.images.values()}
     out = {}
     for k, dep in zip(frames, true_depths):
-        T_cw = np.linalg.inv(T_rec[k])
+        T_cw = invert_T(T_rec[k])
         H, W = dep.shape
         ratios = []
         for p in by_name[names[k]].points2D:
@@ -282,9 +284,11 @@ def via_source_camera(T_target: np.ndarray, src: np.ndarray, T_gt: np.ndarray, T
     offset it is k's reconstructed pose, the pose the field was trained at. Through ``via_source`` the moved pillar
     views landed 1–3 px off the truth (phase correlation): horizontally for standoff moves, from k's 0.4–0.9° of
     rotation against that fit, and vertically for depth moves, from the 0.8 % of scale."""
+    from nvsaug.geometry import invert_T
+
     out = []
     for T, k in zip(T_target, src):
-        rel = np.linalg.inv(T_gt[k]) @ T
+        rel = invert_T(T_gt[k]) @ T
         rel[:3, 3] *= scales[k]
         out.append(T_rec[k] @ rel)
     return np.stack(out)
@@ -293,10 +297,11 @@ def via_source_camera(T_target: np.ndarray, src: np.ndarray, T_gt: np.ndarray, T
 def sfm_deformation(T_gt: np.ndarray, T_rec: np.ndarray, scales: dict[int, float], s: float, R: np.ndarray) -> dict:
     """How far the source frames' own rotation and depth scale stray from the similarity fitted to all camera
     centres (s, R)."""
-    from scipy.spatial.transform import Rotation
+    from nvsaug.geometry import matrix_to_quat, quat_angle_deg
 
-    ang = [float(np.degrees(Rotation.from_matrix(T_rec[k, :3, :3] @ T_gt[k, :3, :3].T @ R.T).magnitude()))
-           for k in scales]
+    ks = list(scales)
+    ang = quat_angle_deg(matrix_to_quat(T_rec[ks, :3, :3] @ np.swapaxes(T_gt[ks, :3, :3], -1, -2)),
+                         matrix_to_quat(R)[None]).tolist()
     ratio = [v / s for v in scales.values()]
     return {"frames": len(scales), "local_rotation_deg_median": float(np.median(ang)), "local_rotation_deg_max": max(ang),
             "local_scale_ratio_median": float(np.median(ratio)), "local_scale_ratio_range": [min(ratio), max(ratio)]}
