@@ -31,7 +31,10 @@ Cases
                  ``trust ≥ 0.5``; beside them the moved mean / min with the older mapping through the source
                  frame's pose and the similarity fitted to all camera centres (``via_source``, sessions ≤ 10),
                  and the SfM deformation that separates the two (the source frames' rotation and depth scale
-                 against that similarity).
+                 against that similarity). Each moved view's true surface is checked against the training
+                 views' true depth maps (``unseen_pixels``): "seen views" are those of which no training view
+                 missed more than 5 %; their count, mean and worst PSNR separate what the field got wrong
+                 from what the run never showed it.
                  ``--field-seeds 0,1,2`` trains each variant with several seeds and adds their spread (min–max).
 
 Usage: ``python benchmarks/field.py [--cases throughput,basin,fox] [--minutes 10] [--threads 2]``;
@@ -510,6 +513,7 @@ VARIANTS = {
     "water-fs": dict(water_medium=True, lamp=False),
     "water-fs-lamp": dict(water_medium=True, lamp=True),                 # the defaults
     "water-fs-lamp-r512": dict(water_medium=True, lamp=True, max_resolution=512),   # the finest level before s10
+    "water-fs-lamp-no-open": dict(water_medium=True, lamp=True, open_water_weight=0.0),  # the defaults before s12
     "water-fs-lamp-robust": dict(water_medium=True, lamp=True, robust=True),
 }
 
@@ -576,6 +580,38 @@ def true_views(scene: str, turbidity: str, T_wc: np.ndarray, width: int, height:
     return np.stack(imgs), np.stack(depths)
 
 
+def unseen_pixels(T_view: np.ndarray, depth_view: np.ndarray, T_train: np.ndarray, depth_train: np.ndarray,
+                  camera, stride: int = 2, tol_rel: float = 0.02) -> np.ndarray:
+    """(H,W) bool: pixels of a true view (world pose ``T_view``, z-depth ``depth_view``, 0 = no hit) whose surface
+    point no training view saw: it projects outside every training image (true poses ``T_train``, z-depths
+    ``depth_train``, same ``camera``) or lies behind what that view saw (z more than ``tol_rel`` + 1 cm beyond
+    its depth). Evaluated on every ``stride``-th pixel and spread to its block; open water is never unseen."""
+    H, W = depth_view.shape
+    v, u = np.mgrid[0:H:stride, 0:W:stride]
+    z = depth_view[v, u]
+    hit = z > 0
+    Xc = np.stack([(u - camera.cx) / camera.fx * z, (v - camera.cy) / camera.fy * z, z], -1)[hit]
+    Xw = Xc @ T_view[:3, :3].T + T_view[:3, 3]
+    seen = np.zeros(len(Xw), bool)
+    for T, D in zip(T_train, depth_train):
+        if seen.all():
+            break
+        p = (Xw - T[:3, 3]) @ T[:3, :3]                       # camera frame of the training view
+        zc = p[:, 2]
+        ok = zc > 1e-3
+        uu = np.full(len(p), -1)
+        vv = np.full(len(p), -1)
+        uu[ok] = np.round(p[ok, 0] / zc[ok] * camera.fx + camera.cx).astype(int)
+        vv[ok] = np.round(p[ok, 1] / zc[ok] * camera.fy + camera.cy).astype(int)
+        ok &= (uu >= 0) & (uu < W) & (vv >= 0) & (vv < H)
+        d = np.zeros(len(p))
+        d[ok] = D[vv[ok], uu[ok]]
+        seen |= ok & (d > 0) & (zc <= d * (1 + tol_rel) + 0.01)
+    coarse = np.zeros(hit.shape, bool)
+    coarse[hit] = ~seen
+    return np.repeat(np.repeat(coarse, stride, 0), stride, 1)[:H, :W]
+
+
 def _spearman(a, b) -> float:
     from scipy.stats import spearmanr
 
@@ -602,16 +638,22 @@ def fog_wall(depth: np.ndarray, acc: np.ndarray, true_depth: np.ndarray, ref_dep
             "front_share": float(front.mean())}
 
 
+#: a moved view counts as "seen" when no training view saw at most this share of its pixels
+UNSEEN_MAX = 0.05
+
+
 def score_views(r, poses: np.ndarray, camera, truth: np.ndarray, truth_depth: np.ndarray,
-                ref_depth: float | None = None) -> dict:
+                ref_depth: float | None = None, unseen: np.ndarray | None = None) -> dict:
     """Per-view PSNR / SSIM / cues of renders by field renderer ``r`` at field-frame ``poses`` against the truth,
-    and their summary. ``ref_depth``: the run's median true depth (fog-wall test; default: these views')."""
+    and their summary. ``ref_depth``: the run's median true depth (fog-wall test; default: these views').
+    ``unseen`` (N,H,W) bool, from :func:`unseen_pixels`: also the share of each view that no training view saw, the
+    PSNR of the rest (``psnr_seen``), and the summary over the views of which at most ``UNSEEN_MAX`` was unseen."""
     from nvsaug.render.trust import image_confidence
 
     if ref_depth is None:
         ref_depth = float(np.median(truth_depth[truth_depth > 0]))
     views = []
-    for T, gt, gd in zip(poses, truth, truth_depth):
+    for k, (T, gt, gd) in enumerate(zip(poses, truth, truth_depth)):
         out = r.render(T, camera)
         conf = image_confidence(out)
         tr = r.trust(T, camera, out)
@@ -622,6 +664,10 @@ def score_views(r, poses: np.ndarray, camera, truth: np.ndarray, truth_depth: np
         views.append({"psnr": _psnr(out.rgb, gt), "ssim": _ssim(out.rgb, gt), **conf, **tr,
                       "true_depth_median": true_med, "render_depth_median": ren_med,
                       **fog_wall(np.asarray(out.depth), np.asarray(out.accumulation), gd, ref_depth)})
+        if unseen is not None:
+            keep = ~unseen[k]
+            views[-1].update(unseen_share=float(unseen[k].mean()),
+                             psnr_seen=_psnr(out.rgb[keep][None], gt[keep][None]) if keep.any() else float("nan"))
     p = np.array([v["psnr"] for v in views])
     t = np.array([v["trust"] for v in views])
     good, kept = p >= 20.0, t >= 0.5
@@ -637,6 +683,16 @@ def score_views(r, poses: np.ndarray, camera, truth: np.ndarray, truth_depth: np
             "precision": float((kept & good).sum() / max(kept.sum(), 1)),
             "recall": float((kept & good).sum() / max(good.sum(), 1)),
             "flag_share": float((~kept).mean())}
+    if unseen is not None:
+        u = np.array([v["unseen_share"] for v in views])
+        ps = np.array([v["psnr_seen"] for v in views])
+        sv = u <= UNSEEN_MAX
+        summ.update(unseen_share_mean=float(u.mean()), seen_views=int(sv.sum()),
+                    seen_views_psnr_mean=float(p[sv].mean()) if sv.any() else float("nan"),
+                    seen_views_psnr_min=float(p[sv].min()) if sv.any() else float("nan"),
+                    seen_views_below_20=int((sv & ~good).sum()),
+                    seen_pixels_psnr_mean=float(np.nanmean(ps)), seen_pixels_psnr_min=float(np.nanmin(ps)),
+                    unseen_views_kept=int((~sv & kept).sum()))
     return {"summary": summ, "views": views}
 
 
@@ -676,6 +732,7 @@ def moved_case(name: str, minutes: float, threads: int, fresh: bool, eval_width:
                                                  np.maximum(-z_run.min() + T_mv[:, 2, 3], 0))),
            "depth_offsets": extra["depth_offset"].tolist(), "standoff_shifts": extra["standoff_shift"].tolist(),
            "mapping": "via_source_camera", "sfm_deformation": sfm_deformation(T_gt, T_rec, scales, s, R), "variants": {}}
+    unseen = None
     for v, seed in [(v, seed) for v in variants for seed in field_seeds]:
         conf = preset(preset_name, threads=threads, seed=seed, **VARIANTS[v])
         key, tag = (v, v) if seed == 0 else (f"{v}@seed{seed}", f"{v}_s{seed}")
@@ -698,6 +755,13 @@ def moved_case(name: str, minutes: float, threads: int, fresh: bool, eval_width:
         cfg = json.loads((field_dir / "config.json").read_text())
         held = [names.index(n) for n in cfg["eval"] if n in names]
         truth_h, truth_hd = true_views(sc["scene"], sc["turbidity"], T_gt[held], W, H)
+        if unseen is None:
+            train = [j for j in range(len(names)) if j not in set(held)]
+            _, train_d = true_views(sc["scene"], sc["turbidity"], T_gt[train], W, H)
+            from nvsaug.synth.render import default_camera
+
+            true_cam = default_camera(W, H)
+            unseen = np.stack([unseen_pixels(T, d, T_gt[train], train_d, true_cam) for T, d in zip(T_mv, truth_d / s)])
         res = {"train": _train_stats(field_dir, conf.rays_per_batch), "train_wall_s": wall, "at": {}}
         marks = [(f"{iters} it", None)] if iters else [(minutes / 2, field_dir / "snapshots" / f"min_{minutes / 2:g}.pt"),
                                                        (minutes, None)]
@@ -709,7 +773,7 @@ def moved_case(name: str, minutes: float, threads: int, fresh: bool, eval_width:
             r = load_field(field_dir, device="cpu", checkpoint=ck)
             hv = score_views(r, T_rec[held], cam, truth_h, truth_hd * s)
             ref = float(np.median(truth_hd[truth_hd > 0]) * s)
-            mv = score_views(r, T_mv_field, cam, truth, truth_d, ref)
+            mv = score_views(r, T_mv_field, cam, truth, truth_d, ref, unseen)
             p_pose = np.array([_psnr(r.render(T, cam).rgb, gt) for T, gt in zip(T_mv_pose, truth)])
             res["at"][m if isinstance(m, str) else f"{m:g}"] = {
                 "heldout_psnr": hv["summary"]["psnr_mean"], "moved": mv["summary"], "moved_views": mv["views"],
@@ -725,8 +789,9 @@ def moved_case(name: str, minutes: float, threads: int, fresh: bool, eval_width:
 def moved_tables(rows: list[dict]) -> str:
     lines = ["Moved poses (depth offset ±0.75 m, standoff ±0.6 m; true renders; trust kept = trust ≥ 0.5)", "",
              "| case | variant | min | steps | held-out | moved mean | median | min | < 20 dB | fog walls | "
-             "ρ(trust) | ρ(conf) | kept | kept min | precision | recall | via pose: mean / min |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "ρ(trust) | ρ(conf) | kept | kept min | precision | recall | via pose: mean / min | "
+             "seen views: n / mean / min |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if r.get("status") != "ok":
             lines.append(f"| {r['case']} | {r.get('status')}: {r.get('error', '')} |")
@@ -736,11 +801,13 @@ def moved_tables(rows: list[dict]) -> str:
                 mv = a["moved"]
                 vs = a.get("moved_via_source")
                 vp = f"{vs['psnr_mean']:.2f} / {vs['psnr_min']:.2f}" if vs else "–"
+                sv = (f"{mv['seen_views']} / {mv['seen_views_psnr_mean']:.2f} / {mv['seen_views_psnr_min']:.2f}"
+                      if "seen_views" in mv else "–")
                 lines.append(f"| {r['case']} | {v} | {m} | {res['train']['steps']} | {a['heldout_psnr']:.2f} | "
                              f"{mv['psnr_mean']:.2f} | {mv['psnr_median']:.2f} | {mv['psnr_min']:.2f} | "
                              f"{mv['share_below_20'] * 100:.0f} % | {mv['fog_walls']} | {mv['spearman']['trust']:.2f} | "
                              f"{mv['spearman']['confidence']:.2f} | {mv['kept_share'] * 100:.0f} % | "
-                             f"{mv['kept_min_psnr']:.2f} | {mv['precision']:.2f} | {mv['recall']:.2f} | {vp} |")
+                             f"{mv['kept_min_psnr']:.2f} | {mv['precision']:.2f} | {mv['recall']:.2f} | {vp} | {sv} |")
     for r in rows:
         d = r.get("sfm_deformation")
         if d:

@@ -138,7 +138,8 @@ def load_field(field_dir: Path | str, device: str = "auto", checkpoint: Path | s
     st = torch_load(ck, dev, "field checkpoint", fix)
     if not {"config", "n_images", "box", "model"} <= set(st):
         raise DatasetError(ck, f"not an nvsaug field checkpoint (keys {sorted(st)[:6]}); {fix}")
-    conf = FieldConfig.from_dict({"lamp": False, **st["config"]})    # fields written before the lamp had none
+    # fields written before the lamp / the exposure model had none
+    conf = FieldConfig.from_dict({"lamp": False, "exposure": False, **st["config"]})
     if dev.type != "cpu":
         conf.use_fused = False
     model = FieldModel(conf, int(st["n_images"]), SceneBox.from_dict(st["box"])).to(dev)

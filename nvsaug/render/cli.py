@@ -22,6 +22,10 @@ def train_field_cmd(
     water: Optional[bool] = typer.Option(None, "--water/--no-water", help="SeaThru-style water medium (default on underwater; --no-water: plain field)"),
     lamp: Optional[bool] = typer.Option(None, "--lamp/--no-lamp", help="model a lamp at the camera (nearer = "
                                         "brighter; default on, nvsaug.render.lamp)"),
+    exposure: Optional[bool] = typer.Option(None, "--exposure/--no-exposure", help="a per-frame RGB gain on the "
+                                            "whole pixel (camera auto-exposure, lamp drift; default on)"),
+    open_water_weight: Optional[float] = typer.Option(None, "--open-water-weight", help="with a water medium: cost of "
+                                                      "object weight beyond the scene box (default 3e-4, 0 = off)"),
     depth_weight: Optional[float] = typer.Option(None, "--depth-weight", help="keypoint-depth prior weight (RECON "
                                                  "inputs; default 0.02, 0 = off)"),
     free_space_weight: Optional[float] = typer.Option(None, "--free-space-weight", help="free-space prior weight "
@@ -40,7 +44,7 @@ def train_field_cmd(
     if minutes is not None and iters is not None:
         raise typer.BadParameter("give either --minutes or --iters, not both")
     conf = preset(preset_name, seed=seed, device=device, robust=robust, water_medium=water, distortion_weight=distortion,
-                  lamp=lamp, depth_weight=depth_weight, free_space_weight=free_space_weight,
+                  lamp=lamp, exposure=exposure, open_water_weight=open_water_weight, depth_weight=depth_weight, free_space_weight=free_space_weight,
                   image_max_width=max_width, threads=threads, minutes=minutes, max_iters=iters)
     final = train_field(conf, recon, out, resume=resume, overwrite=overwrite, progress=not quiet) / FINAL
     import json

@@ -53,6 +53,11 @@ class FieldConfig:
     medium_lr: float = 1e-2          # Adam lr of the medium's 9 parameters (decayed like the field's)
     medium_init_sigma: float = 0.1   # σ_attn = σ_bs at the start, 1/m; c_bs starts at the data's veiling light
     medium_start: int = 100          # the medium's parameters are frozen before this step
+    # per-image exposure: the rendered pixel × g_j = exp(e_j) (RGB, one per training image, 0 at the start, learned
+    # at medium_lr from medium_start); renders without an image use the training images' geometric mean. A camera's
+    # auto-exposure or a lamp's drift scales the whole frame, water included; the appearance code reaches only the
+    # object's colour, so without it the field paints opaque density into open water to follow the frames' gain
+    exposure: bool = True
     # --- the vehicle's lamp (a light at the camera, nvsaug.render.lamp) ---------------------------------
     lamp: bool = True                # surface colour × (a + b·spot(φ)·(s_ref/s)²·e^{−σ_attn (s − s_ref)}); --no-lamp
     lamp_ref_m: float | None = None  # s_ref: None = the median keypoint range of the RECON (else 1 m)
@@ -82,6 +87,9 @@ class FieldConfig:
     free_space_weight: float = 0.05
     free_space_margin: float = 0.15
     free_space_step_m: float = 0.05
+    # with a water medium: object weight beyond the scene box (the contracted shell) costs this much per ray, so open
+    # water beyond the structure stays the medium's (nvsaug.render.losses.beyond_box_weight)
+    open_water_weight: float = 3e-4
     robust: bool = False
     patch_size: int = 8
     robust_quantile: float = 0.8

@@ -13,7 +13,8 @@ stays fp32 there. The hash-grid encoding, σ = exp(·) and the colour sigmoid st
 fp32 by ≈ 65 dB PSNR.
 Optional water medium (SeaThru-NeRF): per-channel attenuation ``σ_attn``, backscatter density ``σ_bs`` and
 colour ``c_bs`` (global, in 1/metre), see :mod:`nvsaug.render.renderer`; optional camera lamp (the colour is lit by
-a light at the camera, brighter at shorter range), see :mod:`nvsaug.render.lamp`.
+a light at the camera, brighter at shorter range), see :mod:`nvsaug.render.lamp`; optional per-image exposure
+``C_j = exp(e_j) ⊙ C`` on the composite (object and water alike).
 """
 
 from __future__ import annotations
@@ -179,6 +180,9 @@ class Field(nn.Module):
             self.medium_bs = nn.Parameter(torch.full((3,), -2.0))
             self.medium_colour = nn.Parameter(torch.zeros(3))
         self.lamp = Lamp(conf.lamp_gamma) if conf.lamp else None
+        self.exposure = nn.Embedding(max(n_images, 1), 3) if conf.exposure else None   # log-gain e_j per image
+        if self.exposure is not None:
+            nn.init.zeros_(self.exposure.weight)
 
     # -- density ------------------------------------------------------------------------------------------
     def encode(self, x: torch.Tensor) -> torch.Tensor:
@@ -243,6 +247,12 @@ class Field(nn.Module):
             inp = torch.cat([geo.reshape(n, K, -1), per_ray_in[r0:r1, None, :].expand(n, K, -1)], dim=-1)
             rgb[r0:r1] = torch.sigmoid(run_mlp(self.colour_mlp, inp.reshape(n * K, -1), mode).float()).reshape(n, K, 3)
         return sigma, rgb
+
+    def exposure_gain(self, image_idx: torch.Tensor | None) -> torch.Tensor | None:
+        """Per-ray gain ``exp(e_j)`` (R,3) of the rays' images, or None (no exposure model / no image)."""
+        if self.exposure is None or image_idx is None:
+            return None
+        return torch.exp(self.exposure(image_idx))
 
     def medium(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None:
         if not self.water_medium:

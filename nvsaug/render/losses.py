@@ -18,6 +18,13 @@ weights ``w_i``, midpoints ``m_i`` and widths ``δ_i`` in the contracted distanc
 prefix sums ``Σ_{i,j} w_i w_j |m_i − m_j| = 2 Σ_i w_i (m_i W_{<i} − S_{<i})``, ``W_{<i} = Σ_{j<i} w_j``,
 ``S_{<i} = Σ_{j<i} w_j m_j`` (midpoints sorted). It pulls each ray's weight into one compact interval: surfaces
 instead of fog.
+
+Open water (``beyond_box_weight``, weight ``FieldConfig.open_water_weight``, with a water medium): the object weight
+that a ray puts beyond the scene box. In turbid water a surface 5 m away and open water look the same (the haze
+hides both), so without it the field fills the open water beyond the structure with opaque density
+(benchmarks/field.py moved-turbid: 76–96 % of the opaque pixels where the truth sees open water lay in the shell).
+For a ray whose pixel a far surface explains with contrast ``c`` against the water, the term's optimum keeps an
+opacity ``1 − λ / (2c²)`` (0.94 at ``c = 0.05`` with λ = 3·10⁻⁴); density that the images do not need goes.
 """
 
 from __future__ import annotations
@@ -64,6 +71,17 @@ def free_space_loss(sigma: torch.Tensor, delta: float) -> torch.Tensor:
     """Mean opacity ``1 − e^{−σ δ}`` of object density ``σ`` (per normalised unit) sampled on segments that a
     training view saw through (camera → just before its keypoint), for a step ``δ`` (normalised units)."""
     return (-torch.expm1(-sigma.float() * delta)).mean()
+
+
+def beyond_box_weight(weights: torch.Tensor, t0: torch.Tensor, t1: torch.Tensor, origins: torch.Tensor,
+                      dirs: torch.Tensor) -> torch.Tensor:
+    """Mean over rays of ``Σ_i w_i [‖o + m_i d‖∞ > 1]``: the object weight that a ray puts beyond the scene box (the
+    contracted shell), for (R,K) weights on intervals ``[t0, t1)`` (midpoints ``m_i``) of rays ``o + t d`` (normalised
+    world). With a water medium the open water there is the medium's: this term lets the shell hold object density
+    only where the images need it (``open_water_weight``)."""
+    m = 0.5 * (t0 + t1)
+    x = origins[:, None, :] + dirs[:, None, :] * m[..., None]
+    return (weights * (x.abs().amax(-1) > 1.0).to(weights.dtype)).sum(1).mean()
 
 
 def psnr(mse_value: float, cap_db: float = 120.0) -> float:

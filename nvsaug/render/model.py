@@ -34,6 +34,17 @@ class FieldModel(torch.nn.Module):
         m = self.trained_images
         return (w[m].mean(0) if m.any() else w.mean(0)).detach()
 
+    def gain_for(self, image_idx: int | None) -> torch.Tensor | None:
+        """Exposure gain (1,3) of a training image, or the trained images' geometric mean for None; None without
+        an exposure model."""
+        e = self.field.exposure
+        if e is None:
+            return None
+        if image_idx is not None:
+            return torch.exp(e.weight[int(image_idx)])[None].detach()
+        m = self.trained_images
+        return torch.exp((e.weight[m] if m.any() else e.weight).mean(0))[None].detach()
+
     def appearance_for(self, image_idx: int | None, n: int) -> torch.Tensor:
         if image_idx is None:
             return self.mean_appearance()[None].expand(n, -1)
@@ -72,6 +83,7 @@ class FieldModel(torch.nn.Module):
             shared = shared_coarse(torch.cat([p[0] for p in parts]), torch.cat([p[1] for p in parts]), hb, wb)
             block_of = pixel_blocks(H, W, coarse_stride, d.device)
         outs = {k: [] for k in ("rgb", "depth", "acc", "depth_std")}
+        gain = self.gain_for(image_idx)
         for s in range(0, d.shape[0], chunk):
             n = min(chunk, d.shape[0] - s)
             app = self.appearance_for(image_idx, n)
@@ -81,7 +93,7 @@ class FieldModel(torch.nn.Module):
                 coarse = (shared[0][b], shared[1][b])
             r = render_rays(self.field, self.grid, RayBundle(o[s:s + n].contiguous(), d[s:s + n], zs[s:s + n], None),
                             self.edges, self.box.scale, fine_samples or c.fine_samples, c.termination_T, None, app,
-                            coarse)
+                            coarse, gain)
             for k in outs:
                 outs[k].append(r[k])
         return {k: torch.cat(v).reshape(H, W, -1).squeeze(-1) for k, v in outs.items()}

@@ -12,7 +12,8 @@ For intervals ``[t_i, t_{i+1})`` (metres ``s = t·scale``, ``δ_i = s_{i+1} − 
   water *behind* a surface inside its interval; the exact form stops at the surface, so a render at a new
   standoff gets the haze of that distance.
 
-With the camera lamp (:mod:`nvsaug.render.lamp`) every ``c_i`` is first lit: ``c_i ⊙ L(s̄_i, φ)``.
+With the camera lamp (:mod:`nvsaug.render.lamp`) every ``c_i`` is first lit: ``c_i ⊙ L(s̄_i, φ)``. With per-image
+exposure the composite is scaled last, ``C ⊙ exp(e_j)`` (``gain``).
 
 Depth is along the optical axis: ``D = z_scale·Σ w_i s̄_i / Σ w_i`` (``s̄`` the interval midpoint); its std
 ``√(Σ w_i (z_scale·s̄_i − D)² / Σ w_i)``; accumulation ``Σ w_i``.
@@ -79,12 +80,14 @@ def coarse_pass(field: Field, grid: OccupancyGrid, origins: torch.Tensor, dirs: 
 def render_rays(field: Field, grid: OccupancyGrid, rays: RayBundle, edges: torch.Tensor, scale: float,
                 fine_samples: int, termination_T: float, gen: torch.Generator | None = None,
                 app: torch.Tensor | None = None,
-                coarse: tuple[torch.Tensor, torch.Tensor] | None = None) -> dict:
+                coarse: tuple[torch.Tensor, torch.Tensor] | None = None, gain: torch.Tensor | None = None) -> dict:
     """Render a bundle: coarse pass (no grad) → resampled intervals → field → composite.
 
     ``app`` (R,A) overrides the per-ray appearance codes (else ``field.appearance(rays.image_idx)``).
     ``gen`` jitters the resampling (training); ``None`` = deterministic midpoints (rendering).
     ``coarse`` = precomputed (weights, mask) (R,S) to resample from (shared coarse pass of an image).
+    ``gain`` (R,3) or (1,3) overrides the per-ray exposure (else ``field.exposure_gain(rays.image_idx)``; none without
+    an image).
     """
     if coarse is None:
         coarse = coarse_pass(field, grid, rays.origins, rays.dirs, edges, termination_T)
@@ -98,6 +101,10 @@ def render_rays(field: Field, grid: OccupancyGrid, rays: RayBundle, edges: torch
     sigma, rgb = field(x, rays.dirs, app)
     out, w, acc, s_mid = composite(sigma, rgb, t0, t1, scale, field.medium(), field.background, field.lamp,
                                    rays.z_scale)
+    if gain is None:
+        gain = field.exposure_gain(rays.image_idx)
+    if gain is not None:
+        out = out * gain
     z = rays.z_scale[:, None] * s_mid
     accc = acc.clamp_min(1e-6)
     depth = (w * z).sum(1) / accc

@@ -27,7 +27,7 @@ import torch
 
 from nvsaug.dataset import Camera, DatasetError, atomic_write_json, read_dataset
 from nvsaug.render.config import FieldConfig
-from nvsaug.render.losses import RobustLoss, distortion_loss, free_space_loss, keypoint_depth_loss, psnr
+from nvsaug.render.losses import RobustLoss, beyond_box_weight, distortion_loss, free_space_loss, keypoint_depth_loss, psnr
 from nvsaug.render.model import FieldModel  # noqa: F401 - re-exported (older imports)
 from nvsaug.render.priors import DepthObservations, estimate_veiling_light, read_keypoint_depths
 from nvsaug.render.renderer import RayBundle
@@ -226,6 +226,8 @@ class Trainer:
                 s0 = torch.tensor(float(conf.medium_init_sigma), device=device)
                 f.medium_attn.fill_(float(torch.log(torch.expm1(s0))))
                 f.medium_bs.fill_(float(torch.log(torch.expm1(s0))))
+        if f.exposure is not None:
+            medium = medium + [f.exposure.weight]
         if f.lamp is not None:
             medium = medium + [f.lamp.ambient, f.lamp.power, f.lamp.spot_knots]
             with torch.no_grad():
@@ -343,7 +345,10 @@ class Trainer:
             inlier = 1.0
         if c.distortion_weight > 0:
             loss = loss + c.distortion_weight * distortion_loss(out["weights"], out["t0"], out["t1"])
-        depth_l = free_l = 0.0
+        depth_l = free_l = open_l = 0.0
+        if c.water_medium and c.open_water_weight > 0:
+            ol = beyond_box_weight(out["weights"], out["t0"], out["t1"], rays.origins[:n_main], rays.dirs[:n_main])
+            loss, open_l = loss + c.open_water_weight * ol, float(ol.detach())
         if dep is not None:
             loss = loss + ((full["rgb"][n_main:] - dtarget) ** 2).mean() * (len(t_star) / n_main)
             if c.depth_weight > 0:
@@ -361,7 +366,8 @@ class Trainer:
             mse_v = float(((out["rgb"] - target) ** 2).mean())
         self.step += 1
         return {"loss": float(loss.detach()), "psnr": psnr(mse_v), "n_coarse": full["n_coarse"],
-                "n_fine": full["n_fine"], "inlier": inlier, "depth_loss": depth_l, "free_space_loss": free_l}
+                "n_fine": full["n_fine"], "inlier": inlier, "depth_loss": depth_l, "free_space_loss": free_l,
+                "open_water_weight": open_l}
 
     @torch.no_grad()
     def evaluate(self, max_width: int | None = None, metrics=("psnr",)) -> dict:
@@ -434,6 +440,8 @@ def train_field(conf: FieldConfig, recon_or_dataset: Path, out: Path, resume: bo
             return final
     box = SceneBox.from_dict(start_state["box"]) if start_state else None
     from_data = False
+    if start_state is not None and "exposure" not in start_state["config"]:   # written before the exposure model
+        conf = replace(conf, exposure=False)
     if start_state is not None and conf.max_resolution is None:   # resume the grid it was built with
         from_data = bool(start_state.get("max_resolution_from_data", False))
         conf = replace(conf, max_resolution=start_state["config"].get("max_resolution"))

@@ -240,3 +240,72 @@ def test_floater_share_counts_near_unsupported_pixels_not_near_structure():
     blob[10:30, 40:56] = 0.8                                   # in front of the wall: space the views saw through
     dirty = view_support(views, judged, cam, SimpleNamespace(depth=blob, accumulation=np.ones_like(blob)))
     assert dirty["floater"] == pytest.approx(20 * 16 / blob.size, abs=0.04), dirty
+
+
+TURBID = (0.8, (0.1, 0.35, 0.3))      # β (1/m) and B∞ of the open-water toy: the sphere fades to B∞ within a few m
+GAINS = [1.0, 0.9, 1.1, 0.95, 1.05, 0.92, 1.08, 1.0, 0.9, 1.1, 0.97, 1.03]   # per-frame exposure, ±10 %
+
+
+@pytest.fixture(scope="module")
+def open_water_fields(tmp_path_factory):
+    """The sphere alone in turbid water, each frame scaled by its own gain (as a camera's auto-exposure does), and
+    two water fields trained on it: the defaults (exposure, open-water term) and without the open-water term."""
+    ds = toyscene.write_toy_dataset(tmp_path_factory.mktemp("open") / "ds", n=12, width=32, height=24, water=TURBID,
+                                    gains=GAINS)
+    kw = dict(water_medium=True, lamp=False, medium_start=0, holdout_every=0)
+    return {"defaults": _train(ds, 300, exposure=True, open_water_weight=3e-4, **kw),
+            "no_open": _train(ds, 300, exposure=True, open_water_weight=0.0, **kw)}
+
+
+def _open_water_rays(trainer):
+    """(image, origins, dirs, z_scale, target colours) of the training pixels that see open water."""
+    d = trainer.data
+    for j in d.train_idx:
+        miss = torch.from_numpy(toyscene.render_pose(d.T_wc[j], d.camera, water=TURBID)[1].reshape(-1) == 0)
+        dirs = (d.dirs_cam.reshape(-1, 3) @ d.R_wc[j].T)[miss].contiguous()
+        o = d.centres_n[j][None].expand(dirs.shape[0], 3).contiguous()
+        yield j, o, dirs, d.z_scale.reshape(-1)[miss], d.images[j].reshape(-1, 3)[miss].float() / 255.0
+
+
+def _open_water_stats(trainer) -> dict:
+    """Over the open-water pixels: mean object weight beyond the scene box, mean opacity, PSNR (own exposure)."""
+    from nvsaug.render.losses import beyond_box_weight
+    from nvsaug.render.renderer import RayBundle
+
+    beyond, acc, err, n = 0.0, 0.0, 0.0, 0
+    for j, o, dirs, zs, target in _open_water_rays(trainer):
+        idx = torch.full((len(dirs),), int(j), dtype=torch.long)
+        with torch.no_grad():
+            out = trainer.model.render(RayBundle(o, dirs, zs, idx))
+        beyond += float(beyond_box_weight(out["weights"], out["t0"], out["t1"], o, dirs)) * len(dirs)
+        acc += float(out["acc"].sum())
+        err += float(((out["rgb"] - target) ** 2).sum()) / 3
+        n += len(dirs)
+    return {"beyond": beyond / n, "acc": acc / n, "psnr": -10 * np.log10(err / n)}
+
+
+def test_open_water_beyond_the_box_stays_the_mediums(open_water_fields):
+    """Most of each view is open water, which the medium explains exactly. The open-water term keeps the object
+    weight that those rays put beyond the scene box below 5 % (and below the field without it), and those pixels
+    still fit to within 35 dB (2 % of the range)."""
+    on = _open_water_stats(open_water_fields["defaults"])
+    off = _open_water_stats(open_water_fields["no_open"])
+    print("open water with / without the term:", on, off)
+    assert on["beyond"] < 0.05, on
+    assert on["beyond"] < off["beyond"], (on, off)
+    assert on["psnr"] > 35.0, on
+
+
+def test_exposure_follows_the_frames_gain_and_keeps_open_water_empty(open_water_fields):
+    """With the per-image exposure (and no open-water term) the learned gains follow the true ones (ratios to their
+    geometric mean within 3 %) and the rays through open water stay nearly transparent (opacity < 0.1). Without it
+    the field followed the gain with opaque density in the water, since the appearance code reaches only the
+    object's colour: measured once on this scene, opacity 0.376 without the exposure against 0.053 with it."""
+    tr = open_water_fields["no_open"]
+    e = tr.model.field.exposure.weight.detach().mean(1).numpy()     # log-gain per image (RGB mean)
+    learned = np.exp(e - e.mean())
+    true = np.asarray(GAINS) / np.exp(np.log(GAINS).mean())
+    with_exp = _open_water_stats(tr)
+    print("learned / true gain", np.round(learned / true, 3), "open water", with_exp)
+    assert np.abs(learned / true - 1).max() < 0.03, learned / true
+    assert with_exp["acc"] < 0.1, with_exp
