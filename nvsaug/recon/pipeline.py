@@ -88,6 +88,11 @@ class ReconConfig:
     max_num_features: int = 8192
     ba_global_ratio: float = 1.25         # global BA when the model grew by this factor (COLMAP: 1.1); with redundant
     #                                       points left out of it: 540 frames map in 323 s instead of 514 s, same model
+    # each global BA: at most this many solver iterations and re-runs after retriangulation (COLMAP: 100 and 5). A
+    # survey's points are tracked over tens of frames (61 on the 2,000-frame basin run), so the reduced camera system
+    # is nearly dense and one global BA at 2,000 frames took ≈ 9.5 min on 2 cores; the later passes change little
+    ba_global_max_iterations: int = 30
+    ba_global_max_refinements: int = 2
     refine_intrinsics: bool = False       # refine focal/distortion in BA (else the dataset's are fixed)
     intrinsics: str = "dataset"           # dataset | auto: COLMAP's focal prior 1.2·max(w, h) (OPENCV_FISHEYE:
     #                                       fisheye_focal_prior, a 120° diagonal field of view) + camera_model,
@@ -123,6 +128,9 @@ class ReconConfig:
             raise ConfigError(f"--intrinsics must be dataset or auto, got {self.intrinsics!r}")
         if self.camera_model not in AUTO_MODELS:
             raise ConfigError(f"--camera-model must be one of {AUTO_MODELS}, got {self.camera_model!r}")
+        if self.ba_global_max_iterations < 1 or self.ba_global_max_refinements < 1:
+            raise ConfigError(f"ba_global_max_iterations and ba_global_max_refinements must be at least 1, got "
+                              f"{self.ba_global_max_iterations} and {self.ba_global_max_refinements}")
         if not self.ba_global_ratio > 1.0:
             raise ConfigError(f"ba_global_ratio must be above 1 (the model's growth between global BAs), "
                               f"got {self.ba_global_ratio}")
@@ -434,7 +442,7 @@ def _step_model(conf: ReconConfig, ds: Dataset, names: list[str], work: Path, st
                                                       file_digest(ds.sensors_path()) if ds.sensors_path().is_file()
                                                       else None]
                   if conf.use_priors else None, conf.refine_intrinsics, conf.intrinsics, conf.seed, min_model,
-                  conf.ba_global_ratio])
+                  conf.ba_global_ratio, conf.ba_global_max_iterations, conf.ba_global_max_refinements])
     sparse = work / "sparse"
     if state.done("model", fp):
         models = [pycolmap.Reconstruction(str(sparse / k)) for k in state.get("model")["dirs"]]
@@ -449,6 +457,8 @@ def _step_model(conf: ReconConfig, ds: Dataset, names: list[str], work: Path, st
     opts.multiple_models = True
     opts.ba_global_frames_ratio = opts.ba_global_points_ratio = conf.ba_global_ratio
     opts.mapper.ba_global_ignore_redundant_points3D = True
+    opts.ba_global_max_num_iterations = conf.ba_global_max_iterations
+    opts.ba_global_max_refinements = conf.ba_global_max_refinements
     refine = conf.refine_intrinsics or conf.intrinsics == "auto"
     opts.ba_refine_focal_length = refine
     opts.ba_refine_extra_params = refine

@@ -189,3 +189,13 @@ def test_global_ba_ratio_must_let_the_model_grow():
     for bad in (1.0, 0.5):
         with pytest.raises(ConfigError, match="ba_global_ratio"):
             ReconConfig(ba_global_ratio=bad).validate()
+
+
+def test_global_ba_bounds_must_allow_one_pass():
+    from nvsaug.errors import ConfigError
+    from nvsaug.recon import ReconConfig
+
+    ReconConfig(ba_global_max_iterations=1, ba_global_max_refinements=1).validate()
+    for bad in (dict(ba_global_max_iterations=0), dict(ba_global_max_refinements=0)):
+        with pytest.raises(ConfigError, match="ba_global_max"):
+            ReconConfig(**bad).validate()
