@@ -90,7 +90,9 @@ class ReconConfig:
     #                                       points left out of it: 540 frames map in 323 s instead of 514 s, same model
     # each global BA: at most this many solver iterations and re-runs after retriangulation (COLMAP: 100 and 5). A
     # survey's points are tracked over tens of frames (61 on the 2,000-frame basin run), so the reduced camera system
-    # is nearly dense and one global BA at 2,000 frames took ≈ 9.5 min on 2 cores; the later passes change little
+    # is nearly dense and one global BA at 2,000 frames took ≈ 9.5 min on 2 cores; the later passes change little.
+    # Not applied while intrinsics are refined (--refine-intrinsics, --intrinsics auto): with them a fisheye test run
+    # split into 5 models, so COLMAP's own passes stay
     ba_global_max_iterations: int = 30
     ba_global_max_refinements: int = 2
     refine_intrinsics: bool = False       # refine focal/distortion in BA (else the dataset's are fixed)
@@ -457,9 +459,10 @@ def _step_model(conf: ReconConfig, ds: Dataset, names: list[str], work: Path, st
     opts.multiple_models = True
     opts.ba_global_frames_ratio = opts.ba_global_points_ratio = conf.ba_global_ratio
     opts.mapper.ba_global_ignore_redundant_points3D = True
-    opts.ba_global_max_num_iterations = conf.ba_global_max_iterations
-    opts.ba_global_max_refinements = conf.ba_global_max_refinements
     refine = conf.refine_intrinsics or conf.intrinsics == "auto"
+    if not refine:     # a camera model being estimated needs COLMAP's full passes (a fisheye test run split 5 ways)
+        opts.ba_global_max_num_iterations = conf.ba_global_max_iterations
+        opts.ba_global_max_refinements = conf.ba_global_max_refinements
     opts.ba_refine_focal_length = refine
     opts.ba_refine_extra_params = refine
     opts.ba_refine_principal_point = False
