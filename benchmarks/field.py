@@ -32,8 +32,8 @@ Cases
                  frame's pose and the similarity fitted to all camera centres (``via_source``, sessions ≤ 10),
                  and the SfM deformation that separates the two (the source frames' rotation and depth scale
                  against that similarity). Each moved view's true surface is checked against the training
-                 views' true depth maps (``unseen_pixels``): "seen views" are those of which no training view
-                 missed more than 5 %; their count, mean and worst PSNR separate what the field got wrong
+                 views' true depth maps (``unseen_pixels``): "seen views" are those with at most 5 % of their
+                 pixels seen by no training view; their count, mean and worst PSNR separate what the field got wrong
                  from what the run never showed it.
                  ``--field-seeds 0,1,2`` trains each variant with several seeds and adds their spread (min–max).
 
@@ -590,7 +590,8 @@ def unseen_pixels(T_view: np.ndarray, depth_view: np.ndarray, T_train: np.ndarra
     v, u = np.mgrid[0:H:stride, 0:W:stride]
     z = depth_view[v, u]
     hit = z > 0
-    Xc = np.stack([(u - camera.cx) / camera.fx * z, (v - camera.cy) / camera.fy * z, z], -1)[hit]
+    x, y = camera.pixel_to_normalized(u[hit], v[hit])
+    Xc = np.stack([x * z[hit], y * z[hit], z[hit]], -1)
     Xw = Xc @ T_view[:3, :3].T + T_view[:3, 3]
     seen = np.zeros(len(Xw), bool)
     for T, D in zip(T_train, depth_train):
@@ -601,8 +602,8 @@ def unseen_pixels(T_view: np.ndarray, depth_view: np.ndarray, T_train: np.ndarra
         ok = zc > 1e-3
         uu = np.full(len(p), -1)
         vv = np.full(len(p), -1)
-        uu[ok] = np.round(p[ok, 0] / zc[ok] * camera.fx + camera.cx).astype(int)
-        vv[ok] = np.round(p[ok, 1] / zc[ok] * camera.fy + camera.cy).astype(int)
+        pu, pv = camera.normalized_to_pixel(p[ok, 0] / zc[ok], p[ok, 1] / zc[ok])
+        uu[ok], vv[ok] = np.round(pu).astype(int), np.round(pv).astype(int)
         ok &= (uu >= 0) & (uu < W) & (vv >= 0) & (vv < H)
         d = np.zeros(len(p))
         d[ok] = D[vv[ok], uu[ok]]
@@ -638,7 +639,7 @@ def fog_wall(depth: np.ndarray, acc: np.ndarray, true_depth: np.ndarray, ref_dep
             "front_share": float(front.mean())}
 
 
-#: a moved view counts as "seen" when no training view saw at most this share of its pixels
+#: a moved view counts as "seen" when at most this share of its pixels was seen by no training view
 UNSEEN_MAX = 0.05
 
 
@@ -756,7 +757,8 @@ def moved_case(name: str, minutes: float, threads: int, fresh: bool, eval_width:
         held = [names.index(n) for n in cfg["eval"] if n in names]
         truth_h, truth_hd = true_views(sc["scene"], sc["turbidity"], T_gt[held], W, H)
         if unseen is None:
-            train = [j for j in range(len(names)) if j not in set(held)]
+            held_set = set(held)
+            train = [j for j in range(len(names)) if j not in held_set]
             _, train_d = true_views(sc["scene"], sc["turbidity"], T_gt[train], W, H)
             from nvsaug.synth.render import default_camera
 

@@ -49,10 +49,8 @@ def cast(origins: np.ndarray, dirs: np.ndarray, open_water: bool = False) -> tup
         t_box = np.full_like(t_box, np.inf)
     hit_s = t_s < t_box
     t = np.where(hit_s, t_s, t_box)
-    if open_water:
-        return np.where(hit_s[..., None], _texture(origins + dirs * np.where(hit_s, t, 0)[..., None], hit_s), 0.0), t
-    p = origins + dirs * t[..., None]
-    return _texture(p, hit_s), t
+    colour = _texture(origins + dirs * np.where(np.isfinite(t), t, 0.0)[..., None], hit_s)
+    return (np.where(hit_s[..., None], colour, 0.0) if open_water else colour), t
 
 
 def render_pose(T_wc: np.ndarray, camera: Camera, lamp: tuple[float, float] | None = None,
