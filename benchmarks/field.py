@@ -515,6 +515,8 @@ VARIANTS = {
     "water-fs-lamp-r512": dict(water_medium=True, lamp=True, max_resolution=512),   # the finest level before s10
     "water-fs-lamp-no-open": dict(water_medium=True, lamp=True, open_water_weight=0.0),  # the defaults before s12
     "water-fs-lamp-robust": dict(water_medium=True, lamp=True, robust=True),
+    "water-fs-lamp-sh1": dict(water_medium=True, lamp=True, sh_degree=1),    # colour independent of view direction
+    "water-fs-lamp-t17": dict(water_medium=True, lamp=True, log2_table_size=17),   # 4× the hash table
 }
 
 
@@ -613,6 +615,24 @@ def unseen_pixels(T_view: np.ndarray, depth_view: np.ndarray, T_train: np.ndarra
     return np.repeat(np.repeat(coarse, stride, 0), stride, 1)[:H, :W]
 
 
+def footprint_bound(truth: np.ndarray, truth_depth: np.ndarray, run_depth: float) -> float:
+    """PSNR of a true view (H,W,3) against itself seen at the mapping run's pixel footprint: a view at median
+    z-depth ``z`` (``truth_depth``, 0 = no hit) nearer than the run's median ``run_depth`` is box-filtered down by
+    ``f = run_depth / z`` and back up (bilinear). What a field can reach from the run's detail, not a guarantee
+    (surfaces that no frame saw are not in it); inf for views at or beyond the run's range."""
+    import cv2
+
+    hit = truth_depth > 0
+    if not hit.any():
+        return float("inf")
+    f = run_depth / float(np.median(truth_depth[hit]))
+    if f <= 1.0:
+        return float("inf")
+    H, W = truth.shape[:2]
+    lo = cv2.resize(truth.astype(np.float32), (max(1, int(W / f)), max(1, int(H / f))), interpolation=cv2.INTER_AREA)
+    return _psnr(cv2.resize(lo, (W, H), interpolation=cv2.INTER_LINEAR)[None], truth[None])
+
+
 def _spearman(a, b) -> float:
     from scipy.stats import spearmanr
 
@@ -644,11 +664,14 @@ UNSEEN_MAX = 0.05
 
 
 def score_views(r, poses: np.ndarray, camera, truth: np.ndarray, truth_depth: np.ndarray,
-                ref_depth: float | None = None, unseen: np.ndarray | None = None) -> dict:
+                ref_depth: float | None = None, unseen: np.ndarray | None = None,
+                bound_depth: float | None = None) -> dict:
     """Per-view PSNR / SSIM / cues of renders by field renderer ``r`` at field-frame ``poses`` against the truth,
     and their summary. ``ref_depth``: the run's median true depth (fog-wall test; default: these views').
     ``unseen`` (N,H,W) bool, from :func:`unseen_pixels`: also the share of each view that no training view saw, the
-    PSNR of the rest (``psnr_seen``), and the summary over the views of which at most ``UNSEEN_MAX`` was unseen."""
+    PSNR of the rest (``psnr_seen``), and the summary over the views of which at most ``UNSEEN_MAX`` was unseen.
+    ``bound_depth`` (the source frames' median true depth, same units as ``truth_depth``): also each view's
+    :func:`footprint_bound` and, over the views nearer than the run, the mean bound beside their mean PSNR."""
     from nvsaug.render.trust import image_confidence
 
     if ref_depth is None:
@@ -669,6 +692,8 @@ def score_views(r, poses: np.ndarray, camera, truth: np.ndarray, truth_depth: np
             keep = ~unseen[k]
             views[-1].update(unseen_share=float(unseen[k].mean()),
                              psnr_seen=_psnr(out.rgb[keep][None], gt[keep][None]) if keep.any() else float("nan"))
+        if bound_depth is not None:
+            views[-1]["footprint_bound"] = footprint_bound(gt, gd, bound_depth)
     p = np.array([v["psnr"] for v in views])
     t = np.array([v["trust"] for v in views])
     good, kept = p >= 20.0, t >= 0.5
@@ -694,6 +719,13 @@ def score_views(r, poses: np.ndarray, camera, truth: np.ndarray, truth_depth: np
                     seen_views_below_20=int((sv & ~good).sum()),
                     seen_pixels_psnr_mean=float(np.nanmean(ps)), seen_pixels_psnr_min=float(np.nanmin(ps)),
                     unseen_views_kept=int((~sv & kept).sum()))
+    if bound_depth is not None:
+        b = np.array([v["footprint_bound"] for v in views])
+        near = np.isfinite(b)
+        summ.update(near_views=int(near.sum()),
+                    near_views_psnr_mean=float(p[near].mean()) if near.any() else float("nan"),
+                    near_views_bound_mean=float(b[near].mean()) if near.any() else float("nan"),
+                    near_views_bound_min=float(b[near].min()) if near.any() else float("nan"))
     return {"summary": summ, "views": views}
 
 
@@ -775,7 +807,8 @@ def moved_case(name: str, minutes: float, threads: int, fresh: bool, eval_width:
             r = load_field(field_dir, device="cpu", checkpoint=ck)
             hv = score_views(r, T_rec[held], cam, truth_h, truth_hd * s)
             ref = float(np.median(truth_hd[truth_hd > 0]) * s)
-            mv = score_views(r, T_mv_field, cam, truth, truth_d, ref, unseen)
+            mv = score_views(r, T_mv_field, cam, truth, truth_d, ref, unseen,
+                             float(np.median(src_depth[src_depth > 0]) * s))
             p_pose = np.array([_psnr(r.render(T, cam).rgb, gt) for T, gt in zip(T_mv_pose, truth)])
             res["at"][m if isinstance(m, str) else f"{m:g}"] = {
                 "heldout_psnr": hv["summary"]["psnr_mean"], "moved": mv["summary"], "moved_views": mv["views"],
@@ -792,8 +825,8 @@ def moved_tables(rows: list[dict]) -> str:
     lines = ["Moved poses (depth offset ±0.75 m, standoff ±0.6 m; true renders; trust kept = trust ≥ 0.5)", "",
              "| case | variant | min | steps | held-out | moved mean | median | min | < 20 dB | fog walls | "
              "ρ(trust) | ρ(conf) | kept | kept min | precision | recall | via pose: mean / min | "
-             "seen views: n / mean / min |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "seen views: n / mean / min | nearer than the run: n / mean / footprint bound |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if r.get("status") != "ok":
             lines.append(f"| {r['case']} | {r.get('status')}: {r.get('error', '')} |")
@@ -805,11 +838,13 @@ def moved_tables(rows: list[dict]) -> str:
                 vp = f"{vs['psnr_mean']:.2f} / {vs['psnr_min']:.2f}" if vs else "–"
                 sv = (f"{mv['seen_views']} / {mv['seen_views_psnr_mean']:.2f} / {mv['seen_views_psnr_min']:.2f}"
                       if "seen_views" in mv else "–")
+                nv = (f"{mv['near_views']} / {mv['near_views_psnr_mean']:.2f} / {mv['near_views_bound_mean']:.2f}"
+                      if "near_views" in mv else "–")
                 lines.append(f"| {r['case']} | {v} | {m} | {res['train']['steps']} | {a['heldout_psnr']:.2f} | "
                              f"{mv['psnr_mean']:.2f} | {mv['psnr_median']:.2f} | {mv['psnr_min']:.2f} | "
                              f"{mv['share_below_20'] * 100:.0f} % | {mv['fog_walls']} | {mv['spearman']['trust']:.2f} | "
                              f"{mv['spearman']['confidence']:.2f} | {mv['kept_share'] * 100:.0f} % | "
-                             f"{mv['kept_min_psnr']:.2f} | {mv['precision']:.2f} | {mv['recall']:.2f} | {vp} | {sv} |")
+                             f"{mv['kept_min_psnr']:.2f} | {mv['precision']:.2f} | {mv['recall']:.2f} | {vp} | {sv} | {nv} |")
     for r in rows:
         d = r.get("sfm_deformation")
         if d:
