@@ -665,13 +665,13 @@ UNSEEN_MAX = 0.05
 
 def score_views(r, poses: np.ndarray, camera, truth: np.ndarray, truth_depth: np.ndarray,
                 ref_depth: float | None = None, unseen: np.ndarray | None = None,
-                bound_depth: float | None = None) -> dict:
+                bounds: np.ndarray | None = None) -> dict:
     """Per-view PSNR / SSIM / cues of renders by field renderer ``r`` at field-frame ``poses`` against the truth,
     and their summary. ``ref_depth``: the run's median true depth (fog-wall test; default: these views').
     ``unseen`` (N,H,W) bool, from :func:`unseen_pixels`: also the share of each view that no training view saw, the
     PSNR of the rest (``psnr_seen``), and the summary over the views of which at most ``UNSEEN_MAX`` was unseen.
-    ``bound_depth`` (the source frames' median true depth, same units as ``truth_depth``): also each view's
-    :func:`footprint_bound` and, over the views nearer than the run, the mean bound beside their mean PSNR."""
+    ``bounds`` (N,), each view's :func:`footprint_bound`: also, over the views nearer than the run (finite bound),
+    the mean bound beside their mean PSNR."""
     from nvsaug.render.trust import image_confidence
 
     if ref_depth is None:
@@ -692,8 +692,8 @@ def score_views(r, poses: np.ndarray, camera, truth: np.ndarray, truth_depth: np
             keep = ~unseen[k]
             views[-1].update(unseen_share=float(unseen[k].mean()),
                              psnr_seen=_psnr(out.rgb[keep][None], gt[keep][None]) if keep.any() else float("nan"))
-        if bound_depth is not None:
-            views[-1]["footprint_bound"] = footprint_bound(gt, gd, bound_depth)
+        if bounds is not None:
+            views[-1]["footprint_bound"] = float(bounds[k])
     p = np.array([v["psnr"] for v in views])
     t = np.array([v["trust"] for v in views])
     good, kept = p >= 20.0, t >= 0.5
@@ -719,8 +719,8 @@ def score_views(r, poses: np.ndarray, camera, truth: np.ndarray, truth_depth: np
                     seen_views_below_20=int((sv & ~good).sum()),
                     seen_pixels_psnr_mean=float(np.nanmean(ps)), seen_pixels_psnr_min=float(np.nanmin(ps)),
                     unseen_views_kept=int((~sv & kept).sum()))
-    if bound_depth is not None:
-        b = np.array([v["footprint_bound"] for v in views])
+    if bounds is not None:
+        b = np.asarray(bounds, float)
         near = np.isfinite(b)
         summ.update(near_views=int(near.sum()),
                     near_views_psnr_mean=float(p[near].mean()) if near.any() else float("nan"),
@@ -757,6 +757,8 @@ def moved_case(name: str, minutes: float, threads: int, fresh: bool, eval_width:
     T_mv_field = via_source_camera(T_mv, src, T_gt, T_rec, scales)
     truth, truth_d = true_views(sc["scene"], sc["turbidity"], T_mv, W, H)
     truth_d = truth_d * s
+    run_depth = float(np.median(src_depth[src_depth > 0]) * s)     # the source frames' median true depth
+    bounds = np.array([footprint_bound(gt, gd, run_depth) for gt, gd in zip(truth, truth_d)])
     z_run = T_gt[:, 2, 3]
     row = {"case": name, "status": "ok", **sc, "images": len(rec.poses), "eval_size": f"{W}x{H}",
            "preset": preset_name, "minutes": minutes, "moved_views": len(T_mv),
@@ -807,8 +809,7 @@ def moved_case(name: str, minutes: float, threads: int, fresh: bool, eval_width:
             r = load_field(field_dir, device="cpu", checkpoint=ck)
             hv = score_views(r, T_rec[held], cam, truth_h, truth_hd * s)
             ref = float(np.median(truth_hd[truth_hd > 0]) * s)
-            mv = score_views(r, T_mv_field, cam, truth, truth_d, ref, unseen,
-                             float(np.median(src_depth[src_depth > 0]) * s))
+            mv = score_views(r, T_mv_field, cam, truth, truth_d, ref, unseen, bounds)
             p_pose = np.array([_psnr(r.render(T, cam).rgb, gt) for T, gt in zip(T_mv_pose, truth)])
             res["at"][m if isinstance(m, str) else f"{m:g}"] = {
                 "heldout_psnr": hv["summary"]["psnr_mean"], "moved": mv["summary"], "moved_views": mv["views"],
