@@ -130,7 +130,7 @@ def throughput(presets: list[str], threads: int, quick: bool) -> list[dict]:
                     conf.inference_dtype = "auto"
 
             def train():
-                sigma, rgb = field(x, d, field.appearance(img))
+                sigma, rgb, _ = field(x, d, field.appearance(img))
                 loss = sigma.mean() + ((rgb - 0.5) ** 2).mean()
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
@@ -511,12 +511,22 @@ VARIANTS = {
     "plain": dict(water_medium=False, depth_weight=0.0, free_space_weight=0.0, lamp=False),
     "water": dict(water_medium=True, depth_weight=0.0, free_space_weight=0.0, lamp=False),
     "water-fs": dict(water_medium=True, lamp=False),
-    "water-fs-lamp": dict(water_medium=True, lamp=True),                 # the defaults
+    "water-fs-lamp": dict(water_medium=True, lamp=True),                 # the defaults (session 14)
+    # the defaults of sessions 12–13: one lamp share, RGB exposure gains, an 8-d appearance code
+    "water-fs-lamp-s12": dict(water_medium=True, lamp=True, lamp_local=False, exposure_colour=True, appearance_dim=8),
     "water-fs-lamp-r512": dict(water_medium=True, lamp=True, max_resolution=512),   # the finest level before s10
     "water-fs-lamp-no-open": dict(water_medium=True, lamp=True, open_water_weight=0.0),  # the defaults before s12
     "water-fs-lamp-robust": dict(water_medium=True, lamp=True, robust=True),
     "water-fs-lamp-sh1": dict(water_medium=True, lamp=True, sh_degree=1),    # colour independent of view direction
     "water-fs-lamp-t17": dict(water_medium=True, lamp=True, log2_table_size=17),   # 4× the hash table
+    # session 14's steps from the s12 defaults: per-point lamp share (prior 1e-4 / 1e-6 / 0), then one exposure
+    # gain per frame, then no appearance code (= the defaults)
+    "water-fs-lamp-local-w4": dict(water_medium=True, lamp=True, exposure_colour=True, appearance_dim=8,
+                                   lamp_local_weight=1e-4),
+    "water-fs-lamp-local": dict(water_medium=True, lamp=True, exposure_colour=True, appearance_dim=8),
+    "water-fs-lamp-local-w0": dict(water_medium=True, lamp=True, exposure_colour=True, appearance_dim=8,
+                                   lamp_local_weight=0.0),
+    "water-fs-lamp-local-grey": dict(water_medium=True, lamp=True, appearance_dim=8),
 }
 
 

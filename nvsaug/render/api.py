@@ -139,7 +139,7 @@ def load_field(field_dir: Path | str, device: str = "auto", checkpoint: Path | s
     if not {"config", "n_images", "box", "model"} <= set(st):
         raise DatasetError(ck, f"not an nvsaug field checkpoint (keys {sorted(st)[:6]}); {fix}")
     # fields written before the lamp / the exposure model had none
-    conf = FieldConfig.from_dict({"lamp": False, "exposure": False, **st["config"]})
+    conf = FieldConfig.from_dict({"lamp": False, "exposure": False, "lamp_local": False, "exposure_colour": True, **st["config"]})
     if dev.type != "cpu":
         conf.use_fused = False
     model = FieldModel(conf, int(st["n_images"]), SceneBox.from_dict(st["box"])).to(dev)

@@ -22,8 +22,14 @@ def train_field_cmd(
     water: Optional[bool] = typer.Option(None, "--water/--no-water", help="SeaThru-style water medium (default on underwater; --no-water: plain field)"),
     lamp: Optional[bool] = typer.Option(None, "--lamp/--no-lamp", help="model a lamp at the camera (nearer = "
                                         "brighter; default on, nvsaug.render.lamp)"),
-    exposure: Optional[bool] = typer.Option(None, "--exposure/--no-exposure", help="a per-frame RGB gain on the "
+    lamp_local: Optional[bool] = typer.Option(None, "--lamp-local/--no-lamp-local", help="a lamp share per surface "
+                                              "point (a lamp-lit structure before a daylit seabed)"),
+    exposure: Optional[bool] = typer.Option(None, "--exposure/--no-exposure", help="a per-frame gain on the "
                                             "whole pixel (camera auto-exposure, lamp drift; default on)"),
+    exposure_colour: Optional[bool] = typer.Option(None, "--exposure-colour/--exposure-grey", help="per-channel "
+                                                   "frame gains (white-balance drift) or one gain per frame"),
+    appearance_dim: Optional[int] = typer.Option(None, "--appearance-dim", help="per-image appearance code size "
+                                                 "(0 = none: frames differ by their exposure gain only)"),
     open_water_weight: Optional[float] = typer.Option(None, "--open-water-weight", help="with a water medium: cost of "
                                                       "object weight beyond the scene box (default 3e-4, 0 = off)"),
     depth_weight: Optional[float] = typer.Option(None, "--depth-weight", help="keypoint-depth prior weight (RECON "
@@ -44,7 +50,8 @@ def train_field_cmd(
     if minutes is not None and iters is not None:
         raise typer.BadParameter("give either --minutes or --iters, not both")
     conf = preset(preset_name, seed=seed, device=device, robust=robust, water_medium=water, distortion_weight=distortion,
-                  lamp=lamp, exposure=exposure, open_water_weight=open_water_weight, depth_weight=depth_weight, free_space_weight=free_space_weight,
+                  lamp=lamp, lamp_local=lamp_local, exposure=exposure, exposure_colour=exposure_colour,
+                  appearance_dim=appearance_dim, open_water_weight=open_water_weight, depth_weight=depth_weight, free_space_weight=free_space_weight,
                   image_max_width=max_width, threads=threads, minutes=minutes, max_iters=iters)
     final = train_field(conf, recon, out, resume=resume, overwrite=overwrite, progress=not quiet) / FINAL
     import json

@@ -30,7 +30,11 @@ class FieldConfig:
     colour_hidden_dim: int = 64
     colour_layers: int = 2
     sh_degree: int = 4            # 4 → 16 coefficients (degrees 0..3)
-    appearance_dim: int = 8
+    # per-image appearance code into the colour MLP (nerfacto's; renders use the trained images' mean). Off by
+    # default: one mapping run changes between frames by exposure and lamp, which the exposure gain and the lamp
+    # model hold; the code took up what the water and the lamp do with range instead (synthetic pillar at equal
+    # work: held-out 32.63 → 33.46 dB, moved mean 25.65 → 25.97 without it). Runs over changing daylight: 8
+    appearance_dim: int = 0
     # --- scene -----------------------------------------------------------------------------
     bounds_percentile: float = 1.0   # robust bounds of the sparse points (percent cut on each side)
     bounds_margin: float = 0.1       # fraction added to the bounding box half-size
@@ -53,15 +57,28 @@ class FieldConfig:
     medium_lr: float = 1e-2          # Adam lr of the medium's 9 parameters (decayed like the field's)
     medium_init_sigma: float = 0.1   # σ_attn = σ_bs at the start, 1/m; c_bs starts at the data's veiling light
     medium_start: int = 100          # the medium's parameters are frozen before this step
-    # per-image exposure: the rendered pixel × g_j = exp(e_j) (RGB, one per training image, 0 at the start, learned
+    # per-image exposure: the rendered pixel × g_j = exp(e_j) (one per training image, 0 at the start, learned
     # at medium_lr from medium_start); renders without an image use the training images' geometric mean. A camera's
     # auto-exposure or a lamp's drift scales the whole frame, water included; the appearance code reaches only the
     # object's colour, so without it the field paints opaque density into open water to follow the frames' gain
     exposure: bool = True
+    # per-channel exposure gains (a camera's white balance drifting frame to frame); off (default): one gain per
+    # frame, g_j = exp(mean_c e_jc) on all channels. RGB gains take up the colour cast that the water's per-channel
+    # attenuation gives a frame at another range (synthetic pillar: R−G log-gain against frame depth −0.042/m,
+    # r = −0.68). σ_attn stays near its start either way (0.10/m in red where the water has 0.32: over a run's ranges
+    # the colour absorbs it); starting it at the true value gained only 0.15 dB at moved poses
+    exposure_colour: bool = False
     # --- the vehicle's lamp (a light at the camera, nvsaug.render.lamp) ---------------------------------
     lamp: bool = True                # surface colour × (a + b·spot(φ)·(s_ref/s)²·e^{−σ_attn (s − s_ref)}); --no-lamp
     lamp_ref_m: float | None = None  # s_ref: None = the median keypoint range of the RECON (else 1 m)
     lamp_gamma: float = 2.2          # the frames' encoding: light adds in linear radiance (1 = linear frames)
+    # per-point lamp share: the share m = b/(a+b) becomes sigmoid(logit m + δ(x)), δ a linear head on the geometry
+    # features (0 at the start); a surface the lamp lights more than the scene's average (a pillar in front of a
+    # daylit seabed) brightens faster as the camera nears it. Prior lamp_local_weight·Σ w_i δ_i² per ray pulls δ
+    # to 0 where nothing else moves it; at 1e-4 it held every share within 0.3–0.6 on the pillar (moved mean
+    # 25.56 dB), at 1e-6 they spread 0.01–0.96 (25.58, kept worst 22.3 dB), at 0 the worst view fell to 15.4 dB
+    lamp_local: bool = True
+    lamp_local_weight: float = 1e-6
     # --- training ----------------------------------------------------------------------------------
     rays_per_batch: int = 2048
     max_iters: int = 2000

@@ -180,6 +180,11 @@ class Field(nn.Module):
             self.medium_bs = nn.Parameter(torch.full((3,), -2.0))
             self.medium_colour = nn.Parameter(torch.zeros(3))
         self.lamp = Lamp(conf.lamp_gamma) if conf.lamp else None
+        # per-point lamp-share offset δ(x) = w·g + b from the geometry features (0 at the start: the global share)
+        self.lamp_head = nn.Linear(conf.geo_feat_dim, 1) if conf.lamp and conf.lamp_local else None
+        if self.lamp_head is not None:
+            nn.init.zeros_(self.lamp_head.weight)
+            nn.init.zeros_(self.lamp_head.bias)
         self.exposure = nn.Embedding(max(n_images, 1), 3) if conf.exposure else None   # log-gain e_j per image
         if self.exposure is not None:
             nn.init.zeros_(self.exposure.weight)
@@ -207,9 +212,17 @@ class Field(nn.Module):
             return self.appearance.weight.mean(0, keepdim=True).expand(n, -1)
         return self.appearance(image_idx)
 
-    def forward(self, x: torch.Tensor, d: torch.Tensor, app: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """σ (R,K), rgb (R,K,3) at points ``x`` (R,K,3) (normalised world) on rays with unit directions
-        ``d`` (R,3) and appearance codes ``app`` (R,A).
+    def lamp_logit(self, geo: torch.Tensor) -> torch.Tensor | None:
+        """Per-point lamp-share offset δ (B,) fp32 from geometry features (B, geo), or None (no per-point share)."""
+        if self.lamp_head is None:
+            return None
+        return F.linear(geo.float(), self.lamp_head.weight, self.lamp_head.bias)[:, 0]
+
+    def forward(self, x: torch.Tensor, d: torch.Tensor, app: torch.Tensor
+                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """σ (R,K), rgb (R,K,3) and the lamp-share offsets δ (R,K) (None without a per-point share,
+        :meth:`lamp_logit`) at points ``x`` (R,K,3) (normalised world) on rays with unit directions ``d`` (R,3)
+        and appearance codes ``app`` (R,A).
 
         The colour MLP's first layer ``W·[g, SH(d), a] + b`` is split into a per-sample part ``W_g·g`` and a
         per-ray part ``W_{d,a}·[SH(d), a] + b`` (the same for the K samples of a ray).
@@ -228,15 +241,18 @@ class Field(nn.Module):
             h = torch.relu(h).reshape(R * K, -1)
             logits = self.colour_mlp[2:](h)
         rgb = torch.sigmoid(logits.float())
-        return sigma.reshape(R, K), rgb.reshape(R, K, 3)
+        delta = self.lamp_logit(geo)
+        return sigma.reshape(R, K), rgb.reshape(R, K, 3), None if delta is None else delta.reshape(R, K)
 
-    def _forward_blocks(self, x: torch.Tensor, per_ray_in: torch.Tensor, mode: str) -> tuple[torch.Tensor, torch.Tensor]:
+    def _forward_blocks(self, x: torch.Tensor, per_ray_in: torch.Tensor, mode: str
+                        ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """Gradient-free CPU path (``mode`` onednn = bf16 or blocked = fp32): encoding → density MLP → colour MLP on
         blocks of rays, so the activations stay in cache; the colour MLP's input is the concatenation
         ``[g, SH(d), a]``."""
         R, K = x.shape[:2]
         sigma = torch.empty(R, K, device=x.device)
         rgb = torch.empty(R, K, 3, device=x.device)
+        delta = torch.empty(R, K, device=x.device) if self.lamp_head is not None else None
         per_ray_in = per_ray_in.to(torch.bfloat16 if mode == "onednn" else torch.float32)
         step = max(1, _ROW_BLOCK // K)
         for r0 in range(0, R, step):
@@ -244,15 +260,22 @@ class Field(nn.Module):
             n = r1 - r0
             sig, geo = self.density_head(self.encode(x[r0:r1].reshape(n * K, 3)), mode)
             sigma[r0:r1] = sig.reshape(n, K)
+            if delta is not None:
+                delta[r0:r1] = self.lamp_logit(geo).reshape(n, K)
             inp = torch.cat([geo.reshape(n, K, -1), per_ray_in[r0:r1, None, :].expand(n, K, -1)], dim=-1)
             rgb[r0:r1] = torch.sigmoid(run_mlp(self.colour_mlp, inp.reshape(n * K, -1), mode).float()).reshape(n, K, 3)
-        return sigma, rgb
+        return sigma, rgb, delta
 
     def exposure_gain(self, image_idx: torch.Tensor | None) -> torch.Tensor | None:
         """Per-ray gain ``exp(e_j)`` (R,3) of the rays' images, or None (no exposure model / no image)."""
         if self.exposure is None or image_idx is None:
             return None
-        return torch.exp(self.exposure(image_idx))
+        return torch.exp(self.log_gain(self.exposure(image_idx)))
+
+    def log_gain(self, e: torch.Tensor) -> torch.Tensor:
+        """Log-gains (…,3) from exposure parameters ``e`` (…,3): as they are, or their channel mean on all three
+        (``FieldConfig.exposure_colour`` off: one gain per frame)."""
+        return e if self.conf.exposure_colour else e.mean(-1, keepdim=True).expand_as(e)
 
     def medium(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None:
         if not self.water_medium:

@@ -20,6 +20,13 @@ grows 1.55× from 1.6 to 1.0 m and 1.24× from 1.0 to 0.8 m; the linear inverse 
 same surface seen from different ranges in the mapping run; a view nearer than any training view then renders the
 brighter surface it sees, and a farther one the darker, instead of the mapping run's brightness. Without a lamp
 in the data ``b`` stays small.
+
+Per-point share (``FieldConfig.lamp_local``): one global share cannot hold a structure lit mostly by the lamp in
+front of a seabed lit mostly by daylight (the synthetic pillar: ≈ 0.7 of the pillar's light is the lamp's, 0.48 of
+the whole frames'). With an offset ``δ(x)`` from the field's geometry features the share becomes
+``m(x) = sigmoid(log b − log a + δ(x))`` (δ soft-bounded to ±4, ``4·tanh(δ_raw/4)``) at an unchanged total ``a + b``:
+``L_lin = (a + b)·(1 − m(x) + m(x)·spot(φ)·(s_ref/s)²·e^{−σ_attn (s − s_ref)})``, so δ changes only how fast a
+point brightens with nearness, and δ = 0 is the global lamp.
 """
 
 from __future__ import annotations
@@ -32,6 +39,11 @@ from torch import nn
 KNOT_STEP_DEG = 10.0
 N_KNOTS = 7                # 0°, 10°, …, 60°
 MIN_RANGE_SHARE = 0.35     # s_min = 0.35·s_ref: ≤ 8× the reference light (a haze blob at the camera must not glow)
+# per-point share offset |δ| ≤ 4 (a global share of 0.5 spans 0.02–0.98), and L ≥ 1e-6 before L^{1/γ}: a saturated
+# share (m = 1) at a range the lamp no longer reaches gave L = 0, an infinite gradient of the power and NaN at once
+# (turbid water, the step the lamp's parameters started to learn)
+LOCAL_LOGIT_MAX = 4.0
+MIN_LIGHT = 1e-6
 _SP_INV_HALF = math.log(math.expm1(0.5))
 _SP_INV_ONE = math.log(math.expm1(1.0))
 
@@ -56,15 +68,26 @@ class Lamp(nn.Module):
         f = x - i0
         return knots[i0] * (1 - f) + knots[i0 + 1] * f
 
-    def light(self, s: torch.Tensor, cos_phi: torch.Tensor, attn: torch.Tensor | None) -> torch.Tensor:
-        """``L`` (R,K,3) at sample ranges ``s`` (R,K) in metres on rays with ``cos_phi`` (R,)."""
+    def light(self, s: torch.Tensor, cos_phi: torch.Tensor, attn: torch.Tensor | None,
+              share_logit: torch.Tensor | None = None) -> torch.Tensor:
+        """``L`` (R,K,3) at sample ranges ``s`` (R,K) in metres on rays with ``cos_phi`` (R,).
+
+        ``share_logit`` δ (R,K): per-point lamp share ``m(x) = sigmoid(log b − log a + 4·tanh(δ/4))`` at an unchanged total
+        ``a + b`` (the light at ``s_ref`` on the axis), ``L_lin = (a + b)·(1 − m + m·g)`` with ``g`` the lamp's
+        spot × fall-off × attenuation; δ = 0 is the global ``a + b·g``."""
         sp = nn.functional.softplus
         ref = self.ref_m
         fall = (ref / s.clamp_min(MIN_RANGE_SHARE * ref)) ** 2                       # (R,K)
-        lit = (self.spot(cos_phi)[:, None] * fall)[..., None] * sp(self.power)      # (R,K,3)
+        g = (self.spot(cos_phi)[:, None] * fall)[..., None]                          # (R,K,1)
         if attn is not None:
-            lit = lit * torch.exp(-attn * (s[..., None] - ref))
-        L = sp(self.ambient) + lit
+            g = g * torch.exp(-attn * (s[..., None] - ref))
+        a, b = sp(self.ambient), sp(self.power)
+        if share_logit is None:
+            L = a + b * g
+        else:
+            delta = LOCAL_LOGIT_MAX * torch.tanh(share_logit.float() / LOCAL_LOGIT_MAX)
+            m = torch.sigmoid(torch.log(b) - torch.log(a) + delta[..., None])
+            L = ((a + b) * (1 - m + m * g)).clamp_min(MIN_LIGHT)
         return L if self.inv_gamma == 1.0 else L ** self.inv_gamma
 
     def summary(self) -> dict:

@@ -40,10 +40,11 @@ class FieldModel(torch.nn.Module):
         e = self.field.exposure
         if e is None:
             return None
+        w = self.field.log_gain(e.weight)
         if image_idx is not None:
-            return torch.exp(e.weight[int(image_idx)])[None].detach()
+            return torch.exp(w[int(image_idx)])[None].detach()
         m = self.trained_images
-        return torch.exp((e.weight[m] if m.any() else e.weight).mean(0))[None].detach()
+        return torch.exp((w[m] if m.any() else w).mean(0))[None].detach()
 
     def appearance_for(self, image_idx: int | None, n: int) -> torch.Tensor:
         if image_idx is None:

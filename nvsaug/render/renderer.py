@@ -12,7 +12,8 @@ For intervals ``[t_i, t_{i+1})`` (metres ``s = t·scale``, ``δ_i = s_{i+1} − 
   water *behind* a surface inside its interval; the exact form stops at the surface, so a render at a new
   standoff gets the haze of that distance.
 
-With the camera lamp (:mod:`nvsaug.render.lamp`) every ``c_i`` is first lit: ``c_i ⊙ L(s̄_i, φ)``. With per-image
+With the camera lamp (:mod:`nvsaug.render.lamp`) every ``c_i`` is first lit: ``c_i ⊙ L(s̄_i, φ)`` (with a per-point
+lamp share, ``L(s̄_i, φ, δ_i)``; ``lamp_prior = Σ w_i δ_i²`` per ray). With per-image
 exposure the composite is scaled last, ``C ⊙ exp(e_j)`` (``gain``).
 
 Depth is along the optical axis: ``D = z_scale·Σ w_i s̄_i / Σ w_i`` (``s̄`` the interval midpoint); its std
@@ -37,15 +38,15 @@ class RayBundle:
     image_idx: torch.Tensor | None  # (R,) long, or None = mean appearance
 
 
-def composite(sigma, rgb, t0, t1, scale, medium=None, background=None, lamp=None, cos_phi=None):
+def composite(sigma, rgb, t0, t1, scale, medium=None, background=None, lamp=None, cos_phi=None, lamp_logit=None):
     """Composite (R,K) densities (per normalised unit) and (R,K,3) colours; returns rgb, weights, acc, s_mid.
 
     ``lamp`` (:class:`nvsaug.render.lamp.Lamp`) lights the colours first, ``c ⊙ L(s̄_i, φ)``, with ``cos_phi`` (R,)
-    the rays' angle to the optical axis."""
+    the rays' angle to the optical axis and ``lamp_logit`` (R,K) the per-point share offsets δ (or None)."""
     s0, s1 = t0 * scale, t1 * scale
     delta = (s1 - s0).clamp_min(0)
     if lamp is not None:
-        rgb = rgb * lamp.light(0.5 * (s0 + s1), cos_phi, medium[0] if medium is not None else None)
+        rgb = rgb * lamp.light(0.5 * (s0 + s1), cos_phi, medium[0] if medium is not None else None, lamp_logit)
     sd = sigma * (delta / scale)                       # σ is per normalised unit
     alpha = 1 - torch.exp(-sd)
     logT = torch.cumsum(sd, dim=1)
@@ -98,9 +99,9 @@ def render_rays(field: Field, grid: OccupancyGrid, rays: RayBundle, edges: torch
     x = rays.origins[:, None, :] + rays.dirs[:, None, :] * tm[..., None]
     if app is None:
         app = field.appearance_code(rays.image_idx, R, x.device)
-    sigma, rgb = field(x, rays.dirs, app)
+    sigma, rgb, lamp_logit = field(x, rays.dirs, app)
     out, w, acc, s_mid = composite(sigma, rgb, t0, t1, scale, field.medium(), field.background, field.lamp,
-                                   rays.z_scale)
+                                   rays.z_scale, lamp_logit)
     if gain is None:
         gain = field.exposure_gain(rays.image_idx)
     if gain is not None:
@@ -111,5 +112,6 @@ def render_rays(field: Field, grid: OccupancyGrid, rays: RayBundle, edges: torch
     var = (w * (z - depth[:, None]) ** 2).sum(1) / accc
     return {"rgb": out, "acc": acc, "depth": depth, "depth_std": var.clamp_min(0).sqrt(), "weights": w,
             "t0": t0, "t1": t1,
-            "n_coarse": int(mask.sum()), "n_fine": R * K}
+            "n_coarse": int(mask.sum()), "n_fine": R * K,
+            "lamp_prior": (w * lamp_logit.float() ** 2).sum(1) if lamp_logit is not None else None}
 

@@ -349,6 +349,8 @@ class Trainer:
         if c.water_medium and c.open_water_weight > 0:
             ol = beyond_box_weight(out["weights"], out["t0"], out["t1"], rays.origins[:n_main], rays.dirs[:n_main])
             loss, open_l = loss + c.open_water_weight * ol, float(ol.detach())
+        if full.get("lamp_prior") is not None and c.lamp_local_weight > 0:
+            loss = loss + c.lamp_local_weight * full["lamp_prior"].mean()
         if dep is not None:
             loss = loss + ((full["rgb"][n_main:] - dtarget) ** 2).mean() * (len(t_star) / n_main)
             if c.depth_weight > 0:

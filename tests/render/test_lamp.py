@@ -88,3 +88,78 @@ def test_lamp_learned_from_range_renders_a_nearer_view(tmp_path, n_train):
     print("lamp vs no lamp, PSNR at nearer views", scores, "lamp share", share)
     assert scores[True] > scores[False] + 1.0, scores
     assert share > 0.2, share
+
+
+def _set_lamp(lamp: Lamp, a, b, ref=1.0):
+    with torch.no_grad():
+        lamp.ambient.copy_(torch.log(torch.expm1(torch.as_tensor(a, dtype=torch.float32))))
+        lamp.power.copy_(torch.log(torch.expm1(torch.as_tensor(b, dtype=torch.float32))))
+        lamp.ref_m.fill_(ref)
+
+
+def test_per_point_share_keeps_the_light_at_the_reference_and_changes_its_fall_off():
+    lamp = Lamp(gamma=1.0)
+    _set_lamp(lamp, [0.2, 0.3, 0.4], [0.6, 0.5, 0.4])
+    s = torch.tensor([[0.6, 1.0, 2.0]])
+    one = torch.ones(1)
+    glob = lamp.light(s, one, None)
+    assert torch.allclose(lamp.light(s, one, None, torch.zeros(1, 3)), glob)          # δ = 0: the global share
+    more = lamp.light(s, one, None, torch.full((1, 3), 2.0))                            # more lamp-lit point
+    less = lamp.light(s, one, None, torch.full((1, 3), -2.0))
+    assert torch.allclose(more[0, 1], glob[0, 1]) and torch.allclose(less[0, 1], glob[0, 1])   # same at s_ref
+    ratio = lambda L: L[0, 0] / L[0, 2]                                                 # 0.6 m against 2 m
+    assert bool((ratio(more) > ratio(glob)).all()) and bool((ratio(glob) > ratio(less)).all())
+    # the share itself: m = sigmoid(log b − log a + 4 tanh(δ/4)), L = (a + b)(1 − m + m (s_ref/s)²)
+    m = torch.sigmoid(torch.log(torch.tensor([0.6, 0.5, 0.4]) / torch.tensor([0.2, 0.3, 0.4])) + 4 * np.tanh(0.5))
+    assert torch.allclose(more[0, 2], torch.tensor([0.8, 0.8, 0.8]) * (1 - m + m * 0.25), atol=1e-5)
+    # a saturated share where the lamp no longer reaches: the light stays positive and its gradient finite
+    enc = Lamp(gamma=2.2)
+    enc.load_state_dict(lamp.state_dict())
+    delta = torch.full((1, 2), 50.0, requires_grad=True)
+    far = torch.tensor([[0.5, 400.0]])
+    L = enc.light(far, one, torch.full((3,), 0.5), delta)
+    L.sum().backward()
+    assert bool((L > 0).all()) and bool(torch.isfinite(delta.grad).all()) and bool(torch.isfinite(enc.power.grad).all())
+
+
+def test_per_point_shares_are_recovered_from_ranges():
+    """Two surfaces, one lit 90 % by the lamp and one 30 %, each seen from 0.7–1.6 m with unknown albedo: the fitted
+    per-point shares separate them (one global share cannot: it fits neither)."""
+    torch.manual_seed(0)
+    s = torch.linspace(0.7, 1.6, 10)[None].expand(2, 10)                                # (points, views)
+    true_m = torch.tensor([0.9, 0.3])
+    albedo = torch.tensor([[0.5, 0.4, 0.3], [0.3, 0.5, 0.6]])
+    obs = albedo[:, None, :] * ((1 - true_m[:, None]) + true_m[:, None] * (1.0 / s) ** 2)[..., None]
+    lamp = Lamp(gamma=1.0)
+    delta = torch.zeros(2, 1, requires_grad=True)
+    colour = torch.full((2, 1, 3), 0.0, requires_grad=True)
+    opt = torch.optim.Adam([delta, colour, lamp.ambient, lamp.power], lr=0.05)
+    for _ in range(1500):
+        pred = torch.sigmoid(colour) * lamp.light(s, torch.ones(2), None, delta.expand(2, 10))
+        loss = ((pred - obs) ** 2).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    a, b = torch.nn.functional.softplus(lamp.ambient), torch.nn.functional.softplus(lamp.power)
+    got = torch.sigmoid(torch.log(b / a)[None] + delta.detach())                       # (points, channels)
+    assert torch.allclose(got, true_m[:, None].expand(2, 3), atol=0.05), got
+    assert float(loss.detach()) < 1e-6
+
+
+def test_field_per_point_share_starts_at_zero_and_matches_in_both_paths():
+    from nvsaug.render.field import Field
+
+    conf = tiny_conf(lamp=True, lamp_local=True, max_resolution=96)
+    f = Field(conf, n_images=3)
+    x = torch.rand(4, 5, 3) * 2 - 1
+    d = torch.nn.functional.normalize(torch.randn(4, 3), dim=-1)
+    app = f.appearance_code(None, 4, "cpu")
+    assert torch.equal(f(x, d, app)[2], torch.zeros(4, 5))
+    with torch.no_grad():
+        f.lamp_head.weight.normal_()
+        f.lamp_head.bias.fill_(0.3)
+    sig, rgb, delta = f(x, d, app)                                                    # autograd path
+    with torch.no_grad():
+        sig_b, rgb_b, delta_b = f(x, d, app)                                          # blocked inference path
+    assert delta.shape == (4, 5) and torch.allclose(delta, delta_b, atol=1e-4)
+    assert Field(tiny_conf(lamp=True, max_resolution=96), 3)(x, d, app)[2] is None    # off: no offsets

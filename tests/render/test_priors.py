@@ -309,3 +309,26 @@ def test_exposure_follows_the_frames_gain_and_keeps_open_water_empty(open_water_
     print("learned / true gain", np.round(learned / true, 3), "open water", with_exp)
     assert np.abs(learned / true - 1).max() < 0.03, learned / true
     assert with_exp["acc"] < 0.1, with_exp
+
+
+def test_grey_exposure_is_one_gain_per_frame():
+    """``exposure_colour=False``: a frame's three log-gain parameters act as their mean on every channel, in training
+    rays and in the renderer's gain (the water's colour cast with range is then left to the medium)."""
+    from nvsaug.render.field import Field
+    from nvsaug.render.model import FieldModel
+    from nvsaug.render.scene import SceneBox
+    from tests.render.conftest import tiny_conf
+
+    for colour in (True, False):
+        conf = tiny_conf(max_resolution=96, exposure_colour=colour)
+        model = FieldModel(conf, 3, SceneBox(np.zeros(3), 1.0))
+        with torch.no_grad():
+            model.field.exposure.weight[1] = torch.tensor([0.3, 0.0, -0.15])
+        model.trained_images[:] = True
+        ray_gain = model.field.exposure_gain(torch.tensor([1, 0]))
+        want = torch.exp(torch.tensor([0.3, 0.0, -0.15])) if colour else torch.full((3,), float(np.exp(0.05)))
+        assert torch.allclose(ray_gain[0], want, atol=1e-6) and torch.allclose(ray_gain[1], torch.ones(3))
+        assert torch.allclose(model.gain_for(1)[0], want, atol=1e-6)
+        assert torch.allclose(model.gain_for(None)[0], want ** (1 / 3), atol=1e-6)   # geometric mean of 3 frames
+    assert isinstance(Field(tiny_conf(max_resolution=96), 2).exposure, torch.nn.Embedding)
+
