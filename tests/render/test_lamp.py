@@ -65,7 +65,9 @@ def _psnr(a, b):
 @pytest.mark.parametrize("n_train", [16])
 def test_lamp_learned_from_range_renders_a_nearer_view(tmp_path, n_train):
     """A lamp-lit scene mapped from two standoffs: the lamp field renders a view nearer than any training view
-    better than the same field without a lamp (which keeps the mapping run's brightness)."""
+    better than the same field without a lamp (which keeps the mapping run's brightness). This toy's lamp lights
+    everything alike, which one global share models exactly: the per-point share (the default) gains less here
+    (measured: no lamp 12.7 dB, per-point 13.5, global 15.1 at 200 steps), but must still beat no lamp."""
     from nvsaug.dataset import Camera
     from nvsaug.render.api import load_field, train_field
     from nvsaug.render.toyscene import orbit_poses, render_pose, write_toy_dataset
@@ -77,16 +79,18 @@ def test_lamp_learned_from_range_renders_a_nearer_view(tmp_path, n_train):
     test = orbit_poses(4, radius=0.7, phase=0.5)             # nearer to the sphere and walls than any training view
     truth = [render_pose(T, cam, lit)[0] for T in test]
     scores, share = {}, None
-    for lamp in (True, False):
-        out = tmp_path / f"field_{lamp}"
-        train_field(tiny_conf(max_iters=200, lr=4e-2, lr_final=4e-3, holdout_every=0, lamp=lamp, lamp_ref_m=1.0, lamp_gamma=1.0,
-                              medium_start=50), ds, out, progress=False)
+    for name, kw in (("global", dict(lamp=True, lamp_local=False)), ("per-point", dict(lamp=True, lamp_local=True)),
+                     ("none", dict(lamp=False))):
+        out = tmp_path / f"field_{name}"
+        train_field(tiny_conf(max_iters=200, lr=4e-2, lr_final=4e-3, holdout_every=0, lamp_ref_m=1.0, lamp_gamma=1.0,
+                              medium_start=50, **kw), ds, out, progress=False)
         r = load_field(out, device="cpu")
-        scores[lamp] = np.mean([_psnr(r.render(T, cam).rgb, gt) for T, gt in zip(test, truth)])
-        if lamp:
+        scores[name] = np.mean([_psnr(r.render(T, cam).rgb, gt) for T, gt in zip(test, truth)])
+        if name == "global":
             share = float(np.mean(r.model.field.lamp.summary()["lamp_share"]))
-    print("lamp vs no lamp, PSNR at nearer views", scores, "lamp share", share)
-    assert scores[True] > scores[False] + 1.0, scores
+    print("PSNR at nearer views", scores, "global lamp share", share)
+    assert scores["global"] > scores["none"] + 1.0, scores
+    assert scores["per-point"] > scores["none"] + 0.3, scores
     assert share > 0.2, share
 
 
@@ -162,4 +166,4 @@ def test_field_per_point_share_starts_at_zero_and_matches_in_both_paths():
     with torch.no_grad():
         sig_b, rgb_b, delta_b = f(x, d, app)                                          # blocked inference path
     assert delta.shape == (4, 5) and torch.allclose(delta, delta_b, atol=1e-4)
-    assert Field(tiny_conf(lamp=True, max_resolution=96), 3)(x, d, app)[2] is None    # off: no offsets
+    assert Field(tiny_conf(lamp=True, lamp_local=False, max_resolution=96), 3)(x, d, app)[2] is None   # one share
