@@ -506,6 +506,8 @@ MOVED_SCENES = {
     # fish, marine snow and a tether in the mapping frames (``synth --transients``); truth stays clean
     "moved-transients": dict(scene="basin", turbidity="clear", enhance="none", transients=True),
 }
+#: the sessions-12–13 photometric choices: RGB exposure gains and an 8-d appearance code
+_S12_GAINS = dict(water_medium=True, lamp=True, exposure_colour=True, appearance_dim=8)
 #: field variants compared on every moved case (FieldConfig overrides)
 VARIANTS = {
     "plain": dict(water_medium=False, depth_weight=0.0, free_space_weight=0.0, lamp=False),
@@ -513,7 +515,7 @@ VARIANTS = {
     "water-fs": dict(water_medium=True, lamp=False),
     "water-fs-lamp": dict(water_medium=True, lamp=True),                 # the defaults (session 14)
     # the defaults of sessions 12–13: one lamp share, RGB exposure gains, an 8-d appearance code
-    "water-fs-lamp-s12": dict(water_medium=True, lamp=True, lamp_local=False, exposure_colour=True, appearance_dim=8),
+    "water-fs-lamp-s12": dict(_S12_GAINS, lamp_local=False),
     "water-fs-lamp-r512": dict(water_medium=True, lamp=True, max_resolution=512),   # the finest level before s10
     "water-fs-lamp-no-open": dict(water_medium=True, lamp=True, open_water_weight=0.0),  # the defaults before s12
     "water-fs-lamp-robust": dict(water_medium=True, lamp=True, robust=True),
@@ -521,12 +523,10 @@ VARIANTS = {
     "water-fs-lamp-t17": dict(water_medium=True, lamp=True, log2_table_size=17),   # 4× the hash table
     # session 14's steps from the s12 defaults: per-point lamp share (prior 1e-4 / 1e-6 / 0), then one exposure
     # gain per frame, then no appearance code (= the defaults)
-    "water-fs-lamp-local-w4": dict(water_medium=True, lamp=True, exposure_colour=True, appearance_dim=8,
-                                   lamp_local_weight=1e-4),
-    "water-fs-lamp-local": dict(water_medium=True, lamp=True, exposure_colour=True, appearance_dim=8),
-    "water-fs-lamp-local-w0": dict(water_medium=True, lamp=True, exposure_colour=True, appearance_dim=8,
-                                   lamp_local_weight=0.0),
-    "water-fs-lamp-local-grey": dict(water_medium=True, lamp=True, appearance_dim=8),
+    "water-fs-lamp-local-w4": dict(_S12_GAINS, lamp_local_weight=1e-4),
+    "water-fs-lamp-local": dict(_S12_GAINS),
+    "water-fs-lamp-local-w0": dict(_S12_GAINS, lamp_local_weight=0.0),
+    "water-fs-lamp-local-grey": dict(_S12_GAINS, exposure_colour=False),
 }
 
 

@@ -84,6 +84,12 @@ def beyond_box_weight(weights: torch.Tensor, t0: torch.Tensor, t1: torch.Tensor,
     return (weights * (x.abs().amax(-1) > 1.0).to(weights.dtype)).sum(1).mean()
 
 
+def lamp_share_prior(weights: torch.Tensor, lamp_logit: torch.Tensor) -> torch.Tensor:
+    """Mean over rays of ``Σ_i w_i δ_i²``: the per-point lamp-share offsets ``δ`` (R,K) where the (R,K) weights put
+    the surface; with weight ``lamp_local_weight`` it keeps δ at 0 (the global share) where nothing else moves it."""
+    return (weights * lamp_logit.float() ** 2).sum(1).mean()
+
+
 def psnr(mse_value: float, cap_db: float = 120.0) -> float:
     """PSNR (dB) of an MSE of [0, 1] images, capped at ``cap_db`` (:func:`nvsaug.qa.metrics.psnr_from_mse`)."""
     from nvsaug.qa.metrics import psnr_from_mse

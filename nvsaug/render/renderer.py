@@ -13,7 +13,7 @@ For intervals ``[t_i, t_{i+1})`` (metres ``s = t·scale``, ``δ_i = s_{i+1} − 
   standoff gets the haze of that distance.
 
 With the camera lamp (:mod:`nvsaug.render.lamp`) every ``c_i`` is first lit: ``c_i ⊙ L(s̄_i, φ)`` (with a per-point
-lamp share, ``L(s̄_i, φ, δ_i)``; ``lamp_prior = Σ w_i δ_i²`` per ray). With per-image
+lamp share, ``L(s̄_i, φ, δ_i)``; the offsets δ are returned as ``lamp_logit``). With per-image
 exposure the composite is scaled last, ``C ⊙ exp(e_j)`` (``gain``).
 
 Depth is along the optical axis: ``D = z_scale·Σ w_i s̄_i / Σ w_i`` (``s̄`` the interval midpoint); its std
@@ -113,5 +113,5 @@ def render_rays(field: Field, grid: OccupancyGrid, rays: RayBundle, edges: torch
     return {"rgb": out, "acc": acc, "depth": depth, "depth_std": var.clamp_min(0).sqrt(), "weights": w,
             "t0": t0, "t1": t1,
             "n_coarse": int(mask.sum()), "n_fine": R * K,
-            "lamp_prior": (w * lamp_logit.float() ** 2).sum(1) if lamp_logit is not None else None}
+            "lamp_logit": lamp_logit}
 

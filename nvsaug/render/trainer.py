@@ -27,7 +27,8 @@ import torch
 
 from nvsaug.dataset import Camera, DatasetError, atomic_write_json, read_dataset
 from nvsaug.render.config import FieldConfig
-from nvsaug.render.losses import RobustLoss, beyond_box_weight, distortion_loss, free_space_loss, keypoint_depth_loss, psnr
+from nvsaug.render.losses import (RobustLoss, beyond_box_weight, distortion_loss, free_space_loss, keypoint_depth_loss,
+                                  lamp_share_prior, psnr)
 from nvsaug.render.model import FieldModel  # noqa: F401 - re-exported (older imports)
 from nvsaug.render.priors import DepthObservations, estimate_veiling_light, read_keypoint_depths
 from nvsaug.render.renderer import RayBundle
@@ -349,8 +350,8 @@ class Trainer:
         if c.water_medium and c.open_water_weight > 0:
             ol = beyond_box_weight(out["weights"], out["t0"], out["t1"], rays.origins[:n_main], rays.dirs[:n_main])
             loss, open_l = loss + c.open_water_weight * ol, float(ol.detach())
-        if full.get("lamp_prior") is not None and c.lamp_local_weight > 0:
-            loss = loss + c.lamp_local_weight * full["lamp_prior"].mean()
+        if full["lamp_logit"] is not None and c.lamp_local_weight > 0:
+            loss = loss + c.lamp_local_weight * lamp_share_prior(full["weights"], full["lamp_logit"])
         if dep is not None:
             loss = loss + ((full["rgb"][n_main:] - dtarget) ** 2).mean() * (len(t_star) / n_main)
             if c.depth_weight > 0:
