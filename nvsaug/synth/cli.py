@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Optional
 
 import typer
 
@@ -25,6 +26,8 @@ def synth(
     overlay: bool = typer.Option(False, "--overlay", help="a burned-in clock (date/time text, top-left) and a "
                                  "fixed occluder (vehicle part, tether stub) in every frame, not in the ground "
                                  "truth: what nvsaug ingest's static-overlay mask must find"),
+    lamp: Optional[float] = typer.Option(None, "--lamp", help="the ROV lamp's intensity (default: the scene's; 0 = "
+                                         "lamps off, daylight only)"),
     lens: str = typer.Option("none", "--lens", help="none | barrel | fisheye: frames with a real lens's distortion, "
                              "logged with a calibration that does not match (and camera_calibration.yaml)"),
 ) -> None:
@@ -35,7 +38,7 @@ def synth(
 
     conf = SynthConfig(scene=scene, seconds=seconds, turbidity=turbidity, depth=depth, seed=seed,
                        width=width, height=height, fps=fps, format=format, lever_arm=_xyz(lever_arm), lens=lens,
-                       transients=transients, overlay=overlay)
+                       transients=transients, overlay=overlay, lamp=lamp)
     skipped = is_complete(out, conf)
     path = main(conf, out)
     run = json.loads((path / "run.json").read_text())

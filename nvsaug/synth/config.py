@@ -64,6 +64,9 @@ class SynthConfig:
     sensors: SensorConfig = field(default_factory=SensorConfig)
     lever_arm: tuple[float, float, float] = (0.0, 0.0, 0.0)  # camera centre in the body (FLU) frame, m; the
     #   USBL locates the body origin. Bags carry it in /tf_static (base_link → camera_link → camera_optical_frame)
+    #: the ROV lamp's intensity (pyrender spot light at the camera): None = the scene's (LAMP_INTENSITY), 0 = daylight
+    #   only (a shallow survey with the lamps off)
+    lamp: float | None = None
     lens: str = "none"  # none | barrel | fisheye: frames through a real lens's radial distortion, logged with a calibration
     #   that does not match (nvsaug.synth.lens); the true lens is in run.json "camera"
 
@@ -85,6 +88,8 @@ class SynthConfig:
             raise ConfigError(f"depth is world z (negative below the surface), got {self.depth}")
         if len(self.lever_arm) != 3 or max(abs(float(v)) for v in self.lever_arm) > 2.0:
             raise ConfigError(f"lever_arm must be x,y,z in metres (|v| <= 2), got {self.lever_arm}")
+        if self.lamp is not None and not 0.0 <= float(self.lamp) <= 100.0:
+            raise ConfigError(f"lamp is the lamp's intensity, 0 (off) to 100, got {self.lamp}")
         if self.lens != "none":
             from nvsaug.synth.lens import LENSES
 

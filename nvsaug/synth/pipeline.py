@@ -190,7 +190,7 @@ def main(conf: SynthConfig, out: Path | str, progress: bool = True) -> Path:
 
             ovl, rng_ovl = Overlay(conf.width, conf.height), np.random.default_rng([conf.seed, 11])
         try:
-            with Renderer(scene, render_cam, water_Kd=water.Kd) as rend:
+            with Renderer(scene, render_cam, water_Kd=water.Kd, lamp_intensity=conf.lamp) as rend:
                 for k in tqdm(range(len(t_cam)), desc=f"synth {conf.scene}", unit="frame", disable=not progress,
                               leave=False):
                     J, z = rend.render(T_wc[k])
@@ -272,16 +272,17 @@ def _msgtypes() -> dict[str, str]:
 
 
 def render_true_views(scene_name: str, T_wc: np.ndarray, width: int, height: int, turbidity: str = "clear",
-                      hfov_deg: float = 70.0) -> np.ndarray:
+                      hfov_deg: float = 70.0, lamp: float | None = None) -> np.ndarray:
     """Noise-free underwater renders (N, H, W, 3) uint8 of a built-in scene from camera-to-world poses
-    (OpenCV axes), with the camera of :func:`nvsaug.synth.render.default_camera` — ground truth for QA."""
+    (OpenCV axes), with the camera of :func:`nvsaug.synth.render.default_camera` — ground truth for QA.
+    ``lamp``: the lamp's intensity as in :class:`~nvsaug.synth.config.SynthConfig`."""
     from nvsaug.synth.render import Renderer, default_camera
     from nvsaug.synth.scene import build_scene
 
     scene = build_scene(scene_name)
     water = get_water(turbidity)
     imgs = []
-    with Renderer(scene, default_camera(width, height, hfov_deg), water_Kd=water.Kd) as r:
+    with Renderer(scene, default_camera(width, height, hfov_deg), water_Kd=water.Kd, lamp_intensity=lamp) as r:
         for T in np.asarray(T_wc, dtype=np.float64).reshape(-1, 4, 4):
             J, z = r.render(T)
             imgs.append(form_image(J, z, water, 1.0, 0.0, None))

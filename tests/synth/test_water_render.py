@@ -109,3 +109,18 @@ def test_renderer_memory_stays_bounded_over_many_frames():
         grown = rss_mb() - before
     assert grown < 8.0 * (2 * RECYCLE_EVERY + 10), grown
     np.testing.assert_array_equal(J, first)          # a recycled context renders the same image
+
+
+def test_lamp_off_leaves_only_daylight():
+    """``SynthConfig.lamp`` = 0 (``synth --lamp 0``): the pillar seen from 0.6 m keeps its daylight and loses the lamp's
+    light, most at the image centre (the beam's axis); a negative intensity is refused."""
+    from nvsaug.errors import ConfigError
+    from nvsaug.synth import SynthConfig, render_true_views
+
+    T = look_at([0.0, -0.85, -3.0], [0.0, 0.0, -3.0])
+    lit, dark = (render_true_views("pillar", T[None], 80, 60, lamp=lamp)[0].astype(float) for lamp in (None, 0.0))
+    centre = (slice(25, 35), slice(35, 45))
+    assert dark[centre].mean() > 10                                 # daylight still reaches the pillar
+    assert lit[centre].mean() > dark[centre].mean() + 40             # the lamp is the pillar's main light up close
+    with pytest.raises(ConfigError, match="lamp"):
+        SynthConfig(scene="pillar", lamp=-1.0)
