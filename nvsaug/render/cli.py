@@ -24,6 +24,9 @@ def train_field_cmd(
                                         "brighter; default on, nvsaug.render.lamp)"),
     lamp_local: Optional[bool] = typer.Option(None, "--lamp-local/--no-lamp-local", help="a lamp share per surface "
                                               "point (a lamp-lit structure before a daylit seabed)"),
+    lamp_share: Optional[float] = typer.Option(None, "--lamp-share", help="the lamp's share of the light at the "
+                                               "start, 0–1 (default: estimated from the tracks' brightness "
+                                               "against range, 0.02–0.5)"),
     exposure: Optional[bool] = typer.Option(None, "--exposure/--no-exposure", help="a per-frame gain on the "
                                             "whole pixel (camera auto-exposure, lamp drift; default on)"),
     exposure_colour: Optional[bool] = typer.Option(None, "--exposure-colour/--exposure-grey", help="per-channel "
@@ -49,8 +52,10 @@ def train_field_cmd(
 
     if minutes is not None and iters is not None:
         raise typer.BadParameter("give either --minutes or --iters, not both")
+    if lamp_share is not None and not 0.0 < lamp_share < 1.0:
+        raise typer.BadParameter(f"--lamp-share {lamp_share}: give a share between 0 and 1 (e.g. 0.3), or leave it out")
     conf = preset(preset_name, seed=seed, device=device, robust=robust, water_medium=water, distortion_weight=distortion,
-                  lamp=lamp, lamp_local=lamp_local, exposure=exposure, exposure_colour=exposure_colour,
+                  lamp=lamp, lamp_local=lamp_local, lamp_share_init=lamp_share, exposure=exposure, exposure_colour=exposure_colour,
                   appearance_dim=appearance_dim, open_water_weight=open_water_weight, depth_weight=depth_weight, free_space_weight=free_space_weight,
                   image_max_width=max_width, threads=threads, minutes=minutes, max_iters=iters)
     final = train_field(conf, recon, out, resume=resume, overwrite=overwrite, progress=not quiet) / FINAL
@@ -61,6 +66,12 @@ def train_field_cmd(
         d = json.loads(ev.read_text())
         typer.echo(f"field: {final}  step {d.get('step')}  held-out PSNR {d.get('eval_psnr', float('nan')):.2f} dB"
                    f"  SSIM {d.get('eval_ssim', float('nan')):.3f}")
+        lp = d.get("lamp") or {}
+        if lp.get("start_share") is not None:
+            est = lp.get("track_estimate")
+            typer.echo(f"lamp: started at share {lp['start_share']:.2f} ("
+                       + (f"tracks' estimate {est['share']:.2f} from {est['tracks']} tracks" if est else "no estimate")
+                       + f"), learned {', '.join(f'{x:.2f}' for x in lp['lamp_share'])} (R, G, B)")
     else:
         typer.echo(f"field: {final}")
 

@@ -79,6 +79,10 @@ class FieldConfig:
     # 25.56 dB), at 1e-6 they spread 0.01–0.96 (25.58, kept worst 22.3 dB), at 0 the worst view fell to 15.4 dB
     lamp_local: bool = True
     lamp_local_weight: float = 1e-6
+    # the share b/(a+b) at the start: None = from the keypoints' brightness against range along their tracks, within
+    # 0.02–0.5 (nvsaug.render.priors.estimate_lamp_share; the pillar with the lamps off: moved views nearer than
+    # the run 26.5 dB at 0.5, 27.6 without the lamp model); a number fixes it
+    lamp_share_init: float | None = None
     # --- training ----------------------------------------------------------------------------------
     rays_per_batch: int = 2048
     max_iters: int = 2000

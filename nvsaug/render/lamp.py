@@ -44,6 +44,11 @@ MIN_RANGE_SHARE = 0.35     # s_min = 0.35·s_ref: ≤ 8× the reference light (a
 # (turbid water, the step the lamp's parameters started to learn)
 LOCAL_LOGIT_MAX = 4.0
 MIN_LIGHT = 1e-6
+#: the lamp's share b/(a+b) at the start (a + b = 1): the tracks' estimate (nvsaug.render.priors.estimate_lamp_share),
+#: at most START_SHARE_MAX (the start of every field before session 15; the estimate overstates a lamp that is
+#: there) and at least START_SHARE_MIN (no lamp: the pillar with the lamps off gave −0.14)
+START_SHARE_MAX = 0.5
+START_SHARE_MIN = 0.02
 _SP_INV_HALF = math.log(math.expm1(0.5))
 _SP_INV_ONE = math.log(math.expm1(1.0))
 
@@ -90,6 +95,12 @@ class Lamp(nn.Module):
             L = ((a + b) * (1 - m + m * g)).clamp_min(MIN_LIGHT)
         return L if self.inv_gamma == 1.0 else L ** self.inv_gamma
 
+    @torch.no_grad()
+    def set_share(self, m: float) -> None:
+        """Start at share ``m`` with ``a + b = 1`` (``m = 0.5``: the parameters' initial values)."""
+        self.ambient.fill_(math.log(math.expm1(1.0 - m)))
+        self.power.fill_(math.log(math.expm1(m)))
+
     def summary(self) -> dict:
         """The learned lamp in numbers (for config.json / reports)."""
         sp = nn.functional.softplus
@@ -97,3 +108,13 @@ class Lamp(nn.Module):
         knots = [1.0] + sp(self.spot_knots).detach().cpu().tolist()
         return {"ambient": a.tolist(), "power": b.tolist(), "lamp_share": (b / (a + b)).tolist(),
                 "spot_deg_knots": knots, "ref_m": float(self.ref_m)}
+
+
+def start_share(fixed: float | None, estimate: dict | None) -> float:
+    """The lamp's share at the start: ``fixed`` if given (``FieldConfig.lamp_share_init``), else the tracks'
+    ``estimate["share"]`` clipped to [START_SHARE_MIN, START_SHARE_MAX], else START_SHARE_MAX."""
+    if fixed is not None:
+        return float(min(max(fixed, 1e-3), 1 - 1e-3))
+    if estimate is None:
+        return START_SHARE_MAX
+    return float(min(max(estimate["share"], START_SHARE_MIN), START_SHARE_MAX))

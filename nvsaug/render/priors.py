@@ -26,9 +26,14 @@ class DepthObservations:
     u: torch.Tensor          # (M,) float, training-resolution pixel (OpenCV, integer = centre)
     v: torch.Tensor
     t: torch.Tensor          # (M,) float, range along the unit ray, normalised units
+    point: torch.Tensor | None = None   # (M,) long, the sparse point (track) each observation belongs to
 
     def __len__(self) -> int:
         return int(self.image.numel())
+
+    def select(self, keep: torch.Tensor) -> "DepthObservations":
+        return DepthObservations(self.image[keep], self.u[keep], self.v[keep], self.t[keep],
+                                 None if self.point is None else self.point[keep])
 
 
 def read_keypoint_depths(sparse_dir: Path, names: list[str], T_wc: np.ndarray, train_camera: Camera,
@@ -44,7 +49,7 @@ def read_keypoint_depths(sparse_dir: Path, names: list[str], T_wc: np.ndarray, t
     rec = pycolmap.Reconstruction(str(sparse_dir))
     index = {n: i for i, n in enumerate(names)}
     pts = {pid: (np.asarray(p.xyz), float(p.error)) for pid, p in rec.points3D.items()}
-    img_i, us, vs, ts = [], [], [], []
+    img_i, us, vs, ts, pids = [], [], [], [], []
     for im in rec.images.values():
         j = index.get(im.name)
         if j is None:
@@ -67,12 +72,75 @@ def read_keypoint_depths(sparse_dir: Path, names: list[str], T_wc: np.ndarray, t
             vs.append(xy[1] * sy - 0.5)
             img_i.append(j)
             ts.append(r / box_scale)
+            pids.append(int(p2.point3D_id))
     if not img_i:
         return None
     u = np.clip(np.asarray(us), 0, train_camera.width - 1)
     v = np.clip(np.asarray(vs), 0, train_camera.height - 1)
     f = lambda a, dt=torch.float32: torch.as_tensor(np.asarray(a), dtype=dt, device=device)  # noqa: E731
-    return DepthObservations(f(img_i, torch.long), f(u), f(v), f(ts))
+    return DepthObservations(f(img_i, torch.long), f(u), f(v), f(ts), f(pids, torch.long))
+
+
+#: the lamp-share estimate needs this many track observations (of tracks with ≥ 3) and this spread of their
+#: log-ranges about each track's mean, else it says nothing
+LAMP_MIN_OBS = 300
+LAMP_MIN_LOG_RANGE_SPREAD = 0.01
+
+
+def estimate_lamp_share(images: torch.Tensor, obs: DepthObservations | None, scale: float, gamma: float = 2.2,
+                        iters: int = 30) -> dict | None:
+    """How much of the keypoints' light comes from a lamp at the camera, from how their brightness changes with
+    range along their tracks; None without tracks that vary in range.
+
+    Two-way fixed-effects fit of the grey level (3×3 mean, encoded) of observation (p, j):
+    ``log I_pj = α_p + β_j + k·log r_pj`` (α per sparse point: its albedo; β per image: its exposure; Huber weights).
+    A lamp gives ``L ∝ 1 − m + m·(r_ref/r)²`` in linear light, so ``d log I / d log r = −2m/γ`` at ``r_ref`` and
+    ``m ≈ −k·γ/2`` is the share at the tracks' typical range. A nearer point also sits nearer the beam's centre and faces the lamp more squarely, so the fit
+    overstates m where a lamp lights the scene; what it tells reliably is whether one does (synthetic pillar,
+    100 frames: m ≈ 2.7 with the lamp, −0.14 with the lamps off; basin 2.0; turbid basin 0.9)."""
+    if obs is None or obs.point is None or len(obs) < LAMP_MIN_OBS:
+        return None
+    import cv2
+
+    img = obs.image.cpu().numpy()
+    u = obs.u.round().long().cpu().numpy()
+    v = obs.v.round().long().cpu().numpy()
+    grey = np.empty(len(img), np.float64)
+    for j in np.unique(img):
+        g = cv2.blur(images[int(j)].cpu().numpy().mean(-1, dtype=np.float32), (3, 3))
+        sel = img == j
+        grey[sel] = g[v[sel], u[sel]]
+    ok = (grey > 3) & (grey < 250)                                        # not black, not clipped
+    _, pt = np.unique(obs.point.cpu().numpy()[ok], return_inverse=True)
+    n_pt = np.bincount(pt)
+    keep = n_pt[pt] >= 3
+    if keep.sum() < LAMP_MIN_OBS:
+        return None
+    _, p = np.unique(pt[keep], return_inverse=True)
+    _, f = np.unique(img[ok][keep], return_inverse=True)
+    y = np.log(grey[ok][keep] / 255.0)
+    x = np.log(np.maximum(obs.t.cpu().numpy()[ok][keep].astype(np.float64) * scale, 1e-6))
+    cp, cf = np.bincount(p).astype(float), np.bincount(f).astype(float)
+
+    def within(a: np.ndarray) -> np.ndarray:       # remove both fixed effects (alternating projections)
+        a = a.copy()
+        for _ in range(iters):
+            a -= (np.bincount(p, a) / cp)[p]
+            a -= (np.bincount(f, a) / cf)[f]
+        return a
+
+    yw, xw = within(y), within(x)
+    spread = float(xw.std())
+    if spread < LAMP_MIN_LOG_RANGE_SPREAD:
+        return None
+    w = np.ones_like(yw)
+    for _ in range(6):
+        k = float((w * xw * yw).sum() / (w * xw * xw).sum())
+        r = np.abs(yw - k * xw)
+        sig = 1.4826 * np.median(r) + 1e-12
+        w = np.minimum(1.0, 1.345 * sig / np.maximum(r, 1e-12))
+    return {"slope": k, "share": -k * gamma / 2.0, "observations": int(keep.sum()), "tracks": int(p.max() + 1),
+            "log_range_spread": spread}
 
 
 def estimate_veiling_light(images: torch.Tensor, obs: DepthObservations | None, far_px_share: float = 0.08,

@@ -30,7 +30,8 @@ from nvsaug.render.config import FieldConfig
 from nvsaug.render.losses import (RobustLoss, beyond_box_weight, distortion_loss, free_space_loss, keypoint_depth_loss,
                                   lamp_share_prior, psnr)
 from nvsaug.render.model import FieldModel  # noqa: F401 - re-exported (older imports)
-from nvsaug.render.priors import DepthObservations, estimate_veiling_light, read_keypoint_depths
+from nvsaug.render.lamp import start_share
+from nvsaug.render.priors import DepthObservations, estimate_lamp_share, estimate_veiling_light, read_keypoint_depths
 from nvsaug.render.renderer import RayBundle
 from nvsaug.render.scene import SceneBox, camera_dirs, camera_dirs_grid, read_ply_points, scene_box
 
@@ -149,7 +150,7 @@ def load_data(recon_or_dataset: Path, conf: FieldConfig, device: torch.device, b
         obs = read_keypoint_depths(sparse, list(ds.poses.images), T, cam, box.centre, box.scale, device=device)
         if obs is not None:
             keep = torch.as_tensor(np.isin(obs.image.cpu().numpy(), tr), device=obs.image.device)
-            obs = DepthObservations(obs.image[keep], obs.u[keep], obs.v[keep], obs.t[keep])
+            obs = obs.select(keep)
             dc = camera_dirs(cam, obs.u.cpu().numpy(), obs.v.cpu().numpy())
             nrm = np.linalg.norm(dc, axis=-1, keepdims=True)
             obs_dirs = torch.from_numpy(dc / nrm).float().to(device)
@@ -236,6 +237,10 @@ class Trainer:
                 if ref is None and data.depth_obs is not None and len(data.depth_obs):
                     ref = float(data.depth_obs.t.median()) * data.box.scale
                 f.lamp.ref_m.fill_(float(ref) if ref and ref > 0 else 1.0)
+                self.lamp_estimate = (estimate_lamp_share(data.images, data.depth_obs, data.box.scale, conf.lamp_gamma)
+                                      if conf.lamp_share_init is None else None)
+                self.lamp_start = start_share(conf.lamp_share_init, self.lamp_estimate)
+                f.lamp.set_share(self.lamp_start)
         ids = {id(p) for p in medium}
         groups = [{"params": [p for p in self.model.parameters() if id(p) not in ids], "lr": conf.lr, "base_lr": conf.lr}]
         if medium:
@@ -523,7 +528,8 @@ def _run(trainer: Trainer, out: Path, progress: bool) -> None:
     _save(out / FINAL, trainer.state())
     ev = trainer.evaluate(c.final_eval_width, metrics=("psnr", "ssim"))
     f = trainer.model.field
-    learned = {"lamp": f.lamp.summary()} if f.lamp is not None else {}
+    learned = {"lamp": {**f.lamp.summary(), "start_share": trainer.lamp_start,
+                        "track_estimate": trainer.lamp_estimate}} if f.lamp is not None else {}
     if f.water_medium:
         learned["medium"] = {k: v.detach().cpu().tolist() for k, v in zip(("attn_per_m", "backscatter_per_m", "colour"),
                                                                           f.medium())}

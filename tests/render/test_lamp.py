@@ -167,3 +167,59 @@ def test_field_per_point_share_starts_at_zero_and_matches_in_both_paths():
         sig_b, rgb_b, delta_b = f(x, d, app)                                          # blocked inference path
     assert delta.shape == (4, 5) and torch.allclose(delta, delta_b, atol=1e-4)
     assert Field(tiny_conf(lamp=True, lamp_local=False, max_resolution=96), 3)(x, d, app)[2] is None   # one share
+
+
+def _tracks(share: float, n_img: int = 12, side: int = 14, spread: float = 0.15, seed: int = 0):
+    """Frames of 3×3 patches: point p in image j has grey ``255·α_p·g_j·(1 − m + m(1/r_pj)²)^{1/2.2}`` at a range
+    ``r_pj`` within ±``spread`` of its own; every image sees every point (observations and images)."""
+    from nvsaug.render.priors import DepthObservations
+
+    rng = np.random.default_rng(seed)
+    n_pt = side * side
+    H = W = 6 * side
+    vv, uu = np.divmod(np.arange(n_pt), side)
+    u, v = 3 + 6 * uu, 3 + 6 * vv
+    albedo, gain = rng.uniform(0.25, 0.6, n_pt), rng.uniform(0.8, 1.2, n_img)
+    r = rng.uniform(0.8, 1.6, n_pt)[None, :] * (1 + spread * rng.uniform(-1, 1, (n_img, n_pt)))
+    light = (1 - share + share / r**2) ** (1 / 2.2)
+    grey = np.clip(255 * albedo[None] * gain[:, None] * light, 0, 255)
+    images = np.zeros((n_img, H, W, 3), np.uint8)
+    for j in range(n_img):
+        for p in range(n_pt):
+            images[j, v[p] - 1:v[p] + 2, u[p] - 1:u[p] + 2] = round(grey[j, p])
+    f = lambda a, dt=torch.float32: torch.as_tensor(np.asarray(a), dtype=dt)  # noqa: E731
+    obs = DepthObservations(f(np.repeat(np.arange(n_img), n_pt), torch.long), f(np.tile(u, n_img)),
+                            f(np.tile(v, n_img)), f(r.ravel() / 2.0), f(np.tile(np.arange(n_pt), n_img), torch.long))
+    g = 1.0 / np.median(r) ** 2
+    return torch.from_numpy(images), obs, share * g / (1 - share + share * g)     # the share at the median range
+
+
+@pytest.mark.parametrize("share", [0.0, 0.6])
+def test_lamp_share_estimated_from_tracks(share):
+    """The fixed-effects fit of brightness against range along tracks gives the lamp's share at the tracks' median
+    range back (albedo and exposure differ per point and per image; ranges normalised by a box scale of 2 m)."""
+    from nvsaug.render.priors import estimate_lamp_share
+
+    images, obs, at_median = _tracks(share)
+    est = estimate_lamp_share(images, obs, scale=2.0)
+    assert est is not None and est["tracks"] == 14 * 14
+    assert abs(est["share"] - at_median) < 0.05
+
+
+def test_lamp_share_estimate_needs_range_spread_and_sets_the_start():
+    """Tracks seen from one range say nothing (None, start 0.5); the start share is the estimate within
+    0.02–0.5, and a fixed share wins; ``Lamp.set_share`` keeps a + b = 1."""
+    from nvsaug.render.lamp import START_SHARE_MAX, START_SHARE_MIN, start_share
+    from nvsaug.render.priors import estimate_lamp_share
+
+    images, obs, _ = _tracks(0.6, spread=0.0)
+    assert estimate_lamp_share(images, obs, scale=2.0) is None
+    assert start_share(None, None) == START_SHARE_MAX
+    assert start_share(None, {"share": -0.1}) == START_SHARE_MIN
+    assert start_share(None, {"share": 2.6}) == START_SHARE_MAX
+    assert start_share(None, {"share": 0.3}) == pytest.approx(0.3)
+    assert start_share(0.8, {"share": 0.3}) == pytest.approx(0.8)
+    lamp = Lamp()
+    lamp.set_share(0.1)
+    s = lamp.summary()
+    assert np.allclose(s["lamp_share"], 0.1, atol=1e-6) and np.allclose(np.add(s["ambient"], s["power"]), 1.0, atol=1e-6)
