@@ -63,7 +63,8 @@ OUT = ROOT / "out"
 CACHE = OUT / "field_cache"
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 FOX = DATA / "fox" / "transforms.json"
-CASES = ["throughput", "basin", "fox", "moved-basin", "moved-pillar", "moved-turbid", "moved-transients", "seeds"]
+CASES = ["throughput", "basin", "fox", "moved-basin", "moved-pillar", "moved-turbid", "moved-transients", "moved-daylight",
+         "seeds"]
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -505,6 +506,8 @@ MOVED_SCENES = {
     "moved-turbid": dict(scene="basin", turbidity="sea", enhance="clahe"),
     # fish, marine snow and a tether in the mapping frames (``synth --transients``); truth stays clean
     "moved-transients": dict(scene="basin", turbidity="clear", enhance="none", transients=True),
+    # the pillar with the lamps off (a shallow daylight survey): a lamp model must not brighten what no lamp lights
+    "moved-daylight": dict(scene="pillar", turbidity="clear", enhance="none", lamp=0.0),
 }
 #: the sessions-12–13 photometric choices: RGB exposure gains and an 8-d appearance code
 _S12_GAINS = dict(water_medium=True, lamp=True, exposure_colour=True, appearance_dim=8)
@@ -527,6 +530,12 @@ VARIANTS = {
     "water-fs-lamp-local": dict(_S12_GAINS),
     "water-fs-lamp-local-w0": dict(_S12_GAINS, lamp_local_weight=0.0),
     "water-fs-lamp-local-grey": dict(_S12_GAINS, exposure_colour=False),
+    # session 15: colour with view-direction degrees 0..1 (linear in the direction: a level camera's elevation, which
+    # is the image elevation, cannot carry the lamp's beam, which is even in it) or 0..2, instead of 0..3
+    "water-fs-lamp-sh2": dict(water_medium=True, lamp=True, sh_degree=2),
+    "water-fs-lamp-sh3": dict(water_medium=True, lamp=True, sh_degree=3),
+    # the medium's, lamp's and exposure's parameters at 10× the learning rate (their values barely leave the start)
+    "water-fs-lamp-mlr1": dict(water_medium=True, lamp=True, medium_lr=0.1),
 }
 
 
@@ -540,7 +549,8 @@ def scene_recon(name: str, threads: int, fresh: bool, seconds: float = 20.0) -> 
     from nvsaug.synth import main as synth
 
     sc = MOVED_SCENES[name]
-    tag = f"{sc['scene']}_{sc['turbidity']}_{seconds:g}s" + ("_transients" if sc.get("transients") else "")
+    tag = (f"{sc['scene']}_{sc['turbidity']}_{seconds:g}s" + ("_transients" if sc.get("transients") else "")
+           + ("" if sc.get("lamp") is None else f"_lamp{sc['lamp']:g}"))
     run_dir, ds_dir, rec_dir = (CACHE / f"{tag}_{k}" for k in ("run", "ds", "recon"))
     if fresh:
         for p in (run_dir, ds_dir, rec_dir):
@@ -549,7 +559,8 @@ def scene_recon(name: str, threads: int, fresh: bool, seconds: float = 20.0) -> 
     if done and (run_dir / "gt_camera_poses.csv").is_file() and (run_dir / "scene.ply").is_file():
         return rec_dir, run_dir      # cached (a newer synth version may describe the same run differently)
     synth(SynthConfig(scene=sc["scene"], seconds=seconds, turbidity=sc["turbidity"], seed=0, width=320, height=240,
-                      format="ros1", transients=sc.get("transients", False)), run_dir, progress=False)
+                      format="ros1", transients=sc.get("transients", False), lamp=sc.get("lamp")), run_dir,
+          progress=False)
     ingest(IngestConfig(), run_dir, ds_dir, quiet=True)
     if not done:
         shutil.rmtree(rec_dir, ignore_errors=True)
@@ -574,8 +585,10 @@ def moved_poses(run_dir: Path, T_gt: np.ndarray, names: list[str], camera, n: in
     return res.poses.matrices(), {k: np.asarray(v) for k, v in res.extra.items()}
 
 
-def true_views(scene: str, turbidity: str, T_wc: np.ndarray, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
-    """Noise-free true images (N,H,W,3 float) and z-depths (N,H,W; 0 = no hit) at world poses."""
+def true_views(scene: str, turbidity: str, T_wc: np.ndarray, width: int, height: int,
+               lamp: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Noise-free true images (N,H,W,3 float) and z-depths (N,H,W; 0 = no hit) at world poses (``lamp``: the lamp's
+    intensity, None = the scene's)."""
     from nvsaug.synth.pipeline import form_image
     from nvsaug.synth.render import Renderer, default_camera
     from nvsaug.synth.scene import build_scene
@@ -584,7 +597,7 @@ def true_views(scene: str, turbidity: str, T_wc: np.ndarray, width: int, height:
     water = get_water(turbidity)
     cam = default_camera(width, height)
     imgs, depths = [], []
-    with Renderer(build_scene(scene), cam, water_Kd=water.Kd) as r:
+    with Renderer(build_scene(scene), cam, water_Kd=water.Kd, lamp_intensity=lamp) as r:
         for T in T_wc:
             J, z = r.render(T)
             imgs.append(form_image(J, z, water, 1.0, 0.0, None).astype(np.float32) / 255.0)
@@ -762,10 +775,11 @@ def moved_case(name: str, minutes: float, threads: int, fresh: bool, eval_width:
     src = np.array([names.index(n) for n in extra["source_image"]])
     T_mv_pose = via_source(T_mv, src, T_gt, T_rec, s, R)
     frames = sorted(set(src.tolist()))
-    _, src_depth = true_views(sc["scene"], sc["turbidity"], T_gt[frames], rec.meta.camera.width, rec.meta.camera.height)
+    _, src_depth = true_views(sc["scene"], sc["turbidity"], T_gt[frames], rec.meta.camera.width, rec.meta.camera.height,
+                              sc.get("lamp"))
     scales = source_depth_scales(rec_dir, names, T_rec, frames, src_depth)
     T_mv_field = via_source_camera(T_mv, src, T_gt, T_rec, scales)
-    truth, truth_d = true_views(sc["scene"], sc["turbidity"], T_mv, W, H)
+    truth, truth_d = true_views(sc["scene"], sc["turbidity"], T_mv, W, H, sc.get("lamp"))
     truth_d = truth_d * s
     run_depth = float(np.median(src_depth[src_depth > 0]) * s)     # the source frames' median true depth
     bounds = np.array([footprint_bound(gt, gd, run_depth) for gt, gd in zip(truth, truth_d)])
@@ -799,11 +813,11 @@ def moved_case(name: str, minutes: float, threads: int, fresh: bool, eval_width:
             field_dir, wall = _train(conf, rec_dir, field_dir, minutes)
         cfg = json.loads((field_dir / "config.json").read_text())
         held = [names.index(n) for n in cfg["eval"] if n in names]
-        truth_h, truth_hd = true_views(sc["scene"], sc["turbidity"], T_gt[held], W, H)
+        truth_h, truth_hd = true_views(sc["scene"], sc["turbidity"], T_gt[held], W, H, sc.get("lamp"))
         if unseen is None:
             held_set = set(held)
             train = [j for j in range(len(names)) if j not in held_set]
-            _, train_d = true_views(sc["scene"], sc["turbidity"], T_gt[train], W, H)
+            _, train_d = true_views(sc["scene"], sc["turbidity"], T_gt[train], W, H, sc.get("lamp"))
             from nvsaug.synth.render import default_camera
 
             true_cam = default_camera(W, H)
