@@ -46,7 +46,7 @@ LOCAL_LOGIT_MAX = 4.0
 MIN_LIGHT = 1e-6
 #: the lamp's share b/(a+b) at the start (a + b = 1): the tracks' estimate (nvsaug.render.priors.estimate_lamp_share),
 #: at most START_SHARE_MAX (the start of every field before session 15; the estimate overstates a lamp that is
-#: there) and at least START_SHARE_MIN (no lamp: the pillar with the lamps off gave −0.14)
+#: there) and at least START_SHARE_MIN (no lamp: the pillar with the lamps off gives −0.07)
 START_SHARE_MAX = 0.5
 START_SHARE_MIN = 0.02
 _SP_INV_HALF = math.log(math.expm1(0.5))
