@@ -97,7 +97,8 @@ def estimate_lamp_share(images: torch.Tensor, obs: DepthObservations | None, sca
     A lamp gives ``L ∝ 1 − m + m·(r_ref/r)²`` in linear light, so ``d log I / d log r = −2m/γ`` at ``r_ref`` and
     ``m ≈ −k·γ/2`` is the share at the tracks' typical range. A nearer point also sits nearer the beam's centre
     and faces the lamp more squarely, so the fit overstates m where a lamp lights the scene; what it tells reliably
-    is whether one does (synthetic pillar, 100 frames: m ≈ 2.6 with the lamp, −0.07 with the lamps off; basin 1.7; turbid basin 0.74)."""
+    is whether one does (synthetic pillar, 100 frames: m ≈ 2.6 with the lamp, −0.07 with the lamps off; basin 1.7;
+    turbid basin 0.74)."""
     if obs is None or obs.point is None or len(obs) < LAMP_MIN_OBS:
         return None
     import cv2
