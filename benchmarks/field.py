@@ -530,10 +530,9 @@ VARIANTS = {
     "water-fs-lamp-local": dict(_S12_GAINS),
     "water-fs-lamp-local-w0": dict(_S12_GAINS, lamp_local_weight=0.0),
     "water-fs-lamp-local-grey": dict(_S12_GAINS, exposure_colour=False),
-    # session 15: colour with view-direction degrees 0..1 (linear in the direction: a level camera's elevation, which
-    # is the image elevation, cannot carry the lamp's beam, which is even in it) or 0..2, instead of 0..3
+    # session 15: colour with view-direction degrees 0..1 instead of 0..3 (linear in the direction: a level camera's
+    # elevation, which is the image elevation, cannot carry the lamp's beam, which is even in it)
     "water-fs-lamp-sh2": dict(water_medium=True, lamp=True, sh_degree=2),
-    "water-fs-lamp-sh3": dict(water_medium=True, lamp=True, sh_degree=3),
     # the medium's, lamp's and exposure's parameters at 10× the learning rate (their values barely leave the start)
     "water-fs-lamp-mlr1": dict(water_medium=True, lamp=True, medium_lr=0.1),
 }
