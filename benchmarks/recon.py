@@ -43,7 +43,8 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
 ROOT = Path(__file__).resolve().parent
 OUT = ROOT / "out"
 FOX = ROOT.parent.parent / "shared" / "data" / "fox" / "transforms.json"
-CASES = ["basin-clear", "basin-clear-60s", "basin-clear-540", "basin-clear-2000", "basin-overlay", "basin-overlay-nomask", "basin-sea", "basin-sea+clahe",
+CASES = ["basin-clear", "basin-clear-60s", "basin-clear-540", "basin-clear-2000", "basin-clear-540-global",
+         "basin-clear-2000-global", "basin-overlay", "basin-overlay-nomask", "basin-sea", "basin-sea+clahe",
          "basin-sea+grayworld", "basin-fisheye", "basin-fisheye-auto", "fox"]
 
 
@@ -136,18 +137,26 @@ def run_case(name: str, threads: int, keep: bool) -> dict:
         t0 = time.perf_counter()
         fisheye = "fisheye" in name
         auto = name.endswith("-auto")
-        seconds = {"-60s": 60.0, "-540": 108.0, "-2000": 400.0}.get(name[name.rfind("-"):], 20.0)
+        base = name.removesuffix("-global")          # "-global": the same run, pycolmap's global mapper
+        seconds = {"-60s": 60.0, "-540": 108.0, "-2000": 400.0}.get(base[base.rfind("-"):], 20.0)
         ds, truth = synth_dataset(turb, seconds=seconds,
                                   overlay="overlay" in name, mask="none" if name.endswith("-nomask") else "auto",
                                   lens="fisheye" if fisheye else "none", intrinsics="auto" if auto else "true")
         extra["synth_ingest_s"] = round(time.perf_counter() - t0, 1)
         enh = name.split("+")[1] if "+" in name else "none"
         lens_opts = dict(intrinsics="auto", camera_model="OPENCV_FISHEYE") if auto else {}
-        conf = ReconConfig(matcher="sequential", enhance=enh, num_threads=threads, **lens_opts)
+        conf = ReconConfig(matcher="sequential", enhance=enh, num_threads=threads,
+                           mapper="global" if name.endswith("-global") else "incremental", **lens_opts)
     out = OUT / "recon_runs" / name
     if out.exists() and not keep:
         shutil.rmtree(out)
-    row = {"case": name, "dataset": str(ds), **extra}
+    base_work = OUT / "recon_runs" / name.removesuffix("-global") / "work"
+    if name.endswith("-global") and keep and not out.exists() and base_work.is_dir():
+        # --keep: start from the incremental case's features and matches (same run, same settings); only the
+        # model is redone, and the row's feature / matching times are those of a skipped step
+        shutil.copytree(base_work, out / "work", ignore=shutil.ignore_patterns("sparse"))
+        extra["features_matches_from"] = str(base_work)
+    row = {"case": name, "dataset": str(ds), "mapper": conf.mapper, **extra}
     t0 = time.perf_counter()
     with PeakRSS() as mem:
         try:

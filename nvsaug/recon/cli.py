@@ -14,6 +14,8 @@ def recon(
     max_images: int = typer.Option(None, "--max-images", help="use at most N images, evenly spaced over the run"),
     enhance: str = typer.Option("none", help="none | clahe | grayworld: pre-enhancement for feature extraction only"),
     use_priors: bool = typer.Option(False, "--use-priors", help="dataset positions as pose priors in mapping"),
+    mapper: str = typer.Option("incremental", "--mapper", help="incremental | global (pycolmap's global SfM: "
+                               "faster on long runs) | auto (global from 1,000 images on)"),
     min_registered: float = typer.Option(0.5, "--min-registered", help="fail below this registered fraction"),
     allow_split: bool = typer.Option(False, "--allow-split", help="keep the largest model when the mapper splits"),
     overlap: int = typer.Option(8, help="sequential matching window (frames)"),
@@ -36,10 +38,10 @@ def recon(
     seed: int = typer.Option(0, "--seed"),
     verbose: bool = typer.Option(False, "--verbose", help="show COLMAP's log"),
 ) -> None:
-    """Register a run with pycolmap (SIFT, matching, incremental mapping) and align it to poses.csv."""
+    """Register a run with pycolmap (SIFT, matching, incremental or global mapping) and align it to poses.csv."""
     from nvsaug.recon.pipeline import ReconConfig, load_report, main
 
-    conf = ReconConfig(matcher=matcher, max_images=max_images, enhance=enhance, use_priors=use_priors,
+    conf = ReconConfig(matcher=matcher, max_images=max_images, enhance=enhance, use_priors=use_priors, mapper=mapper,
                        min_registered=min_registered, allow_split=allow_split, overlap=overlap,
                        loop_closure=loop_closure, max_image_size=max_image_size, max_num_features=max_num_features,
                        refine_intrinsics=refine_intrinsics, intrinsics=intrinsics, camera_model=camera_model,

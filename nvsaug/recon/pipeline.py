@@ -6,7 +6,8 @@ Steps (each one skips itself on rerun when its inputs and settings are unchanged
    blank and duplicated frames), write enhanced copies for feature extraction only.
 2. ``features`` SIFT into ``work/database.db`` with the dataset's intrinsics (one camera).
 3. ``matches``  sequential window + loop-closure pairs from the prior positions, or exhaustive.
-4. ``model``    incremental mapping (optionally with position priors), models in ``work/sparse/<k>``.
+4. ``model``    incremental mapping (optionally with position priors) or global SfM (``mapper``: GLOMAP's rotation
+   averaging + global positioning + one bundle adjustment, in pycolmap), models in ``work/sparse/<k>``.
 5. ``align``    robust Sim3 of the largest model's centres to ``poses.csv`` centres; model transformed.
 6. ``export``   final files, each atomically (``report.json`` last, it marks a finished run).
 
@@ -52,6 +53,7 @@ from nvsaug.recon.enhance import METHODS, enhance
 from nvsaug.recon.pairs import loop_pairs, sequential_pairs
 
 MATCHERS = ("sequential", "exhaustive", "auto")
+MAPPERS = ("incremental", "global", "auto")
 LINKS = ("symlink", "hardlink", "copy")
 AUTO_MODELS = ("SIMPLE_RADIAL", "RADIAL", "OPENCV", "OPENCV_FISHEYE")
 STATE_VERSION = 1
@@ -95,6 +97,14 @@ class ReconConfig:
     # split into 5 models, so COLMAP's own passes stay
     ba_global_max_iterations: int = 30
     ba_global_max_refinements: int = 2
+    # incremental | global | auto. global: pycolmap's global SfM (GLOMAP), all images at once; no position priors
+    # (--use-priors). auto: global from global_min_images on (incremental's cost grows faster than linear with
+    # the run: each global BA over a survey's long tracks is nearly dense)
+    mapper: str = "incremental"
+    global_min_images: int = 1000
+    # GLOMAP's retriangulation and refinement after its BA: its own bundle adjuster with a direct solver ran for
+    # over 15 minutes at 1,992 frames (one thread, loaded) where the rest of global SfM took 4.4
+    global_retriangulation: bool = False
     refine_intrinsics: bool = False       # refine focal/distortion in BA (else the dataset's are fixed)
     intrinsics: str = "dataset"           # dataset | auto: COLMAP's focal prior 1.2·max(w, h) (OPENCV_FISHEYE:
     #                                       fisheye_focal_prior, a 120° diagonal field of view) + camera_model,
@@ -128,6 +138,11 @@ class ReconConfig:
             raise ConfigError(f"max_images must be at least 2, got {self.max_images}")
         if self.intrinsics not in ("dataset", "auto"):
             raise ConfigError(f"--intrinsics must be dataset or auto, got {self.intrinsics!r}")
+        if self.mapper not in MAPPERS:
+            raise ConfigError(f"--mapper must be one of {MAPPERS}, got {self.mapper!r}")
+        if self.mapper == "global" and self.use_priors:
+            raise ConfigError("--use-priors needs the incremental mapper (global SfM takes no position priors): "
+                              "drop --use-priors or use --mapper incremental")
         if self.camera_model not in AUTO_MODELS:
             raise ConfigError(f"--camera-model must be one of {AUTO_MODELS}, got {self.camera_model!r}")
         if self.ba_global_max_iterations < 1 or self.ba_global_max_refinements < 1:
@@ -384,6 +399,34 @@ def _resolve_matcher(conf: ReconConfig, n: int) -> str:
     return "exhaustive" if n <= conf.exhaustive_max_images else "sequential"
 
 
+def resolve_mapper(conf: ReconConfig, n: int) -> str:
+    """The mapper that ``conf`` runs on ``n`` images (``auto``: global from ``global_min_images`` on, unless
+    position priors are asked for, which only the incremental mapper uses)."""
+    if conf.mapper != "auto":
+        return conf.mapper
+    return "global" if n >= conf.global_min_images and not conf.use_priors else "incremental"
+
+
+def _global_options(conf: ReconConfig, min_model: int, refine: bool):
+    import pycolmap
+
+    opts = pycolmap.GlobalPipelineOptions()
+    opts.num_threads = conf.num_threads
+    opts.random_seed = conf.seed
+    opts.min_model_size = min_model
+    opts.multiple_models = True
+    opts.mapper.skip_retriangulation = not conf.global_retriangulation
+    ba = opts.mapper.bundle_adjustment
+    ba.refine_focal_length = refine
+    ba.refine_extra_params = refine
+    ba.refine_principal_point = False
+    # Ceres' solver by problem size (COLMAP's choice: iterative Schur above 1,000 images). A survey's long tracks
+    # make the reduced camera system nearly dense: GLOMAP's fixed SPARSE_SCHUR took 9.5 min per BA pass at 1,992
+    # frames, the iterative solver 39.5 s for all three
+    ba.ceres.auto_select_solver_type = True
+    return opts
+
+
 def _step_matches(conf: ReconConfig, ds: Dataset, names: list[str], work: Path, state: _State,
                   feat_fp: str) -> tuple[str, dict]:
     import pycolmap
@@ -440,7 +483,10 @@ def _step_model(conf: ReconConfig, ds: Dataset, names: list[str], work: Path, st
     import pycolmap
 
     min_model = max(3, min(10, len(names) // 5))
-    fp = _digest(["model", match_fp, conf.use_priors, [_poses_digest(ds), list(conf.prior_std_m),
+    mapper = resolve_mapper(conf, len(names))
+    # (the incremental mapper's fingerprint is the one from before the option: its finished models stay valid)
+    glob = ["global", conf.global_retriangulation] if mapper == "global" else []
+    fp = _digest(["model", match_fp, *glob, conf.use_priors, [_poses_digest(ds), list(conf.prior_std_m),
                                                       file_digest(ds.sensors_path()) if ds.sensors_path().is_file()
                                                       else None]
                   if conf.use_priors else None, conf.refine_intrinsics, conf.intrinsics, conf.seed, min_model,
@@ -452,6 +498,32 @@ def _step_model(conf: ReconConfig, ds: Dataset, names: list[str], work: Path, st
     state.invalidate_from("model")
     db = work / "database.db"
     write_position_priors(db, ds, conf.prior_std_m if conf.use_priors else None)
+    refine = conf.refine_intrinsics or conf.intrinsics == "auto"
+    shutil.rmtree(sparse, ignore_errors=True)
+    sparse.mkdir(parents=True)
+    pycolmap.set_random_seed(conf.seed)
+    if mapper == "global":
+        with _colmap_log():
+            recs = pycolmap.global_mapping(db, img_dir, sparse, options=_global_options(conf, min_model, refine))
+    else:
+        with _colmap_log():
+            recs = pycolmap.incremental_mapping(db, img_dir, sparse, options=_incremental_options(conf, min_model,
+                                                                                                  refine))
+    models = sorted(recs.values(), key=lambda r: -r.num_reg_images())
+    dirs = []
+    shutil.rmtree(sparse, ignore_errors=True)  # rewrite in size order: sparse/0 is the largest
+    for k, r in enumerate(models):
+        (sparse / str(k)).mkdir(parents=True)
+        r.write(str(sparse / str(k)))
+        dirs.append(str(k))
+    info = {"mapper": mapper, "num_models": len(models), "model_sizes": [int(r.num_reg_images()) for r in models]}
+    state.set("model", fp, dirs=dirs, **info)
+    return models, info
+
+
+def _incremental_options(conf: ReconConfig, min_model: int, refine: bool):
+    import pycolmap
+
     opts = pycolmap.IncrementalPipelineOptions()
     opts.num_threads = conf.num_threads
     opts.random_seed = conf.seed
@@ -459,7 +531,6 @@ def _step_model(conf: ReconConfig, ds: Dataset, names: list[str], work: Path, st
     opts.multiple_models = True
     opts.ba_global_frames_ratio = opts.ba_global_points_ratio = conf.ba_global_ratio
     opts.mapper.ba_global_ignore_redundant_points3D = True
-    refine = conf.refine_intrinsics or conf.intrinsics == "auto"
     if not refine:     # a camera model being estimated needs COLMAP's full passes (a fisheye test run split 5 ways)
         opts.ba_global_max_num_iterations = conf.ba_global_max_iterations
         opts.ba_global_max_refinements = conf.ba_global_max_refinements
@@ -471,21 +542,7 @@ def _step_model(conf: ReconConfig, ds: Dataset, names: list[str], work: Path, st
     if conf.use_priors:
         opts.use_prior_position = True
         opts.use_robust_loss_on_prior_position = True
-    shutil.rmtree(sparse, ignore_errors=True)
-    sparse.mkdir(parents=True)
-    pycolmap.set_random_seed(conf.seed)
-    with _colmap_log():
-        recs = pycolmap.incremental_mapping(db, img_dir, sparse, options=opts)
-    models = sorted(recs.values(), key=lambda r: -r.num_reg_images())
-    dirs = []
-    shutil.rmtree(sparse, ignore_errors=True)  # rewrite in size order: sparse/0 is the largest
-    for k, r in enumerate(models):
-        (sparse / str(k)).mkdir(parents=True)
-        r.write(str(sparse / str(k)))
-        dirs.append(str(k))
-    info = {"num_models": len(models), "model_sizes": [int(r.num_reg_images()) for r in models]}
-    state.set("model", fp, dirs=dirs, **info)
-    return models, info
+    return opts
 
 
 # --------------------------------------------------------------------------------------------

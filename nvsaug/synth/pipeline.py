@@ -43,14 +43,19 @@ def _config_json(conf: SynthConfig) -> dict:
 
 
 def is_complete(out: Path, conf: SynthConfig) -> bool:
-    """True if ``out/run.json`` exists and was written for exactly this configuration."""
+    """True if ``out/run.json`` exists and was written for exactly this configuration. A setting added after the
+    run was made and left at ``None`` (its "as before" value, e.g. ``lamp``) matches its absence."""
     p = Path(out) / "run.json"
     if not p.is_file():
         return False
     try:
-        return json.loads(p.read_text()).get("config") == _config_json(conf)
+        stored = json.loads(p.read_text()).get("config")
     except (json.JSONDecodeError, OSError):
         return False
+    if not isinstance(stored, dict):
+        return False
+    want = {k: v for k, v in _config_json(conf).items() if not (v is None and k not in stored)}
+    return stored == want
 
 
 def camera_times_ns(conf: SynthConfig) -> np.ndarray:

@@ -136,6 +136,24 @@ def test_rerun_skips_finished_work(recon_basin, recon_basin_dataset, tmp_path):
     assert rep["steps"]["model"]["skipped"] and rep["config"]["min_registered"] == 0.6
 
 
+def test_global_mapper_reuses_the_matches(recon_basin, recon_basin_dataset, basin_truth, tmp_path):
+    """``mapper="global"`` (pycolmap's global SfM) maps the cached matches again, as accurately as the incremental
+    mapper (the same bounds as :func:`test_aligned_poses_beat_the_usbl`); back to incremental finds its model."""
+    out = _copy_recon(recon_basin, tmp_path / "r")
+    main(_conf(mapper="global"), recon_basin_dataset, out)
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["steps"]["features"]["skipped"] and rep["steps"]["matches"]["skipped"]
+    assert rep["steps"]["model"]["mapper"] == "global" and not rep["steps"]["model"].get("skipped")
+    assert rep["registered"] >= 0.95 * MAX_IMAGES and rep["mean_reprojection_error_px"] < 1.0
+    err = recon_errors(out, basin_truth)
+    src = read_dataset(recon_basin_dataset).poses
+    floor = usbl_mean_error(src, read_poses_csv(basin_truth), read_poses_csv(out / "dataset" / "poses.csv").images)
+    assert err["orientation_deg"]["median"] < 0.5
+    assert err["position_m"]["median"] < max(0.05, floor + 0.025)
+    with pytest.raises(Exception, match="--use-priors needs the incremental mapper"):
+        main(_conf(mapper="global", use_priors=True), recon_basin_dataset, out)
+
+
 def test_failure_leaves_previous_outputs_untouched(recon_basin, recon_basin_dataset, tmp_path):
     out = _copy_recon(recon_basin, tmp_path / "r")
     before = {p: (out / p).read_bytes() for p in ("report.json", "alignment.json", "points3D.ply")}

@@ -11,7 +11,9 @@ from nvsaug.recon.align import AlignmentError, align_centres
 from nvsaug.recon.checks import check_frames
 from nvsaug.recon.enhance import clahe_luminance, enhance, gray_world
 from nvsaug.recon.pairs import exhaustive_pairs, loop_pairs, sequential_pairs
-from nvsaug.recon.pipeline import _camera_from_colmap, _colmap_camera, _ply_bytes, read_points_ply, select_images
+from nvsaug.errors import ConfigError
+from nvsaug.recon.pipeline import (ReconConfig, _camera_from_colmap, _colmap_camera, _ply_bytes, read_points_ply,
+                                    resolve_mapper, select_images)
 
 
 def _texture(h=48, w=64, seed=0):
@@ -199,3 +201,14 @@ def test_global_ba_bounds_must_allow_one_pass():
     for bad in (dict(ba_global_max_iterations=0), dict(ba_global_max_refinements=0)):
         with pytest.raises(ConfigError, match="ba_global_max"):
             ReconConfig(**bad).validate()
+
+
+def test_mapper_choice():
+    assert resolve_mapper(ReconConfig(), 5000) == "incremental"               # the default stays incremental
+    auto = ReconConfig(mapper="auto", global_min_images=1000)
+    assert [resolve_mapper(auto, n) for n in (999, 1000)] == ["incremental", "global"]
+    assert resolve_mapper(ReconConfig(mapper="auto", use_priors=True), 5000) == "incremental"  # priors: incremental
+    with pytest.raises(ConfigError, match="--use-priors needs the incremental mapper"):
+        ReconConfig(mapper="global", use_priors=True).validate()
+    with pytest.raises(ConfigError, match="--mapper must be one of"):
+        ReconConfig(mapper="glomap").validate()

@@ -87,6 +87,14 @@ def test_skip_refuse_and_no_partial_output(tmp_path, monkeypatch):
     assert (out / "run.json").stat().st_mtime_ns == mtime
     with pytest.raises(SynthError, match="another configuration"):
         main(SynthConfig(seed=9, **SMALL), out, progress=False)
+    # a run made before a setting existed (no "lamp" in its run.json) is this run while the setting is left at
+    # None, and another run once it is set
+    meta = json.loads((out / "run.json").read_text())
+    del meta["config"]["lamp"]
+    (out / "run.json").write_text(json.dumps(meta))
+    assert main(conf, out, progress=False) == out
+    with pytest.raises(SynthError, match="another configuration"):
+        main(SynthConfig(lamp=0.0, **SMALL), out, progress=False)
     other = tmp_path / "other"
     other.mkdir()
     (other / "x.txt").write_text("x")
