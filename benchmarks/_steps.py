@@ -227,12 +227,12 @@ def code_state() -> dict:
 
 def add_config_options(p, conf) -> None:
     """One ``--name`` option per field of the dataclass ``conf`` (``None`` = keep the config's value; booleans get
-    ``--x/--no-x``; ``field_minutes``/``field_iters`` are float/int even where their default is ``None``)."""
+    ``--x/--no-x``; ``field_minutes``/``field_iters``/``pitch`` are float/int even where their default is ``None``)."""
     import argparse
     from dataclasses import asdict
 
     for k, v in asdict(conf).items():
-        typ = {"field_minutes": float, "field_iters": int}.get(k, type(v))
+        typ = {"field_minutes": float, "field_iters": int, "pitch": float}.get(k, type(v))
         if typ is bool:
             p.add_argument("--" + k.replace("_", "-"), action=argparse.BooleanOptionalAction, default=None)
         else:

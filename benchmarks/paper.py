@@ -132,6 +132,10 @@ class PaperConfig:
     threads: int = 1                 # torch threads of each pose-training / eval step
     field_threads: int = 2           # train-field runs alone in the data phase: both cores
     seed: int = 0                    # seed of data-side steps (recon, field, posegen, splits)
+    # the runs' camera pitch (synth --pitch, degrees nose-down): None = aim at the structure, which looks 36° down
+    # at D1's −1.5 m and 8° at D2 / D3; a number holds it at every depth (an ROV flying level), where D4's kept
+    # orientations are D3's
+    pitch: float | None = None
 
     @staticmethod
     def full() -> "PaperConfig":
@@ -334,7 +338,7 @@ def make_run(r: Runner, conf: PaperConfig, cache: Path, key: str, n_frames: int)
     run = cache / f"run_{key}"
     r.run(f"synth_{key}", ["synth", "basin", "--out", run, "--seconds", f"{seconds:g}", f"--depth={depth}",
                            "--seed", seed, "--turbidity", turb, "--width", conf.width, "--height", conf.height,
-                           "--fps", conf.fps], [run])
+                           "--fps", conf.fps, *([] if conf.pitch is None else [f"--pitch={conf.pitch:g}"])], [run])
     r.run(f"ingest_{key}", ["ingest", run, "--out", cache / key, "--rate", f"{rate:.6g}"], [cache / key],
           key=file_digest(run / "gt_camera_poses.csv"))
     return cache / key

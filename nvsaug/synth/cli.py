@@ -28,6 +28,8 @@ def synth(
                                  "truth: what nvsaug ingest's static-overlay mask must find"),
     lamp: Optional[float] = typer.Option(None, "--lamp", help="the ROV lamp's intensity (default: the scene's; 0 = "
                                          "lamps off, daylight only)"),
+    pitch: Optional[float] = typer.Option(None, "--pitch", help="hold the camera at this nose-down pitch (degrees) "
+                                          "at every depth, as an ROV flying level (default: aim at the structure)"),
     lens: str = typer.Option("none", "--lens", help="none | barrel | fisheye: frames with a real lens's distortion, "
                              "logged with a calibration that does not match (and camera_calibration.yaml)"),
 ) -> None:
@@ -38,7 +40,7 @@ def synth(
 
     conf = SynthConfig(scene=scene, seconds=seconds, turbidity=turbidity, depth=depth, seed=seed,
                        width=width, height=height, fps=fps, format=format, lever_arm=_xyz(lever_arm), lens=lens,
-                       transients=transients, overlay=overlay, lamp=lamp)
+                       transients=transients, overlay=overlay, lamp=lamp, pitch_deg=pitch)
     skipped = is_complete(out, conf)
     path = main(conf, out)
     run = json.loads((path / "run.json").read_text())

@@ -67,6 +67,10 @@ class SynthConfig:
     #: the ROV lamp's intensity (pyrender spot light at the camera): None = the scene's (LAMP_INTENSITY), 0 = daylight
     #   only (a shallow survey with the lamps off)
     lamp: float | None = None
+    #: the camera's nose-down pitch, degrees: None = the path aims at the structure at the camera's height (steeper
+    #   above it: −1.5 m over the basin looks 36° down, −3 m 8°); a number holds this pitch at every depth, as an ROV
+    #   flying level with a fixed camera tilt does (plus the path's wobble)
+    pitch_deg: float | None = None
     lens: str = "none"  # none | barrel | fisheye: frames through a real lens's radial distortion, logged with a calibration
     #   that does not match (nvsaug.synth.lens); the true lens is in run.json "camera"
 
@@ -90,6 +94,8 @@ class SynthConfig:
             raise ConfigError(f"lever_arm must be x,y,z in metres (|v| <= 2), got {self.lever_arm}")
         if self.lamp is not None and not 0.0 <= float(self.lamp) <= 100.0:
             raise ConfigError(f"lamp is the lamp's intensity, 0 (off) to 100, got {self.lamp}")
+        if self.pitch_deg is not None and not -60.0 <= float(self.pitch_deg) <= 60.0:
+            raise ConfigError(f"pitch_deg is the camera's nose-down pitch, −60 to 60 degrees, got {self.pitch_deg}")
         if self.lens != "none":
             from nvsaug.synth.lens import LENSES
 

@@ -148,7 +148,7 @@ def main(conf: SynthConfig, out: Path | str, progress: bool = True) -> Path:
         T_bc[:3, 3] = np.asarray(conf.lever_arm, dtype=np.float64)
         rng_traj, rng_sens, rng_img, rng_drift = (np.random.default_rng(s)
                                                   for s in np.random.SeedSequence(conf.seed).spawn(4))
-        traj = Trajectory(scene, conf.mean_depth(), rng_traj, t_start=-SENSOR_PAD_S)
+        traj = Trajectory(scene, conf.mean_depth(), rng_traj, t_start=-SENSOR_PAD_S, pitch_deg=conf.pitch_deg)
         sc = conf.sensors
         t_cam = camera_times_ns(conf)
         t_cam_s = (t_cam - np.int64(conf.t0_ns)).astype(np.float64) * 1e-9

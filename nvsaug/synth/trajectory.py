@@ -4,7 +4,8 @@ The vehicle sweeps lanes back and forth in front of the structure (basin: along 
 east; pillar: arcs of ±100° around the pillar, looking at its axis), ``u(s) = -L/2·cos(π s)`` along a
 lane (slowing at the ends), stepping its depth by the lane offsets ``dz ∈ {0, +a, 0, −a}`` at each lane
 end so the mean depth is the requested one. Heading faces the structure; pitch (positive = nose down)
-aims at the structure at the camera's height, clamped inside the structure (basin: + 8° down); small
+aims at the structure at the camera's height, clamped inside the structure (basin: + 8° down), or is held fixed
+(``pitch_deg``: an ROV flying level at every depth); small
 roll/pitch/yaw and position wobble (sums of random sinusoids) make it look like a real ROV. Times in s.
 Basin lanes: 3.5 m at 0.30 m/s mean (≈ 12 s per lane), 2.5 m from the face; pillar lanes: 200° arcs at
 1 m from the surface, 0.20 m/s.
@@ -39,8 +40,10 @@ class Wobble:
 class Trajectory:
     """``pose(t)`` → body position (N,3) and orientation quaternion (N,4) in ENU for times t (s)."""
 
-    def __init__(self, scene: Scene, depth: float, rng: np.random.Generator, t_start: float = -1.0):
+    def __init__(self, scene: Scene, depth: float, rng: np.random.Generator, t_start: float = -1.0,
+                 pitch_deg: float | None = None):
         self.scene, self.depth, self.t_start = scene, float(depth), t_start
+        self.fixed_pitch = None if pitch_deg is None else np.radians(float(pitch_deg))  # None: aim at the structure
         bmin, bmax = scene.bounds_min, scene.bounds_max
         self.standoff = scene.standoff
         if scene.name == "basin":
@@ -96,7 +99,10 @@ class Trajectory:
             y = r * np.sin(phi) + self.w_pos[1](t)
             yaw = phi + np.pi
             horiz = r - (self.radius - self.standoff)
-        z_t = np.clip(z, self.z_lo, self.z_hi)
-        pitch = np.arctan2(z - z_t, horiz) + self.base_pitch + self.w_pitch(t)
+        if self.fixed_pitch is None:
+            z_t = np.clip(z, self.z_lo, self.z_hi)
+            pitch = np.arctan2(z - z_t, horiz) + self.base_pitch + self.w_pitch(t)
+        else:
+            pitch = self.fixed_pitch + self.w_pitch(t)
         q = yaw_pitch_roll_to_quat(yaw + self.w_yaw(t), pitch, self.w_roll(t))
         return np.stack([x, y, z], -1), q

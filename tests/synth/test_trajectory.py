@@ -41,3 +41,20 @@ def test_sensor_stamps_are_integer_ns_on_their_own_clock():
     s = stamps(t0, -1.0, 2.0, 2.0, phase_s=0.137)
     assert s.dtype == np.int64
     assert list(s - t0) == [-863_000_000, -363_000_000, 137_000_000, 637_000_000, 1_137_000_000, 1_637_000_000]
+
+
+def test_pitch_aims_at_the_structure_or_is_held():
+    """The default path looks steeply down from above the basin's structure (−1.5 m) and nearly level beside it
+    (−4 m); ``pitch_deg`` holds one pitch at both depths (within the path's wobble)."""
+    scene = build_scene("basin")
+    t = np.arange(0.0, 60.0, 0.1)
+
+    def mean_pitch(depth, pitch_deg=None):
+        p, q = Trajectory(scene, depth, np.random.default_rng(1), pitch_deg=pitch_deg).pose(t)
+        axis = body_to_camera_pose(pose_to_T(p, q))[:, :3, 2]
+        return float(np.degrees(np.arcsin(-axis[:, 2])).mean())   # nose-down positive
+
+    aimed = mean_pitch(-1.5), mean_pitch(-4.0)
+    assert aimed[0] > aimed[1] + 15.0
+    held = mean_pitch(-1.5, 10.0), mean_pitch(-4.0, 10.0)
+    assert held == pytest.approx((10.0, 10.0), abs=1.0)
