@@ -128,6 +128,7 @@ def run_case(name: str, threads: int, keep: bool) -> dict:
     from nvsaug.recon.evaluate import pose_errors, recon_errors, usbl_mean_error
 
     extra = {}
+    base = name.removesuffix("-global")              # "-global": the same run, pycolmap's global mapper
     if name == "fox":
         ds, truth, missing = fox_dataset()
         conf = ReconConfig(max_image_size=1024, max_num_features=4096, num_threads=threads)
@@ -137,7 +138,6 @@ def run_case(name: str, threads: int, keep: bool) -> dict:
         t0 = time.perf_counter()
         fisheye = "fisheye" in name
         auto = name.endswith("-auto")
-        base = name.removesuffix("-global")          # "-global": the same run, pycolmap's global mapper
         seconds = {"-60s": 60.0, "-540": 108.0, "-2000": 400.0}.get(base[base.rfind("-"):], 20.0)
         ds, truth = synth_dataset(turb, seconds=seconds,
                                   overlay="overlay" in name, mask="none" if name.endswith("-nomask") else "auto",
@@ -150,7 +150,7 @@ def run_case(name: str, threads: int, keep: bool) -> dict:
     out = OUT / "recon_runs" / name
     if out.exists() and not keep:
         shutil.rmtree(out)
-    base_work = OUT / "recon_runs" / name.removesuffix("-global") / "work"
+    base_work = OUT / "recon_runs" / base / "work"
     if name.endswith("-global") and keep and not out.exists() and base_work.is_dir():
         # --keep: start from the incremental case's features and matches (same run, same settings); only the
         # model is redone, and the row's feature / matching times are those of a skipped step

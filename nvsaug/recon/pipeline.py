@@ -407,14 +407,20 @@ def resolve_mapper(conf: ReconConfig, n: int) -> str:
     return "global" if n >= conf.global_min_images and not conf.use_priors else "incremental"
 
 
-def _global_options(conf: ReconConfig, min_model: int, refine: bool):
-    import pycolmap
-
-    opts = pycolmap.GlobalPipelineOptions()
+def _pipeline_options(cls, conf: ReconConfig, min_model: int):
+    """``cls()`` (pycolmap's Incremental/GlobalPipelineOptions) with the settings both mappers share."""
+    opts = cls()
     opts.num_threads = conf.num_threads
     opts.random_seed = conf.seed
     opts.min_model_size = min_model
     opts.multiple_models = True
+    return opts
+
+
+def _global_options(conf: ReconConfig, min_model: int, refine: bool):
+    import pycolmap
+
+    opts = _pipeline_options(pycolmap.GlobalPipelineOptions, conf, min_model)
     opts.mapper.skip_retriangulation = not conf.global_retriangulation
     ba = opts.mapper.bundle_adjustment
     ba.refine_focal_length = refine
@@ -502,13 +508,10 @@ def _step_model(conf: ReconConfig, ds: Dataset, names: list[str], work: Path, st
     shutil.rmtree(sparse, ignore_errors=True)
     sparse.mkdir(parents=True)
     pycolmap.set_random_seed(conf.seed)
-    if mapper == "global":
-        with _colmap_log():
-            recs = pycolmap.global_mapping(db, img_dir, sparse, options=_global_options(conf, min_model, refine))
-    else:
-        with _colmap_log():
-            recs = pycolmap.incremental_mapping(db, img_dir, sparse, options=_incremental_options(conf, min_model,
-                                                                                                  refine))
+    run_mapper, options = ((pycolmap.global_mapping, _global_options) if mapper == "global"
+                           else (pycolmap.incremental_mapping, _incremental_options))
+    with _colmap_log():
+        recs = run_mapper(db, img_dir, sparse, options=options(conf, min_model, refine))
     models = sorted(recs.values(), key=lambda r: -r.num_reg_images())
     dirs = []
     shutil.rmtree(sparse, ignore_errors=True)  # rewrite in size order: sparse/0 is the largest
@@ -524,11 +527,7 @@ def _step_model(conf: ReconConfig, ds: Dataset, names: list[str], work: Path, st
 def _incremental_options(conf: ReconConfig, min_model: int, refine: bool):
     import pycolmap
 
-    opts = pycolmap.IncrementalPipelineOptions()
-    opts.num_threads = conf.num_threads
-    opts.random_seed = conf.seed
-    opts.min_model_size = min_model
-    opts.multiple_models = True
+    opts = _pipeline_options(pycolmap.IncrementalPipelineOptions, conf, min_model)
     opts.ba_global_frames_ratio = opts.ba_global_points_ratio = conf.ba_global_ratio
     opts.mapper.ba_global_ignore_redundant_points3D = True
     if not refine:     # a camera model being estimated needs COLMAP's full passes (a fisheye test run split 5 ways)
