@@ -16,9 +16,9 @@ Cases
                  (every 8th) at that resolution. Scene box = the cameras' bounding box (the fox sits inside the
                  camera ring; what lies beyond is contracted).
     seeds        "no lottery": the demo's scene and run length (30 s clear basin, 150 frames) and its field settings
-                 (``cpu-fast``, ``--minutes`` of training, default 3 as in ``make demo``) trained with ``--seeds``
-                 seeds; per seed the held-out PSNR against truth, the median relative depth spread σ_d/d of the
-                 held-out renders and the share of them that QA would flag as floaters (σ_d/d above QA's
+                 (``cpu-fast``, ``--seed-minutes`` of training, default 3 as in ``make demo``, or ``--seed-iters``
+                 steps each: the same work per seed on a loaded machine) trained with ``--seeds`` seeds; per
+                 seed the held-out PSNR against truth, the median relative depth spread σ_d/d of the held-out renders and the share of them that QA would flag as floaters (σ_d/d above QA's
                  ``max_depth_spread``); reported: the PSNR range over seeds and the foggy seeds.
     moved-*      poses moved out of the mapped volume (``moved_poses``: depth U(−0.75, 0.75) m, standoff
                  U(−0.6, 0.6) m, orientation kept) on a basin (clear), pillar (clear), turbid (basin in sea
@@ -181,12 +181,16 @@ def _train_stats(field_dir: Path, rays_per_batch: int) -> dict:
             "fine_per_ray": fine / rays_per_batch, "trainer_eval": {k: ev.get(k) for k in ("eval_psnr", "eval_ssim", "eval_width")}}
 
 
-def _train(conf, inputs: Path, out: Path, minutes: float) -> tuple[Path, float]:
+def _train(conf, inputs: Path, out: Path, minutes: float, iters: int | None = None) -> tuple[Path, float]:
+    """Train a field for ``minutes`` (a snapshot at half time) or, given ``iters``, for that many steps."""
     from nvsaug.render.api import train_field
 
     if out.exists():
         shutil.rmtree(out)
-    conf = replace(conf, minutes=minutes, snapshot_minutes=(minutes / 2,), checkpoint_every=0, eval_every=0)
+    if iters:
+        conf = replace(conf, max_iters=iters, minutes=None, snapshot_minutes=(), checkpoint_every=0, eval_every=0)
+    else:
+        conf = replace(conf, minutes=minutes, snapshot_minutes=(minutes / 2,), checkpoint_every=0, eval_every=0)
     t0 = time.perf_counter()
     train_field(conf, inputs, out, progress=False)
     return out, time.perf_counter() - t0
@@ -397,7 +401,10 @@ def basin_case(minutes: float, threads: int, fresh: bool, eval_width: int, prese
 # ----------------------------------------------------------------------------------------------------------
 
 
-def seeds_case(minutes: float, threads: int, fresh: bool, eval_width: int, preset_name: str, seeds: int) -> dict:
+def seeds_case(minutes: float, threads: int, fresh: bool, eval_width: int, preset_name: str, seeds: int,
+               iters: int | None = None) -> dict:
+    """The demo's field trained with ``seeds`` seeds for ``minutes`` each, or for ``iters`` steps each (the same work
+    per seed whatever the machine's load: the seed alone varies)."""
     from nvsaug.qa.config import QAConfig
     from nvsaug.render.api import load_field
     from nvsaug.render.config import preset
@@ -410,12 +417,12 @@ def seeds_case(minutes: float, threads: int, fresh: bool, eval_width: int, prese
     H = int(round(W * rec.meta.camera.height / rec.meta.camera.width))
     cam = rec.meta.camera.scaled(W, H)
     max_spread = QAConfig().flags.max_depth_spread
-    row = {"case": "seeds", "status": "ok", "images": len(rec.poses), "preset": preset_name, "minutes": minutes,
-           "eval_size": f"{W}x{H}", "max_depth_spread": max_spread, **times, "seeds": []}
+    row = {"case": "seeds", "status": "ok", "images": len(rec.poses), "preset": preset_name,
+           "minutes": None if iters else minutes, "iters": iters, "eval_size": f"{W}x{H}", "max_depth_spread": max_spread, **times, "seeds": []}
     truth = None
     for seed in range(seeds):
         conf = preset(preset_name, threads=threads, seed=seed)
-        field_dir, wall = _train(conf, rec_dir, CACHE / f"seeds_{seed}_field", minutes)
+        field_dir, wall = _train(conf, rec_dir, CACHE / f"seeds_{seed}_field", minutes, iters)
         cfg = json.loads((field_dir / "config.json").read_text())
         held = [names.index(n) for n in cfg["eval"] if n in names]
         if truth is None:     # the held-out split does not depend on the seed (every 8th frame)
@@ -441,7 +448,8 @@ def seeds_case(minutes: float, threads: int, fresh: bool, eval_width: int, prese
 
 
 def seeds_table(r: dict) -> str:
-    lines = [f"Seeds (the demo's training: {r['images']} frames, {r['preset']}, {r['minutes']:g} min; held-out vs "
+    work = f"{r['iters']} steps" if r.get("iters") else f"{r['minutes']:g} min"
+    lines = [f"Seeds (the demo's training: {r['images']} frames, {r['preset']}, {work}; held-out vs "
              f"truth at {r['eval_size']}; foggy = σ_d/d > {r['max_depth_spread']})", "",
              "| seed | steps | held-out PSNR | min | median σ_d/d | foggy renders |", "|---|---|---|---|---|---|"]
     for q in r["seeds"]:
@@ -969,6 +977,8 @@ def main() -> None:
     ap.add_argument("--field-seeds", default="0", help="moved-* cases: train every variant with each of these seeds "
                     "(comma list; the spread of kept share and worst view over seeds)")
     ap.add_argument("--seed-minutes", type=float, default=3.0, help="seeds case: training minutes per seed")
+    ap.add_argument("--seed-iters", type=int, default=None, help="seeds case: train this many steps per seed instead "
+                    "of --seed-minutes (the same work per seed on a loaded machine)")
     ap.add_argument("--reuse", action="store_true", help="moved-* cases: score finished fields of the same "
                     "step count (--iters) or minutes again instead of retraining them (a scoring change)")
     a = ap.parse_args()
@@ -993,7 +1003,7 @@ def main() -> None:
                 row = moved_case(c, a.minutes, a.threads, a.fresh, a.eval_width, a.preset, a.variants.split(","),
                                  a.views, a.iters, a.reuse, tuple(int(x) for x in a.field_seeds.split(",")))
             elif c == "seeds":
-                row = seeds_case(a.seed_minutes, a.threads, a.fresh, a.eval_width, a.preset, a.seeds)
+                row = seeds_case(a.seed_minutes, a.threads, a.fresh, a.eval_width, a.preset, a.seeds, a.seed_iters)
             elif c == "basin":
                 row = basin_case(a.minutes, a.threads, a.fresh, a.eval_width, a.preset)
             else:

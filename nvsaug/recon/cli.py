@@ -14,8 +14,8 @@ def recon(
     max_images: int = typer.Option(None, "--max-images", help="use at most N images, evenly spaced over the run"),
     enhance: str = typer.Option("none", help="none | clahe | grayworld: pre-enhancement for feature extraction only"),
     use_priors: bool = typer.Option(False, "--use-priors", help="dataset positions as pose priors in mapping"),
-    mapper: str = typer.Option("incremental", "--mapper", help="incremental | global (pycolmap's global SfM: "
-                               "faster on long runs) | auto (global from 1,000 images on)"),
+    mapper: str = typer.Option("auto", "--mapper", help="auto (global from 1,000 images on, else incremental) | "
+                               "incremental | global (pycolmap's global SfM: faster on long runs)"),
     min_registered: float = typer.Option(0.5, "--min-registered", help="fail below this registered fraction"),
     allow_split: bool = typer.Option(False, "--allow-split", help="keep the largest model when the mapper splits"),
     overlap: int = typer.Option(8, help="sequential matching window (frames)"),

@@ -98,13 +98,18 @@ class ReconConfig:
     ba_global_max_iterations: int = 30
     ba_global_max_refinements: int = 2
     # incremental | global | auto. global: pycolmap's global SfM (GLOMAP), all images at once; no position priors
-    # (--use-priors). auto: global from global_min_images on (incremental's cost grows faster than linear with
-    # the run: each global BA over a survey's long tracks is nearly dense)
-    mapper: str = "incremental"
+    # (--use-priors). auto (the default): global from global_min_images on (incremental's cost grows faster than
+    # linear with the run: each global BA over a survey's long tracks is nearly dense; 1,992 frames mapped in 38 min
+    # incrementally), incremental below it and whenever position priors are asked for
+    mapper: str = "auto"
     global_min_images: int = 1000
     # GLOMAP's retriangulation and refinement after its BA: its own bundle adjuster with a direct solver ran for
     # over 15 minutes at 1,992 frames (one thread, loaded) where the rest of global SfM took 4.4
     global_retriangulation: bool = False
+    # GLOMAP drops every track seen in more frames than this (its default: 100). A survey at 5 Hz follows a seabed
+    # point over tens of frames (61 on average on the 2,000-frame basin run), so at 100 its best tracks went: the
+    # 1,992-frame model kept 24 observations per image (median; incremental 398) and 35 frames were > 5 cm off
+    global_max_track_views: int = 1000
     refine_intrinsics: bool = False       # refine focal/distortion in BA (else the dataset's are fixed)
     intrinsics: str = "dataset"           # dataset | auto: COLMAP's focal prior 1.2·max(w, h) (OPENCV_FISHEYE:
     #                                       fisheye_focal_prior, a 120° diagonal field of view) + camera_model,
@@ -148,6 +153,9 @@ class ReconConfig:
         if self.ba_global_max_iterations < 1 or self.ba_global_max_refinements < 1:
             raise ConfigError(f"ba_global_max_iterations and ba_global_max_refinements must be at least 1, got "
                               f"{self.ba_global_max_iterations} and {self.ba_global_max_refinements}")
+        if self.global_max_track_views < 3:
+            raise ConfigError(f"global_max_track_views must be at least 3 (a track needs 3 views), "
+                              f"got {self.global_max_track_views}")
         if not self.ba_global_ratio > 1.0:
             raise ConfigError(f"ba_global_ratio must be above 1 (the model's growth between global BAs), "
                               f"got {self.ba_global_ratio}")
@@ -422,6 +430,7 @@ def _global_options(conf: ReconConfig, min_model: int, refine: bool):
 
     opts = _pipeline_options(pycolmap.GlobalPipelineOptions, conf, min_model)
     opts.mapper.skip_retriangulation = not conf.global_retriangulation
+    opts.mapper.track_max_num_views_per_track = conf.global_max_track_views
     ba = opts.mapper.bundle_adjustment
     ba.refine_focal_length = refine
     ba.refine_extra_params = refine
@@ -491,7 +500,7 @@ def _step_model(conf: ReconConfig, ds: Dataset, names: list[str], work: Path, st
     min_model = max(3, min(10, len(names) // 5))
     mapper = resolve_mapper(conf, len(names))
     # (the incremental mapper's fingerprint is the one from before the option: its finished models stay valid)
-    glob = ["global", conf.global_retriangulation] if mapper == "global" else []
+    glob = ["global", conf.global_retriangulation, conf.global_max_track_views] if mapper == "global" else []
     fp = _digest(["model", match_fp, *glob, conf.use_priors, [_poses_digest(ds), list(conf.prior_std_m),
                                                       file_digest(ds.sensors_path()) if ds.sensors_path().is_file()
                                                       else None]

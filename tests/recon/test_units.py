@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pycolmap
 import pytest
 
 from nvsaug.dataset import Camera, DatasetError, DatasetMeta, Poses, read_dataset, write_dataset_files, write_image
@@ -204,7 +205,8 @@ def test_global_ba_bounds_must_allow_one_pass():
 
 
 def test_mapper_choice():
-    assert resolve_mapper(ReconConfig(), 5000) == "incremental"               # the default stays incremental
+    assert [resolve_mapper(ReconConfig(), n) for n in (999, 5000)] == ["incremental", "global"]   # default: auto
+    assert resolve_mapper(ReconConfig(mapper="incremental"), 5000) == "incremental"
     auto = ReconConfig(mapper="auto", global_min_images=1000)
     assert [resolve_mapper(auto, n) for n in (999, 1000)] == ["incremental", "global"]
     assert resolve_mapper(ReconConfig(mapper="auto", use_priors=True), 5000) == "incremental"  # priors: incremental
@@ -212,3 +214,18 @@ def test_mapper_choice():
         ReconConfig(mapper="global", use_priors=True).validate()
     with pytest.raises(ConfigError, match="--mapper must be one of"):
         ReconConfig(mapper="glomap").validate()
+    with pytest.raises(ConfigError, match="global_max_track_views must be at least 3"):
+        ReconConfig(global_max_track_views=2).validate()
+
+
+def test_global_options_keep_a_surveys_long_tracks():
+    """GLOMAP's own limit (100 views per track) would drop the tracks of a slow survey; ours is set and passed on,
+    with the iterative solver chosen by size and the retriangulation as configured."""
+    from nvsaug.recon.pipeline import _global_options
+
+    assert pycolmap.GlobalPipelineOptions().mapper.track_max_num_views_per_track < ReconConfig().global_max_track_views
+    opts = _global_options(ReconConfig(global_max_track_views=250, num_threads=2), 10, refine=False)
+    assert opts.mapper.track_max_num_views_per_track == 250
+    assert opts.mapper.skip_retriangulation and opts.mapper.bundle_adjustment.ceres.auto_select_solver_type
+    assert not opts.mapper.bundle_adjustment.refine_focal_length and opts.num_threads == 2
+    assert not _global_options(ReconConfig(global_retriangulation=True), 10, refine=True).mapper.skip_retriangulation
