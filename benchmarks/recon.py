@@ -15,6 +15,10 @@ Cases
     basin-sea+grayworld    sea turbidity, gray-world white balance before feature extraction
     basin-fisheye          the clear basin through an equidistant fisheye lens (synth --lens fisheye), ingested with
                            its true calibration as a ROS camera_info YAML (distortion_model: equidistant)
+    basin-1080-overlay-barrel  a 1920x1080 run (20 s, 100 frames) with a burned-in clock and a fixed occluder
+                           (synth --overlay) through a barrel lens (synth --lens barrel: k1 −0.30), whose
+                           calibration is given only as a ROS camera_info YAML (plumb_bob); SIFT on frames downscaled
+                           to 1600 px (``ReconConfig.max_image_size``), the overlay masked as detected by ingest
     basin-fisheye-auto     the same frames without a calibration: ingest --intrinsics auto, recon --intrinsics auto
                            --camera-model OPENCV_FISHEYE (k1..k4 estimated in bundle adjustment)
     fox                    the real instant-ngp fox images (50 present of 67 listed), aligned to the
@@ -45,7 +49,7 @@ OUT = ROOT / "out"
 FOX = ROOT.parent.parent / "shared" / "data" / "fox" / "transforms.json"
 CASES = ["basin-clear", "basin-clear-60s", "basin-clear-540", "basin-clear-2000", "basin-clear-540-global",
          "basin-clear-2000-global", "basin-overlay", "basin-overlay-nomask", "basin-sea", "basin-sea+clahe",
-         "basin-sea+grayworld", "basin-fisheye", "basin-fisheye-auto", "fox"]
+         "basin-sea+grayworld", "basin-fisheye", "basin-fisheye-auto", "basin-1080-overlay-barrel", "fox"]
 
 
 def ros_camera_info_yaml(cam, path: Path) -> Path:
@@ -59,9 +63,10 @@ def ros_camera_info_yaml(cam, path: Path) -> Path:
 
 
 def synth_dataset(turbidity: str, seconds: float = 20.0, overlay: bool = False,
-                  mask: str = "auto", lens: str = "none", intrinsics: str = "true") -> tuple[Path, Path]:
-    """(ingested dataset, gt_camera_poses.csv) of a synthetic basin run (seed 0, 320x240); with a ``lens``, ingested
-    with its true calibration as a ROS YAML (``intrinsics="true"``) or ``--intrinsics auto``."""
+                  mask: str = "auto", lens: str = "none", intrinsics: str = "true",
+                  size: tuple[int, int] = (320, 240)) -> tuple[Path, Path]:
+    """(ingested dataset, gt_camera_poses.csv) of a synthetic basin run (seed 0, ``size`` pixels); with a ``lens``,
+    ingested with its true calibration as a ROS YAML (``intrinsics="true"``) or ``--intrinsics auto``."""
     from nvsaug.dataset import Camera
     from nvsaug.ingest import IngestConfig
     from nvsaug.ingest import main as ingest
@@ -69,8 +74,9 @@ def synth_dataset(turbidity: str, seconds: float = 20.0, overlay: bool = False,
     from nvsaug.synth import main as synth
 
     cache = OUT / "cache"
-    tag = f"basin_{turbidity}_{seconds:g}s" + ("_overlay" if overlay else "") + ("" if lens == "none" else f"_{lens}")
-    run = synth(SynthConfig(scene="basin", seconds=seconds, turbidity=turbidity, seed=0, width=320, height=240,
+    tag = (f"basin_{turbidity}_{seconds:g}s" + ("" if size == (320, 240) else f"_{size[0]}x{size[1]}")
+           + ("_overlay" if overlay else "") + ("" if lens == "none" else f"_{lens}"))
+    run = synth(SynthConfig(scene="basin", seconds=seconds, turbidity=turbidity, seed=0, width=size[0], height=size[1],
                             format="ros1", overlay=overlay, lens=lens), cache / f"{tag}_run", progress=False)
     intr = None
     if lens != "none":
@@ -128,6 +134,7 @@ def run_case(name: str, threads: int, keep: bool) -> dict:
     from nvsaug.recon.evaluate import pose_errors, recon_errors, usbl_mean_error
 
     extra = {}
+    barrel = "barrel" in name
     base = name.removesuffix("-global")              # "-global": the same run, pycolmap's global mapper
     if name == "fox":
         ds, truth, missing = fox_dataset()
@@ -141,7 +148,9 @@ def run_case(name: str, threads: int, keep: bool) -> dict:
         seconds = {"-60s": 60.0, "-540": 108.0, "-2000": 400.0}.get(base[base.rfind("-"):], 20.0)
         ds, truth = synth_dataset(turb, seconds=seconds,
                                   overlay="overlay" in name, mask="none" if name.endswith("-nomask") else "auto",
-                                  lens="fisheye" if fisheye else "none", intrinsics="auto" if auto else "true")
+                                  lens="fisheye" if fisheye else "barrel" if barrel else "none",
+                                  intrinsics="auto" if auto else "true",
+                                  size=(1920, 1080) if "-1080" in name else (320, 240))
         extra["synth_ingest_s"] = round(time.perf_counter() - t0, 1)
         enh = name.split("+")[1] if "+" in name else "none"
         lens_opts = dict(intrinsics="auto", camera_model="OPENCV_FISHEYE") if auto else {}
@@ -176,7 +185,7 @@ def run_case(name: str, threads: int, keep: bool) -> dict:
                    matcher=rep["matcher"], time_s=rep["time_s"], align_scale=ali["scale"],
                    align_inliers=ali["num_inliers"], align_residual=ali["residual_inliers"],
                    truth_error=recon_errors(out, truth))
-        if "fisheye" in name:
+        if "fisheye" in name or barrel:
             from nvsaug.dataset import Camera
 
             true_cam = Camera.from_dict(json.loads((Path(truth).parent / "run.json").read_text())["camera"])
