@@ -18,7 +18,8 @@ Cases
     seeds        "no lottery": the demo's scene and run length (30 s clear basin, 150 frames) and its field settings
                  (``cpu-fast``, ``--seed-minutes`` of training, default 3 as in ``make demo``, or ``--seed-iters``
                  steps each: the same work per seed on a loaded machine) trained with ``--seeds`` seeds; per
-                 seed the held-out PSNR against truth, the median relative depth spread σ_d/d of the held-out renders and the share of them that QA would flag as floaters (σ_d/d above QA's
+                 seed the held-out PSNR against truth, the median relative depth spread σ_d/d of the held-out
+                 renders and the share of them that QA would flag as floaters (σ_d/d above QA's
                  ``max_depth_spread``); reported: the PSNR range over seeds and the foggy seeds.
     moved-*      poses moved out of the mapped volume (``moved_poses``: depth U(−0.75, 0.75) m, standoff
                  U(−0.6, 0.6) m, orientation kept) on a basin (clear), pillar (clear), turbid (basin in sea
@@ -187,10 +188,9 @@ def _train(conf, inputs: Path, out: Path, minutes: float, iters: int | None = No
 
     if out.exists():
         shutil.rmtree(out)
-    if iters:
-        conf = replace(conf, max_iters=iters, minutes=None, snapshot_minutes=(), checkpoint_every=0, eval_every=0)
-    else:
-        conf = replace(conf, minutes=minutes, snapshot_minutes=(minutes / 2,), checkpoint_every=0, eval_every=0)
+    budget = (dict(max_iters=iters, minutes=None, snapshot_minutes=()) if iters
+              else dict(minutes=minutes, snapshot_minutes=(minutes / 2,)))
+    conf = replace(conf, **budget, checkpoint_every=0, eval_every=0)
     t0 = time.perf_counter()
     train_field(conf, inputs, out, progress=False)
     return out, time.perf_counter() - t0
@@ -418,7 +418,8 @@ def seeds_case(minutes: float, threads: int, fresh: bool, eval_width: int, prese
     cam = rec.meta.camera.scaled(W, H)
     max_spread = QAConfig().flags.max_depth_spread
     row = {"case": "seeds", "status": "ok", "images": len(rec.poses), "preset": preset_name,
-           "minutes": None if iters else minutes, "iters": iters, "eval_size": f"{W}x{H}", "max_depth_spread": max_spread, **times, "seeds": []}
+           "minutes": None if iters else minutes, "iters": iters, "eval_size": f"{W}x{H}",
+           "max_depth_spread": max_spread, **times, "seeds": []}
     truth = None
     for seed in range(seeds):
         conf = preset(preset_name, threads=threads, seed=seed)
@@ -807,13 +808,7 @@ def moved_case(name: str, minutes: float, threads: int, fresh: bool, eval_width:
         if iters and reuse and done.is_file() and json.loads(done.read_text()).get("step") == iters:
             wall = float(json.loads(done.read_text())["elapsed_s"])
         elif iters:
-            shutil.rmtree(field_dir, ignore_errors=True)
-            t0 = time.perf_counter()
-            from nvsaug.render.api import train_field
-
-            train_field(replace(conf, max_iters=iters, minutes=None, checkpoint_every=0, eval_every=0), rec_dir,
-                        field_dir, progress=False)
-            wall = time.perf_counter() - t0
+            field_dir, wall = _train(conf, rec_dir, field_dir, minutes, iters)
         elif reuse and done.is_file() and (field_dir / "field.pt").is_file() and _trained_minutes(field_dir) == minutes:
             wall = float(json.loads(done.read_text())["elapsed_s"])
         else:

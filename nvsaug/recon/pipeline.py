@@ -108,7 +108,7 @@ class ReconConfig:
     global_retriangulation: bool = False
     # GLOMAP drops every track seen in more frames than this (its default: 100). A survey at 5 Hz follows a seabed
     # point over tens of frames (61 on average on the 2,000-frame basin run), so at 100 its best tracks went: the
-    # 1,992-frame model kept 24 observations per image (median; incremental 398) and 35 frames were > 5 cm off
+    # 1,992-frame model kept 24 observations per image (median; incremental 398) and 43 frames were > 5 cm off
     global_max_track_views: int = 1000
     refine_intrinsics: bool = False       # refine focal/distortion in BA (else the dataset's are fixed)
     intrinsics: str = "dataset"           # dataset | auto: COLMAP's focal prior 1.2·max(w, h) (OPENCV_FISHEYE:
