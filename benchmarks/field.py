@@ -28,8 +28,9 @@ Cases
                  of the sparse points that camera sees (``via_source_camera``), and scored against a noise-free
                  true render; every variant in ``--variants`` (``VARIANTS``) is
                  trained on the same RECON. Reported: held-out PSNR, moved mean / median / min / share < 20 dB,
-                 fog walls, the trust score's Spearman ρ against PSNR and the precision / recall of
-                 ``trust ≥ 0.5``; beside them the moved mean / min with the older mapping through the source
+                 fog walls, the trust score's Spearman ρ against PSNR, the precision / recall of
+                 ``trust ≥ 0.5`` and the share the QA report flags ``low_trust`` (``trust <
+                 FlagConfig.min_trust``, beside the share really < 20 dB); beside them the moved mean / min with the older mapping through the source
                  frame's pose and the similarity fitted to all camera centres (``via_source``, sessions ≤ 10),
                  and the SfM deformation that separates the two (the source frames' rotation and depth scale
                  against that similarity). Each moved view's true surface is checked against the training
@@ -703,6 +704,7 @@ def score_views(r, poses: np.ndarray, camera, truth: np.ndarray, truth_depth: np
     PSNR of the rest (``psnr_seen``), and the summary over the views of which at most ``UNSEEN_MAX`` was unseen.
     ``bounds`` (N,), each view's :func:`footprint_bound`: also, over the views nearer than the run (finite bound),
     the mean bound beside their mean PSNR."""
+    from nvsaug.qa.config import FlagConfig
     from nvsaug.render.trust import image_confidence
 
     if ref_depth is None:
@@ -739,7 +741,8 @@ def score_views(r, poses: np.ndarray, camera, truth: np.ndarray, truth_depth: np
             "kept_below_20": int((kept & ~good).sum()),
             "precision": float((kept & good).sum() / max(kept.sum(), 1)),
             "recall": float((kept & good).sum() / max(good.sum(), 1)),
-            "flag_share": float((~kept).mean())}
+            "flag_share": float((t < FlagConfig().min_trust).mean()),   # the QA report's low_trust share
+            "unconfirmed_share": float(((t >= FlagConfig().min_trust) & ~kept).mean())}
     if unseen is not None:
         u = np.array([v["unseen_share"] for v in views])
         ps = np.array([v["psnr_seen"] for v in views])
@@ -850,10 +853,10 @@ def moved_case(name: str, minutes: float, threads: int, fresh: bool, eval_width:
 
 def moved_tables(rows: list[dict]) -> str:
     lines = ["Moved poses (depth offset ±0.75 m, standoff ±0.6 m; true renders; trust kept = trust ≥ 0.5)", "",
-             "| case | variant | min | steps | held-out | moved mean | median | min | < 20 dB | fog walls | "
+             "| case | variant | min | steps | held-out | moved mean | median | min | < 20 dB | QA low_trust | fog walls | "
              "ρ(trust) | ρ(conf) | kept | kept min | precision | recall | via pose: mean / min | "
              "seen views: n / mean / min | nearer than the run: n / mean / footprint bound |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if r.get("status") != "ok":
             lines.append(f"| {r['case']} | {r.get('status')}: {r.get('error', '')} |")
@@ -869,7 +872,8 @@ def moved_tables(rows: list[dict]) -> str:
                       if "near_views" in mv else "–")
                 lines.append(f"| {r['case']} | {v} | {m} | {res['train']['steps']} | {a['heldout_psnr']:.2f} | "
                              f"{mv['psnr_mean']:.2f} | {mv['psnr_median']:.2f} | {mv['psnr_min']:.2f} | "
-                             f"{mv['share_below_20'] * 100:.0f} % | {mv['fog_walls']} | {mv['spearman']['trust']:.2f} | "
+                             f"{mv['share_below_20'] * 100:.0f} % | {mv['flag_share'] * 100:.0f} % | {mv['fog_walls']} | "
+                             f"{mv['spearman']['trust']:.2f} | "
                              f"{mv['spearman']['confidence']:.2f} | {mv['kept_share'] * 100:.0f} % | "
                              f"{mv['kept_min_psnr']:.2f} | {mv['precision']:.2f} | {mv['recall']:.2f} | {vp} | {sv} | {nv} |")
     for r in rows:

@@ -458,6 +458,7 @@ def flags(dsets: list[QADataset], stats: dict, fid: dict, renderer, conf: QAConf
                       "threshold": None if threshold is None else float(threshold)})
 
     field_checked: dict[str, int] = {}
+    unconfirmed: dict[str, int] = {}     # per dataset: min_trust ≤ trust < unconfirmed_trust (counted, not flagged)
     for q in dsets:
         st = stats["datasets"][q.label]
         per = st["_per"]
@@ -467,9 +468,10 @@ def flags(dsets: list[QADataset], stats: dict, fid: dict, renderer, conf: QAConf
             if trust is not None:
                 for i in np.flatnonzero(trust < fc.min_trust):
                     add(q.label, names[i], "low_trust",
-                        f"trust {trust[i]:.3f} < {fc.min_trust} ({q.stats_source['trust']}): the rendered surface "
-                        "was not seen by ≥ 2 training views from as near and a comparable angle", trust[i],
-                        fc.min_trust)
+                        f"trust {trust[i]:.3f} < {fc.min_trust} ({q.stats_source['trust']}): likely below 20 dB; "
+                        "most of the rendered surface was not seen by ≥ 2 training views from as near and a "
+                        "comparable angle", trust[i], fc.min_trust)
+                unconfirmed[q.label] = int(((trust >= fc.min_trust) & (trust < fc.unconfirmed_trust)).sum())
             conf_col = q.stat("confidence") if trust is None or not np.isfinite(trust).any() else None
             if conf_col is not None:
                 for i in np.flatnonzero(conf_col < fc.min_confidence):
@@ -583,6 +585,7 @@ def flags(dsets: list[QADataset], stats: dict, fid: dict, renderer, conf: QAConf
                            "flagged_fraction": len(flagged) / max(1, len(q.names)),
                            "by_flag": {k: sum(1 for f in mine if f["flag"] == k)
                                        for k in sorted({f["flag"] for f in mine})},
+                           "unconfirmed_images": unconfirmed.get(q.label),
                            "stats_columns": dict(q.stats_source)}
     return {"items": items, "count": len(items), "datasets": per_ds, "field_checked": field_checked}
 

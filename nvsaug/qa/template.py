@@ -136,9 +136,12 @@ colour cast = mean Lab a*, b*, sharpness = variance of the Laplacian of 255·lum
 colour cast gap {{ fmt(c.cast_gap_lab) }} Lab units.</p>{% else %}<p class="note">Real vs generated comparison: needs a camera and a generated dataset.</p>{% endif %}
 
 <h2>Flags ({{ flags.count }})</h2>
-<table><tr><th>dataset</th><th>kind</th><th>images</th><th>flagged images</th><th>by flag</th></tr>
+<table><tr><th>dataset</th><th>kind</th><th>images</th><th>flagged images</th><th>by flag</th><th>unconfirmed, not flagged</th></tr>
 {% for lab, d in flags.datasets.items() %}<tr><td>{{ lab }}</td><td>{{ d.kind }}</td><td class="num">{{ d.images }}</td>
-<td class="num">{{ d.flagged_images }} ({{ pct(d.flagged_fraction) }})</td><td>{% for k, v in d.by_flag.items() %}{{ k }}: {{ v }}<br>{% else %}—{% endfor %}</td></tr>{% endfor %}</table>
+<td class="num">{{ d.flagged_images }} ({{ pct(d.flagged_fraction) }})</td><td>{% for k, v in d.by_flag.items() %}{{ k }}: {{ v }}<br>{% else %}—{% endfor %}</td>
+<td class="num">{% if d.unconfirmed_images is not none %}{{ d.unconfirmed_images }}{% else %}—{% endif %}</td></tr>{% endfor %}</table>
+<p class="small">low_trust: trust &lt; {{ flag_rules.min_trust }}, likely below 20 dB. Unconfirmed: {{ flag_rules.min_trust }} ≤ trust &lt; {{ flag_rules.unconfirmed_trust }};
+most such views are ≥ 20 dB but part of their surface is not confirmed by the training views (render-views --min-trust {{ flag_rules.unconfirmed_trust }} leaves them out).</p>
 <p class="small">Rules: {% for k, v in flag_rules.items() %}{{ k }} = {{ v }}{% if not loop.last %}, {% endif %}{% endfor %}.</p>
 {% if flags['items'] %}<table><tr><th>dataset</th><th>image</th><th>flag</th><th>reason</th></tr>
 {% for f in flags['items'][:max_flags] %}<tr><td>{{ f.dataset }}</td><td>{{ f.image }}</td><td>{{ f.flag }}</td><td>{{ f.reason }}</td></tr>{% endfor %}</table>

@@ -240,3 +240,31 @@ def test_floater_column_decides_over_the_depth_only_test(qa_scene, tmp_path):
     floaters = {f["image"]: f["reason"] for f in items if f["dataset"] == "gen" and f["flag"] == "floaters"}
     assert set(floaters) == {"000003.png"}, floaters
     assert "floater" in floaters["000003.png"]
+
+
+def test_trust_flags_likely_bad_views_and_counts_unconfirmed_ones(qa_scene, tmp_path):
+    """``low_trust`` is the "likely below 20 dB" tier (trust < ``min_trust``); a view between it and
+    ``unconfirmed_trust`` is counted as unconfirmed, not flagged, so the flagged share tracks the bad share."""
+    import shutil
+
+    from nvsaug.dataset import atomic_write_text, poses_to_csv, read_poses_csv
+    from nvsaug.qa.config import FlagConfig
+
+    fc = FlagConfig()
+    assert fc.min_trust < fc.unconfirmed_trust
+    gen = tmp_path / "gen"
+    shutil.copytree(qa_scene["gen"], gen)
+    poses, extra = read_poses_csv(gen / "poses.csv", keep_extra=True)
+    level = {"000002.png": fc.min_trust / 2, "000005.png": (fc.min_trust + fc.unconfirmed_trust) / 2,
+             "000007.png": fc.min_trust}
+    extra["trust"] = [str(level.get(n, 0.9)) for n in poses.images]
+    atomic_write_text(gen / "poses.csv", poses_to_csv(poses, extra))
+    out = tmp_path / "qa"
+    main(QAConfig(stats_width=96, fidelity_max_frames=2), [qa_scene["real"], gen], out)
+    rep = json.loads((out / "report.json").read_text())
+    low = {f["image"] for f in rep["flags"]["items"] if f["dataset"] == "gen" and f["flag"] == "low_trust"}
+    assert low == {"000002.png"}, low
+    assert rep["flags"]["datasets"]["gen"]["unconfirmed_images"] == 2
+    assert rep["flags"]["datasets"]["real"]["unconfirmed_images"] is None
+    html = (out / "report.html").read_text()
+    assert "unconfirmed, not flagged" in html and "likely below 20 dB" in html

@@ -1,0 +1,121 @@
+"""How the per-image ``trust`` predicts a view below 20 dB: the evidence behind the QA report's two tiers.
+
+The QA report flags ``low_trust`` below ``FlagConfig.min_trust`` ("likely below 20 dB") and counts views below
+``FlagConfig.unconfirmed_trust`` as unconfirmed, not flagged. This script pools scored views — every moved view of
+``benchmarks/field.py`` JSON files (``quality[*].variants[*].at[*].moved_views``: trust and true PSNR) and, with
+``--paper NAME``, every D4 render of a ``benchmarks/paper.py`` run (``{NAME}_cache/D4_all``, scored against true
+renders) — and prints
+
+* the share below 20 dB per trust bin, pooled (``P(PSNR < 20 | trust)``);
+* per case, the share the QA report would flag at each candidate threshold beside the share really below 20 dB,
+  and the recall of the bad views.
+
+Usage: ``python benchmarks/trust_tiers.py [--field benchmarks/out/field.json ...] [--paper paper_s16 ...]``;
+writes ``benchmarks/out/trust_tiers.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+OUT = Path(__file__).resolve().parent / "out"
+BINS = (0.0, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5, 1.0 + 1e-9)
+THRESHOLDS = (0.1, 0.15, 0.2, 0.3, 0.5)
+
+
+def field_views(path: Path) -> list[dict]:
+    """One entry per (case, variant, snapshot) of a field.json: its moved views' trust and PSNR."""
+    d = json.loads(path.read_text())
+    runs = []
+    for q in d.get("quality", []):
+        for variant, v in (q.get("variants") or {}).items():
+            for at, a in (v.get("at") or {}).items():
+                mv = a.get("moved_views")
+                if mv:
+                    runs.append({"case": q["case"], "run": f"{path.name}:{variant}@{at}",
+                                 "trust": [x["trust"] for x in mv], "psnr": [x["psnr"] for x in mv]})
+    return runs
+
+
+def paper_views(name: str) -> dict:
+    """Trust and true PSNR of every D4 render of the paper run ``name`` (all, trusted or not)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import paper
+
+    from nvsaug.dataset import read_dataset, read_poses_csv
+    from nvsaug.qa.metrics import psnr, resize
+    from nvsaug.synth import render_true_views
+
+    conf = json.loads((OUT / f"{name}.json").read_text())["config"]
+    src = OUT / f"{name}_cache" / "D4_all"
+    ds = read_dataset(src)
+    poses, extra = read_poses_csv(src / "poses.csv", keep_extra=True)
+    truth = render_true_views("basin", poses.matrices(), conf["width"], conf["height"],
+                              turbidity=paper.RUNS[paper.RENDERED["D4"]][2])
+    cam = ds.meta.camera
+    return {"case": f"paper:{name}", "run": name, "trust": [float(t) for t in extra["trust"]],
+            "psnr": [psnr(ds.load_image(n), resize(t, cam.width, cam.height)) for n, t in zip(poses.images, truth)]}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--field", nargs="*", default=[str(OUT / "field.json")])
+    ap.add_argument("--paper", nargs="*", default=[])
+    args = ap.parse_args()
+    from nvsaug.qa.config import FlagConfig
+
+    runs, seen = [], set()
+    for f in args.field:
+        for r in field_views(Path(f)):
+            key = (r["case"], tuple(np.round(r["psnr"], 4)))
+            if key not in seen:                        # the same field scored again in a later JSON
+                seen.add(key)
+                runs.append(r)
+    runs += [paper_views(n) for n in args.paper]
+    T = np.concatenate([r["trust"] for r in runs])
+    P = np.concatenate([r["psnr"] for r in runs])
+    bins = []
+    print(f"{len(runs)} scored sets, {len(T)} views; QA: low_trust < {FlagConfig().min_trust}, "
+          f"unconfirmed < {FlagConfig().unconfirmed_trust}\n\n| trust | views | < 20 dB | PSNR median | worst |\n|---|---|---|---|---|")
+    for a, b in zip(BINS[:-1], BINS[1:]):
+        m = (T >= a) & (T < b)
+        if m.any():
+            bins.append({"from": a, "to": min(b, 1.0), "views": int(m.sum()), "below_20": float((P[m] < 20).mean()),
+                         "psnr_median": float(np.median(P[m])), "psnr_min": float(P[m].min())})
+            print(f"| {a:.2f}–{min(b, 1.0):.2f} | {m.sum()} | {100 * bins[-1]['below_20']:.0f} % | "
+                  f"{bins[-1]['psnr_median']:.1f} | {bins[-1]['psnr_min']:.1f} |")
+    cases = {}
+    for r in runs:
+        cases.setdefault(r["case"], []).append(r)
+    print("\nper case (mean over its scored sets): flagged share at each threshold / share really < 20 dB\n")
+    print("| case | sets | < 20 dB | " + " | ".join(f"trust < {t}" for t in THRESHOLDS) + " |")
+    print("|---|---|---|" + "---|" * len(THRESHOLDS))
+    per_case = {}
+    for c, rs in cases.items():
+        bad = float(np.mean([np.mean(np.asarray(r["psnr"]) < 20) for r in rs]))
+        cells = {}
+        for t in THRESHOLDS:
+            flag = float(np.mean([np.mean(np.asarray(r["trust"]) < t) for r in rs]))
+            rec = [float(np.sum((np.asarray(r["trust"]) < t) & (np.asarray(r["psnr"]) < 20))
+                         / np.sum(np.asarray(r["psnr"]) < 20)) for r in rs if np.any(np.asarray(r["psnr"]) < 20)]
+            cells[str(t)] = {"flagged": flag, "recall_bad": float(np.mean(rec)) if rec else None}
+        per_case[c] = {"sets": len(rs), "below_20": bad, "at": cells}
+        print(f"| {c} | {len(rs)} | {100 * bad:.1f} % | " + " | ".join(
+            f"{100 * cells[str(t)]['flagged']:.1f} %" + (f" (recall {cells[str(t)]['recall_bad']:.2f})"
+                                                         if cells[str(t)]["recall_bad"] is not None else "")
+            for t in THRESHOLDS) + " |")
+    OUT.mkdir(parents=True, exist_ok=True)
+    from nvsaug.dataset import atomic_write_text
+
+    atomic_write_text(OUT / "trust_tiers.json", json.dumps(
+        {"bins": bins, "cases": per_case, "runs": [r["run"] for r in runs], "min_trust": FlagConfig().min_trust,
+         "unconfirmed_trust": FlagConfig().unconfirmed_trust}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
