@@ -558,8 +558,8 @@ def _incremental_options(conf: ReconConfig, min_model: int, refine: bool):
 # --------------------------------------------------------------------------------------------
 
 
-_ADVICE = ("try --enhance clahe (turbid water), --matcher exhaustive, a larger --overlap, --use-priors, "
-           "or check the intrinsics in dataset.json (fx, fy, cx, cy, distortion; --intrinsics auto "
+_ADVICE_SFM = "try --enhance clahe (turbid water), --matcher exhaustive, a larger --overlap, --use-priors"
+_ADVICE = (_ADVICE_SFM + ", or check the intrinsics in dataset.json (fx, fy, cx, cy, distortion; --intrinsics auto "
            "estimates them with radial distortion)")
 
 
@@ -637,7 +637,10 @@ def _check_intrinsics(conf: ReconConfig, rec, ds: Dataset) -> dict | None:
             f"adjustment with a free focal length moves it to {fc['fx_refined']:.1f} px "
             f"({100 * (fc['ratio'] - 1):+.0f} %, tolerance {100 * conf.intrinsics_tolerance:.0f} %). Wrong "
             "intrinsics (fx, fy, cx, cy, or intrinsics of another resolution) give a distorted model; fix them "
-            "in dataset.json, or rerun with --refine-intrinsics or --intrinsics auto")
+            "in dataset.json, or rerun with --refine-intrinsics or --intrinsics auto. If they are a real "
+            f"calibration of this camera, the model itself is distorted ({rec.compute_mean_observations_per_reg_image():.0f} "
+            f"observations per image, {rec.compute_mean_reprojection_error():.2f} px): features on haze, "
+            "marine snow or fish, or too little parallax; " + _ADVICE_SFM)
     return fc
 
 

@@ -7,11 +7,13 @@ tests reuse its cache (a copy of RECON/work) or fail before SfM, so the file sta
 from __future__ import annotations
 
 import json
+import re
 import shutil
 import time
 from pathlib import Path
 
 import numpy as np
+
 import pytest
 
 from nvsaug.dataset import (DatasetMeta, read_dataset, read_poses_csv, write_dataset_files,
@@ -244,6 +246,8 @@ def test_wrong_focal_length_is_detected(recon_basin_dataset, tmp_path):
     src = read_dataset(recon_basin_dataset)
     cam = replace(src.meta.camera, fx=src.meta.camera.fx * 1.5, fy=src.meta.camera.fy * 1.5)
     ds = _derived(recon_basin_dataset, tmp_path / "d", src.poses.images, camera=cam)
-    with pytest.raises(ReconError, match=r"camera.fx = .* does not fit the images.*--refine-intrinsics"):
+    with pytest.raises(ReconError, match=r"camera.fx = .* does not fit the images.*--refine-intrinsics") as e:
         main(ReconConfig(max_images=16, num_threads=2), ds, tmp_path / "out")
+    # the other cause, for a camera whose calibration is right: a weak model, with its numbers and the SfM advice
+    assert re.search(r"real calibration .*\(\d+ observations per image, \d+\.\d+ px\).*--use-priors$", str(e.value))
     assert not (tmp_path / "out" / "report.json").exists()
