@@ -8,7 +8,9 @@ renders) — and prints
 
 * the share below 20 dB per trust bin, pooled (``P(PSNR < 20 | trust)``);
 * per case, the share the QA report would flag at each candidate threshold beside the share really below 20 dB,
-  and the recall of the bad views.
+  and the recall of the bad views;
+* for the per-image ``floater`` column (QA: ``FlagConfig.max_floater_share``), the share flagged above each
+  threshold and how many of those views really are below 20 dB.
 
 Usage: ``python benchmarks/trust_tiers.py [--field benchmarks/out/field.json ...] [--paper paper_s16 ...]``;
 writes ``benchmarks/out/trust_tiers.json``.
@@ -26,6 +28,7 @@ import numpy as np
 OUT = Path(__file__).resolve().parent / "out"
 BINS = (0.0, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5, 1.0 + 1e-9)
 THRESHOLDS = (0.1, 0.15, 0.2, 0.3, 0.5)
+FLOATER_THRESHOLDS = (0.02, 0.05, 0.1, 0.2)
 
 
 def field_views(path: Path) -> list[dict]:
@@ -38,7 +41,8 @@ def field_views(path: Path) -> list[dict]:
                 mv = a.get("moved_views")
                 if mv:
                     runs.append({"case": q["case"], "run": f"{path.name}:{variant}@{at}",
-                                 "trust": [x["trust"] for x in mv], "psnr": [x["psnr"] for x in mv]})
+                                 "trust": [x["trust"] for x in mv], "psnr": [x["psnr"] for x in mv],
+                                 "floater": [x.get("floater", float("nan")) for x in mv]})
     return runs
 
 
@@ -59,6 +63,7 @@ def paper_views(name: str) -> dict:
                               turbidity=paper.RUNS[paper.RENDERED["D4"]][2])
     cam = ds.meta.camera
     return {"case": f"paper:{name}", "run": name, "trust": [float(t) for t in extra["trust"]],
+            "floater": [float(x) for x in extra.get("floater", [float("nan")] * len(poses.images))],
             "psnr": [psnr(ds.load_image(n), resize(t, cam.width, cam.height)) for n, t in zip(poses.images, truth)]}
 
 
@@ -109,11 +114,24 @@ def main() -> None:
             f"{100 * cells[str(t)]['flagged']:.1f} %" + (f" (recall {cells[str(t)]['recall_bad']:.2f})"
                                                          if cells[str(t)]["recall_bad"] is not None else "")
             for t in THRESHOLDS) + " |")
+    F = np.concatenate([r["floater"] for r in runs])
+    fin = np.isfinite(F)
+    floaters = []
+    print(f"\nthe floater column (near AND unconfirmed; QA: floaters > {FlagConfig().max_floater_share}), "
+          f"{fin.sum()} views with it\n\n| floater > | flagged | of them < 20 dB | of them trust < "
+          f"{FlagConfig().min_trust} |\n|---|---|---|---|")
+    for t in FLOATER_THRESHOLDS:
+        m = fin & (F > t)
+        floaters.append({"above": t, "flagged": float(m.sum() / max(fin.sum(), 1)), "views": int(m.sum()),
+                         "below_20": float((P[m] < 20).mean()) if m.any() else None,
+                         "low_trust": int((m & (T < FlagConfig().min_trust)).sum())})
+        print(f"| {t} | {m.sum()} ({100 * floaters[-1]['flagged']:.1f} %) | "
+              + (f"{100 * floaters[-1]['below_20']:.0f} %" if m.any() else "–") + f" | {floaters[-1]['low_trust']} |")
     OUT.mkdir(parents=True, exist_ok=True)
     from nvsaug.dataset import atomic_write_text
 
     atomic_write_text(OUT / "trust_tiers.json", json.dumps(
-        {"bins": bins, "cases": per_case, "runs": [r["run"] for r in runs], "min_trust": FlagConfig().min_trust,
+        {"bins": bins, "cases": per_case, "floaters": floaters, "runs": [r["run"] for r in runs], "min_trust": FlagConfig().min_trust,
          "unconfirmed_trust": FlagConfig().unconfirmed_trust}, indent=1))
 
 

@@ -478,7 +478,10 @@ def flags(dsets: list[QADataset], stats: dict, fid: dict, renderer, conf: QAConf
                     add(q.label, names[i], "low_confidence",
                         f"confidence {conf_col[i]:.3f} < {fc.min_confidence} ({q.stats_source['confidence']})",
                         conf_col[i], fc.min_confidence)
-            for n in sorted(q.low_confidence_listed & set(names)):  # low_confidence.txt / flagged.txt
+            # the generator's own low-confidence marks (render-views --low-confidence flag: its --min-trust cut) only
+            # where there is no trust column: with one, the two trust tiers above decide
+            marks = trust is None or not np.isfinite(trust).any()
+            for n in sorted(q.low_confidence_listed & set(names)) if marks else []:  # low_confidence.txt / flagged.txt
                 add(q.label, n, "low_confidence", "listed by the generator (low_confidence.txt/flagged.txt)")
             acc = q.stat("accumulation")
             if acc is not None:
@@ -486,7 +489,7 @@ def flags(dsets: list[QADataset], stats: dict, fid: dict, renderer, conf: QAConf
                     add(q.label, names[i], "near_empty",
                         f"mean accumulation {acc[i]:.3f} < {fc.min_accumulation}", acc[i], fc.min_accumulation)
             lowc = q.stat("low_confidence")
-            if lowc is not None:
+            if lowc is not None and marks:
                 for i in np.flatnonzero(lowc >= 0.5):
                     add(q.label, names[i], "low_confidence",
                         f"marked low-confidence by the generator (column '{q.stats_source['low_confidence']}')")
@@ -512,11 +515,11 @@ def flags(dsets: list[QADataset], stats: dict, fid: dict, renderer, conf: QAConf
                     add(q.label, names[i], "floaters", f"depth map: {fmap[i]:.1%} of pixels nearer than "
                         f"{fc.floater_depth_ratio}× the median depth", fmap[i], fc.floater_near_fraction)
             if flo is not None:
-                for i in np.flatnonzero(flo > fc.floater_near_fraction):
+                for i in np.flatnonzero(flo > fc.max_floater_share):
                     add(q.label, names[i], "floaters",
-                        f"floater share {flo[i]:.3f} > {fc.floater_near_fraction} (column {q.stats_source['floater']}: "
+                        f"floater share {flo[i]:.3f} > {fc.max_floater_share} (column {q.stats_source['floater']}: "
                         "near pixels that no training view saw as a surface)",
-                        flo[i], fc.floater_near_fraction)
+                        flo[i], fc.max_floater_share)
             if renderer is not None and q.stat("accumulation") is None and q.stat("confidence") is None:
                 idx = even_subsample(len(names), conf.field_check_max_frames)
                 cam = _scaled_camera(q.ds.meta.camera, conf.field_check_width)

@@ -232,7 +232,12 @@ def test_floater_column_decides_over_the_depth_only_test(qa_scene, tmp_path):
     gen = tmp_path / "gen"
     shutil.copytree(qa_scene["gen"], gen)
     poses, extra = read_poses_csv(gen / "poses.csv", keep_extra=True)
-    extra["floater"] = ["0.25" if n == "000003.png" else "0.0" for n in poses.images]
+    from nvsaug.qa.config import FlagConfig
+
+    share = FlagConfig().max_floater_share
+    # 000003: above the rule; 000004: a small near unconfirmed patch (new structure seen closer), not a floater
+    level = {"000003.png": share + 0.05, "000004.png": share / 2}
+    extra["floater"] = [str(level.get(n, 0.0)) for n in poses.images]
     atomic_write_text(gen / "poses.csv", poses_to_csv(poses, extra))
     out = tmp_path / "qa"
     main(QAConfig(stats_width=96, fidelity_max_frames=2), [qa_scene["real"], gen], out)
@@ -258,12 +263,15 @@ def test_trust_flags_likely_bad_views_and_counts_unconfirmed_ones(qa_scene, tmp_
     level = {"000002.png": fc.min_trust / 2, "000005.png": (fc.min_trust + fc.unconfirmed_trust) / 2,
              "000007.png": fc.min_trust}
     extra["trust"] = [str(level.get(n, 0.9)) for n in poses.images]
+    # render-views --min-trust 0.5 --low-confidence flag marks the mid tier too; with a trust column the tiers decide
+    extra["low_confidence"] = ["1" if n == "000005.png" else "0" for n in poses.images]
     atomic_write_text(gen / "poses.csv", poses_to_csv(poses, extra))
     out = tmp_path / "qa"
     main(QAConfig(stats_width=96, fidelity_max_frames=2), [qa_scene["real"], gen], out)
     rep = json.loads((out / "report.json").read_text())
     low = {f["image"] for f in rep["flags"]["items"] if f["dataset"] == "gen" and f["flag"] == "low_trust"}
     assert low == {"000002.png"}, low
+    assert not [f for f in rep["flags"]["items"] if f["dataset"] == "gen" and f["flag"] == "low_confidence"]
     assert rep["flags"]["datasets"]["gen"]["unconfirmed_images"] == 2
     assert rep["flags"]["datasets"]["real"]["unconfirmed_images"] is None
     html = (out / "report.html").read_text()
