@@ -29,8 +29,9 @@ Cases
                  true render; every variant in ``--variants`` (``VARIANTS``) is
                  trained on the same RECON. Reported: held-out PSNR, moved mean / median / min / share < 20 dB,
                  fog walls, the trust score's Spearman ρ against PSNR, the precision / recall of
-                 ``trust ≥ 0.5`` and the share the QA report flags ``low_trust`` (``trust <
-                 FlagConfig.min_trust``, beside the share really < 20 dB); beside them the moved mean / min with the older mapping through the source
+                 ``trust ≥ 0.5`` and the share the QA report flags (``trust < FlagConfig.min_trust`` or a
+                 floater share above ``FlagConfig.max_floater_share``), beside the share really < 20 dB;
+                 beside them the moved mean / min with the older mapping through the source
                  frame's pose and the similarity fitted to all camera centres (``via_source``, sessions ≤ 10),
                  and the SfM deformation that separates the two (the source frames' rotation and depth scale
                  against that similarity). Each moved view's true surface is checked against the training
@@ -730,6 +731,9 @@ def score_views(r, poses: np.ndarray, camera, truth: np.ndarray, truth_depth: np
     p = np.array([v["psnr"] for v in views])
     t = np.array([v["trust"] for v in views])
     good, kept = p >= 20.0, t >= 0.5
+    # what the QA report flags from these columns: low_trust, or a floater share above its rule
+    fc = FlagConfig()
+    flagged = (t < fc.min_trust) | (np.array([v.get("floater", np.nan) for v in views]) > fc.max_floater_share)
     summ = {"views": len(views), "psnr_mean": float(p.mean()), "psnr_median": float(np.median(p)),
             "psnr_min": float(p.min()), "share_below_20": float((~good).mean()),
             "ssim_mean": float(np.mean([v["ssim"] for v in views])),
@@ -741,8 +745,8 @@ def score_views(r, poses: np.ndarray, camera, truth: np.ndarray, truth_depth: np
             "kept_below_20": int((kept & ~good).sum()),
             "precision": float((kept & good).sum() / max(kept.sum(), 1)),
             "recall": float((kept & good).sum() / max(good.sum(), 1)),
-            "flag_share": float((t < FlagConfig().min_trust).mean()),   # the QA report's low_trust share
-            "unconfirmed_share": float(((t >= FlagConfig().min_trust) & ~kept).mean())}
+            "flag_share": float(flagged.mean()),
+            "unconfirmed_share": float(((t >= fc.min_trust) & ~kept).mean())}
     if unseen is not None:
         u = np.array([v["unseen_share"] for v in views])
         ps = np.array([v["psnr_seen"] for v in views])
@@ -853,7 +857,7 @@ def moved_case(name: str, minutes: float, threads: int, fresh: bool, eval_width:
 
 def moved_tables(rows: list[dict]) -> str:
     lines = ["Moved poses (depth offset ±0.75 m, standoff ±0.6 m; true renders; trust kept = trust ≥ 0.5)", "",
-             "| case | variant | min | steps | held-out | moved mean | median | min | < 20 dB | QA low_trust | fog walls | "
+             "| case | variant | min | steps | held-out | moved mean | median | min | < 20 dB | QA flagged | fog walls | "
              "ρ(trust) | ρ(conf) | kept | kept min | precision | recall | via pose: mean / min | "
              "seen views: n / mean / min | nearer than the run: n / mean / footprint bound |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
