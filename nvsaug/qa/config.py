@@ -33,8 +33,8 @@ class FlagConfig:
     """Per-image flag rules (each flag in the report carries its rule and value)."""
 
     min_trust: float = 0.15              # generated: per-image trust column below → low_trust, "likely below 20 dB":
-                                         #   of 1,620 scored views (benchmarks/trust_tiers.py: field.py's moved
-                                         #   views, paper.py's D4), 51 % of those below 0.15 were < 20 dB, 3–12 %
+                                         #   of 1,660 scored views (benchmarks/trust_tiers.py: field.py's moved
+                                         #   views, paper.py's D4), 48 % of those below 0.15 were < 20 dB, 3–12 %
                                          #   per bin at 0.15–0.5 and none at ≥ 0.5, so the flagged share tracks
                                          #   the share that really is below 20 dB
     unconfirmed_trust: float = 0.5       # generated: trust below this (and ≥ min_trust) is counted as unconfirmed,
