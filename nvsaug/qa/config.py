@@ -45,9 +45,9 @@ class FlagConfig:
     min_contrast: float = 0.02           # any image: std of luma below → near-empty / flat image
     max_depth_spread: float = 0.25       # generated: relative depth spread σ_d/d above → floaters
     max_floater_share: float = 0.2       # generated: the generator's per-image floater column (near AND unconfirmed,
-                                         #   nvsaug.render.trust) above → floaters. Of 1,240 scored moved views
-                                         #   (benchmarks/trust_tiers.py), 2 % of those at 0.02–0.2 were < 20 dB, and
-                                         #   all 3 above 0.2; a camera inside a fog wall gives ≈ 1
+                                         #   nvsaug.render.trust) above → floaters. Of 1,660 scored views
+                                         #   (benchmarks/trust_tiers.py), none of the 261 at 0.02–0.2 was < 20 dB,
+                                         #   and all 3 above 0.2 were; a camera inside a fog wall gives ≈ 1
     floater_near_fraction: float = 0.02  # render: share of confident pixels nearer than
     floater_depth_ratio: float = 0.5     #   this × the median depth → floaters
     blur_ratio: float = 0.35             # camera: sharpness below this × the dataset median → blurred
