@@ -515,16 +515,30 @@ def measure_gaps(conf: PaperConfig, data: dict, cache: Path, tables: list[str]) 
     return out
 
 
+def rendered_psnr(src: Path, width: int, height: int, turbidity: str) -> tuple[np.ndarray, dict]:
+    """PSNR of every render in the rendered dataset ``src`` against a noise-free true render of the basin at its pose
+    (``width × height``, the runs' camera, area-resampled to the render size: the render's intrinsics are that
+    camera scaled), and the dataset's extra ``poses.csv`` columns (trust, depth_offset, …)."""
+    from nvsaug.dataset import read_dataset, read_poses_csv
+    from nvsaug.qa.metrics import psnr as image_psnr
+    from nvsaug.qa.metrics import resize
+    from nvsaug.synth import render_true_views
+
+    ds = read_dataset(src)
+    poses, extra = read_poses_csv(src / "poses.csv", keep_extra=True)
+    truth = render_true_views("basin", poses.matrices(), width, height, turbidity=turbidity)
+    cam = ds.meta.camera
+    return np.array([image_psnr(ds.load_image(name), resize(t, cam.width, cam.height))
+                     for name, t in zip(poses.images, truth)]), extra
+
+
 def measure_fidelity(conf: PaperConfig, data: dict, cache: Path, tables: list[str]) -> dict:
     """PSNR of every D4 / D7 render (``{key}_all``: trusted or not) against a noise-free true render at its pose,
     beside its trust, per posegen depth offset; cached. Truth: the basin at the runs' camera (``width × height``,
     70° hfov), area-resampled to the render size, as the render's intrinsics are that camera scaled."""
     from scipy.stats import spearmanr
 
-    from nvsaug.dataset import atomic_write_text, read_dataset, read_poses_csv
-    from nvsaug.qa.metrics import psnr as image_psnr
-    from nvsaug.qa.metrics import resize
-    from nvsaug.synth import render_true_views
+    from nvsaug.dataset import atomic_write_text
 
     out = {}
     for key, run in [(k, RENDERED[k]) for k, t in (("D4", "general"), ("D7", "sea")) if t in tables]:
@@ -537,12 +551,7 @@ def measure_fidelity(conf: PaperConfig, data: dict, cache: Path, tables: list[st
         if saved and saved.get("key") == ck:
             out[key] = saved["fidelity"]
             continue
-        ds = read_dataset(src)
-        poses, extra = read_poses_csv(src / "poses.csv", keep_extra=True)
-        truth = render_true_views("basin", poses.matrices(), conf.width, conf.height, turbidity=RUNS[run][2])
-        cam = ds.meta.camera
-        psnr = np.array([image_psnr(ds.load_image(name), resize(t, cam.width, cam.height))
-                         for name, t in zip(poses.images, truth)])
+        psnr, extra = rendered_psnr(src, conf.width, conf.height, RUNS[run][2])
         trust = np.array(extra.get("trust", [np.nan] * len(psnr)), dtype=float)
         offs = np.array(extra.get("depth_offset", [0.0] * len(psnr)), dtype=float)
         kept = trust >= conf.min_trust

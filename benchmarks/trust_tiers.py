@@ -47,24 +47,16 @@ def field_views(path: Path) -> list[dict]:
 
 
 def paper_views(name: str) -> dict:
-    """Trust and true PSNR of every D4 render of the paper run ``name`` (all, trusted or not)."""
+    """Trust, floater share and true PSNR of every D4 render of the paper run ``name`` (all, trusted or not)."""
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     import paper
 
-    from nvsaug.dataset import read_dataset, read_poses_csv
-    from nvsaug.qa.metrics import psnr, resize
-    from nvsaug.synth import render_true_views
-
     conf = json.loads((OUT / f"{name}.json").read_text())["config"]
-    src = OUT / f"{name}_cache" / "D4_all"
-    ds = read_dataset(src)
-    poses, extra = read_poses_csv(src / "poses.csv", keep_extra=True)
-    truth = render_true_views("basin", poses.matrices(), conf["width"], conf["height"],
-                              turbidity=paper.RUNS[paper.RENDERED["D4"]][2])
-    cam = ds.meta.camera
+    psnr, extra = paper.rendered_psnr(OUT / f"{name}_cache" / "D4_all", conf["width"], conf["height"],
+                                      paper.RUNS[paper.RENDERED["D4"]][2])
     return {"case": f"paper:{name}", "run": name, "trust": [float(t) for t in extra["trust"]],
-            "floater": [float(x) for x in extra.get("floater", [float("nan")] * len(poses.images))],
-            "psnr": [psnr(ds.load_image(n), resize(t, cam.width, cam.height)) for n, t in zip(poses.images, truth)]}
+            "floater": [float(x) for x in extra.get("floater", [float("nan")] * len(psnr))],
+            "psnr": psnr.tolist()}
 
 
 def main() -> None:
@@ -72,7 +64,10 @@ def main() -> None:
     ap.add_argument("--field", nargs="*", default=[str(OUT / "field.json")])
     ap.add_argument("--paper", nargs="*", default=[])
     args = ap.parse_args()
+    from nvsaug.dataset import atomic_write_text
     from nvsaug.qa.config import FlagConfig
+
+    fc = FlagConfig()
 
     runs, seen = [], set()
     for f in args.field:
@@ -85,8 +80,8 @@ def main() -> None:
     T = np.concatenate([r["trust"] for r in runs])
     P = np.concatenate([r["psnr"] for r in runs])
     bins = []
-    print(f"{len(runs)} scored sets, {len(T)} views; QA: low_trust < {FlagConfig().min_trust}, "
-          f"unconfirmed < {FlagConfig().unconfirmed_trust}\n\n| trust | views | < 20 dB | PSNR median | worst |\n|---|---|---|---|---|")
+    print(f"{len(runs)} scored sets, {len(T)} views; QA: low_trust < {fc.min_trust}, "
+          f"unconfirmed < {fc.unconfirmed_trust}\n\n| trust | views | < 20 dB | PSNR median | worst |\n|---|---|---|---|---|")
     for a, b in zip(BINS[:-1], BINS[1:]):
         m = (T >= a) & (T < b)
         if m.any():
@@ -102,12 +97,12 @@ def main() -> None:
     print("|---|---|---|" + "---|" * len(THRESHOLDS))
     per_case = {}
     for c, rs in cases.items():
-        bad = float(np.mean([np.mean(np.asarray(r["psnr"]) < 20) for r in rs]))
+        sets = [(np.asarray(r["trust"]), np.asarray(r["psnr"]) < 20) for r in rs]   # (trust, bad) per scored set
+        bad = float(np.mean([b.mean() for _, b in sets]))
         cells = {}
         for t in THRESHOLDS:
-            flag = float(np.mean([np.mean(np.asarray(r["trust"]) < t) for r in rs]))
-            rec = [float(np.sum((np.asarray(r["trust"]) < t) & (np.asarray(r["psnr"]) < 20))
-                         / np.sum(np.asarray(r["psnr"]) < 20)) for r in rs if np.any(np.asarray(r["psnr"]) < 20)]
+            flag = float(np.mean([(tr < t).mean() for tr, _ in sets]))
+            rec = [float(((tr < t) & b).sum() / b.sum()) for tr, b in sets if b.any()]
             cells[str(t)] = {"flagged": flag, "recall_bad": float(np.mean(rec)) if rec else None}
         per_case[c] = {"sets": len(rs), "below_20": bad, "at": cells}
         print(f"| {c} | {len(rs)} | {100 * bad:.1f} % | " + " | ".join(
@@ -117,22 +112,20 @@ def main() -> None:
     F = np.concatenate([r["floater"] for r in runs])
     fin = np.isfinite(F)
     floaters = []
-    print(f"\nthe floater column (near AND unconfirmed; QA: floaters > {FlagConfig().max_floater_share}), "
+    print(f"\nthe floater column (near AND unconfirmed; QA: floaters > {fc.max_floater_share}), "
           f"{fin.sum()} views with it\n\n| floater > | flagged | of them < 20 dB | of them trust < "
-          f"{FlagConfig().min_trust} |\n|---|---|---|---|")
+          f"{fc.min_trust} |\n|---|---|---|---|")
     for t in FLOATER_THRESHOLDS:
         m = fin & (F > t)
         floaters.append({"above": t, "flagged": float(m.sum() / max(fin.sum(), 1)), "views": int(m.sum()),
                          "below_20": float((P[m] < 20).mean()) if m.any() else None,
-                         "low_trust": int((m & (T < FlagConfig().min_trust)).sum())})
+                         "low_trust": int((m & (T < fc.min_trust)).sum())})
         print(f"| {t} | {m.sum()} ({100 * floaters[-1]['flagged']:.1f} %) | "
               + (f"{100 * floaters[-1]['below_20']:.0f} %" if m.any() else "–") + f" | {floaters[-1]['low_trust']} |")
     OUT.mkdir(parents=True, exist_ok=True)
-    from nvsaug.dataset import atomic_write_text
-
     atomic_write_text(OUT / "trust_tiers.json", json.dumps(
-        {"bins": bins, "cases": per_case, "floaters": floaters, "runs": [r["run"] for r in runs], "min_trust": FlagConfig().min_trust,
-         "unconfirmed_trust": FlagConfig().unconfirmed_trust}, indent=1))
+        {"bins": bins, "cases": per_case, "floaters": floaters, "runs": [r["run"] for r in runs],
+         "min_trust": fc.min_trust, "unconfirmed_trust": fc.unconfirmed_trust}, indent=1))
 
 
 if __name__ == "__main__":
