@@ -27,6 +27,11 @@ def recon(
     intrinsics: str = typer.Option("dataset", "--intrinsics", help="dataset | auto: no usable calibration; estimate "
                                    "one (focal prior 1.2·max(w, h), --camera-model) in bundle adjustment and write it "
                                    "to RECON/dataset/dataset.json"),
+    intrinsics_tolerance: float = typer.Option(0.15, "--intrinsics-tolerance",
+                                               help="fail when bundle adjustment with a free focal length moves fx "
+                                               "by more than this fraction (inf: never fail, to keep a real "
+                                               "calibration on a run that hardly constrains the focal length; "
+                                               "report.json still records the drift)"),
     camera_model: str = typer.Option("RADIAL", "--camera-model", help="with --intrinsics auto: RADIAL (f, k1, k2) | "
                                      "SIMPLE_RADIAL (f, k) | OPENCV (fx, fy, k1, k2, p1, p2) | "
                                      "OPENCV_FISHEYE (fx, fy, k1..k4: wide-angle / fisheye lenses)"),
@@ -45,6 +50,7 @@ def recon(
                        min_registered=min_registered, allow_split=allow_split, overlap=overlap,
                        loop_closure=loop_closure, max_image_size=max_image_size, max_num_features=max_num_features,
                        refine_intrinsics=refine_intrinsics, intrinsics=intrinsics, camera_model=camera_model,
+                       intrinsics_tolerance=intrinsics_tolerance,
                        align_max_error=align_max_error,
                        drop_bad_frames=drop_bad_frames, image_link=image_link, num_threads=threads, seed=seed,
                        verbose=verbose)

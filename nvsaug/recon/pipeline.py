@@ -118,7 +118,7 @@ class ReconConfig:
     #                                       p1, p2) | OPENCV_FISHEYE (k1..k4). RADIAL: on a barrel lens (k1 −0.30, k2 0.09) SIMPLE_RADIAL's one
     #                                       term trades against f (+19 %) and costs 2.5° of orientation; RADIAL +1 %, 0.17°
     max_reproj_error_px: float = 2.0      # fail above this mean reprojection error (wrong intrinsics)
-    intrinsics_tolerance: float | None = 0.15  # fail when BA with free focal moves fx by more (None: off)
+    intrinsics_tolerance: float | None = 0.15  # fail when BA with free focal moves fx by more (None: off; inf: run, never fail)
     align_max_error: float | None = None  # RANSAC inlier threshold, target units; None = from the data
     min_align_inlier_fraction: float = 0.5
     min_images: int = 5
@@ -156,6 +156,9 @@ class ReconConfig:
         if self.global_max_track_views < 3:
             raise ConfigError(f"global_max_track_views must be at least 3 (a track needs 3 views), "
                               f"got {self.global_max_track_views}")
+        if self.intrinsics_tolerance is not None and not self.intrinsics_tolerance > 0:
+            raise ConfigError(f"--intrinsics-tolerance must be above 0 (inf turns the focal check off), "
+                              f"got {self.intrinsics_tolerance}")
         if not self.ba_global_ratio > 1.0:
             raise ConfigError(f"ba_global_ratio must be above 1 (the model's growth between global BAs), "
                               f"got {self.ba_global_ratio}")
@@ -565,8 +568,10 @@ _ADVICE = (_ADVICE_SFM + ", or check the intrinsics in dataset.json (fx, fy, cx,
 
 def _check_model(conf: ReconConfig, models: list, names: list[str], ds: Dataset, stage: str,
                  diag: str = "") -> None:
-    """Fail with advice on a bad model. ``stage`` "init": no model at all; "final": split / registered
-    fraction / reprojection error (run after the intrinsics check, whose message is more specific)."""
+    """Fail with advice on a bad model. ``stage`` "init": no model at all; "coverage": split / registered fraction
+    (before the intrinsics check: a free focal length on a 2-image model moved +18 % and blamed the calibration for a
+    run of 87 frames that did not map); "final": reprojection error (after the intrinsics check, whose message is
+    more specific)."""
     n = len(names)
     if stage == "init":
         if not models:
@@ -574,6 +579,14 @@ def _check_model(conf: ReconConfig, models: list, names: list[str], ds: Dataset,
                 f"{ds.root}: the mapper found no initial image pair among {n} images (too few verified matches "
                 f"or too little parallax{diag}). Causes: low texture or turbidity, too little overlap, wrong "
                 "intrinsics; " + _ADVICE)
+        return
+    if stage == "final":
+        err = models[0].compute_mean_reprojection_error()
+        if err > conf.max_reproj_error_px:
+            raise ReconError(
+                f"{ds.root}: mean reprojection error {err:.2f} px is above {conf.max_reproj_error_px:g} px, which "
+                "usually means wrong intrinsics (fx, fy, cx, cy or distortion in dataset.json do not match the "
+                "images); fix them, or rerun with --refine-intrinsics")
         return
     main_names = {models[0].images[i].name for i in models[0].reg_image_ids()}
     others = [{r.images[i].name for i in r.reg_image_ids()} - main_names for r in models[1:]]
@@ -592,12 +605,6 @@ def _check_model(conf: ReconConfig, models: list, names: list[str], ds: Dataset,
         raise ReconError(
             f"{ds.root}: only {len(main_names)}/{n} images ({100 * frac:.0f} %) registered in the largest model, "
             f"below --min-registered {conf.min_registered:g}; " + _ADVICE)
-    err = models[0].compute_mean_reprojection_error()
-    if err > conf.max_reproj_error_px:
-        raise ReconError(
-            f"{ds.root}: mean reprojection error {err:.2f} px is above {conf.max_reproj_error_px:g} px, which "
-            "usually means wrong intrinsics (fx, fy, cx, cy or distortion in dataset.json do not match the "
-            "images); fix them, or rerun with --refine-intrinsics")
 
 
 def focal_check(rec) -> dict:
@@ -628,19 +635,29 @@ def focal_check(rec) -> dict:
 
 
 def _check_intrinsics(conf: ReconConfig, rec, ds: Dataset) -> dict | None:
+    """:func:`focal_check` against ``intrinsics_tolerance``, with the fit's gain ``1 − e_free / e_fixed`` (mean
+    reprojection errors). The error names both causes with reference gains: a wrong fx makes the free one fit clearly
+    better (fx ×1.5 on basin runs: −9 % at 16 frames, −17 % at 87); a weak model lets a true fx drift for little
+    (the forward-looking sea run, `synth --pitch 8 --turbidity sea`, 97 observations per image: 8 mapper runs moved
+    it +4 % to +54 % for −0.7 % to −6.1 %, and those that moved it most were the worst, 64–104 cm camera error)."""
     if conf.refine_intrinsics or conf.intrinsics == "auto" or conf.intrinsics_tolerance is None:
         return None
     fc = focal_check(rec)
+    fc["reproj_px_fixed"] = float(rec.compute_mean_reprojection_error())
+    fc["reproj_gain"] = 1.0 - fc["reproj_px_refined"] / fc["reproj_px_fixed"] if fc["reproj_px_fixed"] > 0 else 0.0
     if abs(fc["ratio"] - 1.0) > conf.intrinsics_tolerance:
         raise ReconError(
             f"{ds.root / 'dataset.json'}: camera.fx = {fc['fx_given']:.1f} px does not fit the images: bundle "
             f"adjustment with a free focal length moves it to {fc['fx_refined']:.1f} px "
-            f"({100 * (fc['ratio'] - 1):+.0f} %, tolerance {100 * conf.intrinsics_tolerance:.0f} %). Wrong "
-            "intrinsics (fx, fy, cx, cy, or intrinsics of another resolution) give a distorted model; fix them "
-            "in dataset.json, or rerun with --refine-intrinsics or --intrinsics auto. If they are a real "
-            f"calibration of this camera, the model itself is distorted ({rec.compute_mean_observations_per_reg_image():.0f} "
-            f"observations per image, {rec.compute_mean_reprojection_error():.2f} px): features on haze, "
-            "marine snow or fish, or too little parallax; " + _ADVICE_SFM)
+            f"({100 * (fc['ratio'] - 1):+.0f} %, tolerance {100 * conf.intrinsics_tolerance:.0f} %) and the mean "
+            f"reprojection error from {fc['reproj_px_fixed']:.2f} to {fc['reproj_px_refined']:.2f} px "
+            f"({-100 * fc['reproj_gain']:+.0f} %). Either the intrinsics are wrong (fx, fy, cx, cy, or intrinsics "
+            "of another resolution; a wrong fx fits clearly better when freed, 1.5x too long: -9 % to -17 %): fix "
+            "them in dataset.json, or rerun with --refine-intrinsics or --intrinsics auto. Or the model is weak "
+            f"({rec.compute_mean_observations_per_reg_image():.0f} observations per image: features on haze, marine "
+            "snow or fish, or too little parallax) and lets a true fx drift for a small gain (-1 % to -6 % on a "
+            "forward-looking run in turbid water): " + _ADVICE_SFM + "; if dataset.json holds a real calibration "
+            "of this camera, keep it with --intrinsics-tolerance inf")
     return fc
 
 
@@ -795,6 +812,7 @@ def main(conf: ReconConfig, dataset: Path, out: Path) -> Path:
     if kp is not None and nv is not None:
         diag = f"; {kp:.0f} SIFT keypoints per image, {nv} of {state.get('matches').get('num_pairs')} pairs verified"
     _check_model(conf, models, names, ds, "init", diag)
+    _check_model(conf, models, names, ds, "coverage")
     rec = models[0]
     t0 = time.perf_counter()
     fcheck = _check_intrinsics(conf, rec, ds)

@@ -240,14 +240,41 @@ def test_intrinsics_of_another_resolution(recon_basin_dataset, tmp_path):
 
 
 def test_wrong_focal_length_is_detected(recon_basin_dataset, tmp_path):
-    """A focal length 1.5x too long still registers, but bundle adjustment with a free focal pulls it back."""
+    """A focal length 1.5x too long still registers, but bundle adjustment with a free focal pulls it back and fits
+    the images clearly better; the error names both causes, and ``--intrinsics-tolerance inf`` keeps the fx."""
     from dataclasses import replace
+
+    from typer.testing import CliRunner
+
+    from nvsaug.cli import app
 
     src = read_dataset(recon_basin_dataset)
     cam = replace(src.meta.camera, fx=src.meta.camera.fx * 1.5, fy=src.meta.camera.fy * 1.5)
     ds = _derived(recon_basin_dataset, tmp_path / "d", src.poses.images, camera=cam)
-    with pytest.raises(ReconError, match=r"camera.fx = .* does not fit the images.*--refine-intrinsics") as e:
+    with pytest.raises(ReconError) as e:
         main(ReconConfig(max_images=16, num_threads=2), ds, tmp_path / "out")
-    # the other cause, for a camera whose calibration is right: a weak model, with its numbers and the SfM advice
-    assert re.search(r"real calibration .*\(\d+ observations per image, \d+\.\d+ px\).*--use-priors$", str(e.value))
+    m = re.search(r"camera.fx = .* does not fit the images: .* moves it to (\d+\.\d) px .* and the mean reprojection "
+                  r"error from (\d+\.\d+) to (\d+\.\d+) px \(-\d+ %\)\. Either the intrinsics are wrong .*"
+                  r"--refine-intrinsics or --intrinsics auto\. Or the model is weak \(\d+ observations per image.*"
+                  r"--use-priors; .*--intrinsics-tolerance inf$", str(e.value))
+    assert m, str(e.value)
+    assert float(m.group(1)) == pytest.approx(src.meta.camera.fx, rel=0.05)  # back to the true focal length
+    assert 1 - float(m.group(3)) / float(m.group(2)) > 0.05  # and a clearly better fit (measured: -9 %)
     assert not (tmp_path / "out" / "report.json").exists()
+    # the user who trusts this calibration turns the check off: the run completes with the given fx, and the report
+    # still says how far a free focal length would move
+    res = CliRunner().invoke(app, ["recon", str(ds), "--out", str(tmp_path / "kept"), "--max-images", "16",
+                                   "--threads", "2", "--intrinsics-tolerance", "inf"])
+    assert res.exit_code == 0, res.output
+    rep = json.loads((tmp_path / "kept" / "report.json").read_text())
+    assert rep["intrinsics"]["colmap_params"][0] == pytest.approx(cam.fx)
+    assert rep["intrinsics_check"]["ratio"] < 0.85 and rep["intrinsics_check"]["reproj_gain"] > 0.05
+
+
+def test_true_focal_length_gains_little_when_freed(recon_basin, recon_basin_dataset, tmp_path):
+    """The reference the error gives: with the true fx a free focal length barely moves and barely fits better
+    (the wrong fx above: -9 %); a tolerance must be positive."""
+    fc = json.loads((recon_basin / "report.json").read_text())["intrinsics_check"]
+    assert abs(fc["ratio"] - 1) < 0.05 and 0 <= fc["reproj_gain"] < 0.02, fc
+    with pytest.raises(ValueError, match="intrinsics-tolerance must be above 0"):
+        main(ReconConfig(intrinsics_tolerance=0.0), recon_basin_dataset, tmp_path / "o2")
