@@ -638,7 +638,7 @@ def _check_intrinsics(conf: ReconConfig, rec, ds: Dataset) -> dict | None:
     """:func:`focal_check` against ``intrinsics_tolerance``, with the fit's gain ``1 − e_free / e_fixed`` (mean
     reprojection errors). The error names both causes with reference gains: a wrong fx makes the free one fit clearly
     better (fx ×1.5 on basin runs: −9 % at 16 frames, −17 % at 87); a weak model lets a true fx drift for little
-    (the forward-looking sea run, `synth --pitch 8 --turbidity sea`, 97 observations per image: 9 models from 14 mapper
+    (the forward-looking sea run, `synth --pitch 8 --turbidity sea`, 97 observations per image: 9 models from 15 mapper
     runs moved it +4 % to +54 % for −0.7 % to −6.1 %; the four that moved it most had 64–104 cm camera error at most,
     the other five 20–66 cm)."""
     if conf.refine_intrinsics or conf.intrinsics == "auto" or conf.intrinsics_tolerance is None:
