@@ -481,8 +481,9 @@ def flags(dsets: list[QADataset], stats: dict, fid: dict, renderer, conf: QAConf
             # the generator's own low-confidence marks (render-views --low-confidence flag: its --min-trust cut) only
             # where there is no trust column: with one, the two trust tiers above decide
             marks = trust is None or not np.isfinite(trust).any()
-            for n in sorted(q.low_confidence_listed & set(names)) if marks else []:  # low_confidence.txt / flagged.txt
-                add(q.label, n, "low_confidence", "listed by the generator (low_confidence.txt/flagged.txt)")
+            if marks:
+                for n in sorted(q.low_confidence_listed & set(names)):  # low_confidence.txt / flagged.txt
+                    add(q.label, n, "low_confidence", "listed by the generator (low_confidence.txt/flagged.txt)")
             acc = q.stat("accumulation")
             if acc is not None:
                 for i in np.flatnonzero(acc < fc.min_accumulation):

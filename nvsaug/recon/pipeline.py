@@ -157,7 +157,7 @@ class ReconConfig:
             raise ConfigError(f"global_max_track_views must be at least 3 (a track needs 3 views), "
                               f"got {self.global_max_track_views}")
         if self.intrinsics_tolerance is not None and not self.intrinsics_tolerance > 0:
-            raise ConfigError(f"--intrinsics-tolerance must be above 0 (inf turns the focal check off), "
+            raise ConfigError(f"--intrinsics-tolerance must be above 0 (inf: never fail on the focal check), "
                               f"got {self.intrinsics_tolerance}")
         if not self.ba_global_ratio > 1.0:
             raise ConfigError(f"ba_global_ratio must be above 1 (the model's growth between global BAs), "
@@ -566,28 +566,19 @@ _ADVICE = (_ADVICE_SFM + ", or check the intrinsics in dataset.json (fx, fy, cx,
            "estimates them with radial distortion)")
 
 
-def _check_model(conf: ReconConfig, models: list, names: list[str], ds: Dataset, stage: str,
-                 diag: str = "") -> None:
-    """Fail with advice on a bad model. ``stage`` "init": no model at all; "coverage": split / registered fraction
-    (before the intrinsics check: a free focal length on a 2-image model moved +18 % and blamed the calibration for a
-    run of 87 frames that did not map); "final": reprojection error (after the intrinsics check, whose message is
-    more specific)."""
+def _check_mapped(models: list, names: list[str], ds: Dataset, diag: str = "") -> None:
+    """Fail with advice when the mapper made no model at all."""
+    if not models:
+        raise ReconError(
+            f"{ds.root}: the mapper found no initial image pair among {len(names)} images (too few verified matches "
+            f"or too little parallax{diag}). Causes: low texture or turbidity, too little overlap, wrong "
+            "intrinsics; " + _ADVICE)
+
+
+def _check_coverage(conf: ReconConfig, models: list, names: list[str], ds: Dataset) -> None:
+    """Fail with advice on a split run or too few registered images. Runs before the intrinsics check: a free
+    focal length on a 2-image model moved +18 % and blamed the calibration for a run of 87 frames that did not map."""
     n = len(names)
-    if stage == "init":
-        if not models:
-            raise ReconError(
-                f"{ds.root}: the mapper found no initial image pair among {n} images (too few verified matches "
-                f"or too little parallax{diag}). Causes: low texture or turbidity, too little overlap, wrong "
-                "intrinsics; " + _ADVICE)
-        return
-    if stage == "final":
-        err = models[0].compute_mean_reprojection_error()
-        if err > conf.max_reproj_error_px:
-            raise ReconError(
-                f"{ds.root}: mean reprojection error {err:.2f} px is above {conf.max_reproj_error_px:g} px, which "
-                "usually means wrong intrinsics (fx, fy, cx, cy or distortion in dataset.json do not match the "
-                "images); fix them, or rerun with --refine-intrinsics")
-        return
     main_names = {models[0].images[i].name for i in models[0].reg_image_ids()}
     others = [{r.images[i].name for i in r.reg_image_ids()} - main_names for r in models[1:]]
     others = [o for o in others if len(o) >= max(3, int(np.ceil(0.05 * n)))]
@@ -607,11 +598,24 @@ def _check_model(conf: ReconConfig, models: list, names: list[str], ds: Dataset,
             f"below --min-registered {conf.min_registered:g}; " + _ADVICE)
 
 
+def _check_reprojection(conf: ReconConfig, rec, ds: Dataset) -> None:
+    """Fail on a mean reprojection error above ``max_reproj_error_px`` (after the intrinsics check, whose message
+    is more specific)."""
+    err = rec.compute_mean_reprojection_error()
+    if err > conf.max_reproj_error_px:
+        raise ReconError(
+            f"{ds.root}: mean reprojection error {err:.2f} px is above {conf.max_reproj_error_px:g} px, which "
+            "usually means wrong intrinsics (fx, fy, cx, cy or distortion in dataset.json do not match the "
+            "images); fix them, or rerun with --refine-intrinsics")
+
+
 def focal_check(rec) -> dict:
     """Refine focal length and distortion of a copy of ``rec`` by bundle adjustment.
 
-    Returns ``{"fx_given", "fx_refined", "ratio"}``; a ratio far from 1 means the dataset's intrinsics do not
-    fit the images (a wrong fx gives a model that still registers but is distorted in depth).
+    Returns ``{"fx_given", "fx_refined", "ratio", "reproj_px_fixed", "reproj_px_refined", "reproj_gain"}`` with
+    ``reproj_gain = 1 − e_refined / e_fixed`` (mean reprojection errors); a ratio far from 1 means the dataset's
+    intrinsics do not fit the images (a wrong fx gives a model that still registers but is distorted in depth), or
+    a weak model that hardly constrains the focal length (a small gain; :func:`_check_intrinsics`).
     """
     import pycolmap
 
@@ -630,13 +634,13 @@ def focal_check(rec) -> dict:
     with _colmap_log():
         pycolmap.bundle_adjustment(cp, opts)
     f1 = float(cp.cameras[cam_id].params[0])
-    return {"fx_given": f0, "fx_refined": f1, "ratio": f1 / f0,
-            "reproj_px_refined": float(cp.compute_mean_reprojection_error())}
+    e0, e1 = float(rec.compute_mean_reprojection_error()), float(cp.compute_mean_reprojection_error())
+    return {"fx_given": f0, "fx_refined": f1, "ratio": f1 / f0, "reproj_px_fixed": e0, "reproj_px_refined": e1,
+            "reproj_gain": 1.0 - e1 / e0 if e0 > 0 else 0.0}
 
 
 def _check_intrinsics(conf: ReconConfig, rec, ds: Dataset) -> dict | None:
-    """:func:`focal_check` against ``intrinsics_tolerance``, with the fit's gain ``1 − e_free / e_fixed`` (mean
-    reprojection errors). The error names both causes with reference gains: a wrong fx makes the free one fit clearly
+    """:func:`focal_check` against ``intrinsics_tolerance``; the error names both causes with reference gains: a wrong fx makes the free one fit clearly
     better (fx ×1.5 on basin runs: −9 % at 16 frames, −17 % at 87); a weak model lets a true fx drift for little
     (the forward-looking sea run, `synth --pitch 8 --turbidity sea`, 97 observations per image: 9 models from 15 mapper
     runs moved it +4 % to +54 % for −0.7 % to −6.1 %; the four that moved it most had 64–104 cm camera error at most,
@@ -644,8 +648,6 @@ def _check_intrinsics(conf: ReconConfig, rec, ds: Dataset) -> dict | None:
     if conf.refine_intrinsics or conf.intrinsics == "auto" or conf.intrinsics_tolerance is None:
         return None
     fc = focal_check(rec)
-    fc["reproj_px_fixed"] = float(rec.compute_mean_reprojection_error())
-    fc["reproj_gain"] = 1.0 - fc["reproj_px_refined"] / fc["reproj_px_fixed"] if fc["reproj_px_fixed"] > 0 else 0.0
     if abs(fc["ratio"] - 1.0) > conf.intrinsics_tolerance:
         raise ReconError(
             f"{ds.root / 'dataset.json'}: camera.fx = {fc['fx_given']:.1f} px does not fit the images: bundle "
@@ -812,13 +814,13 @@ def main(conf: ReconConfig, dataset: Path, out: Path) -> Path:
     kp, nv = state.get("features").get("num_keypoints_mean"), state.get("matches").get("num_verified_pairs")
     if kp is not None and nv is not None:
         diag = f"; {kp:.0f} SIFT keypoints per image, {nv} of {state.get('matches').get('num_pairs')} pairs verified"
-    _check_model(conf, models, names, ds, "init", diag)
-    _check_model(conf, models, names, ds, "coverage")
+    _check_mapped(models, names, ds, diag)
+    _check_coverage(conf, models, names, ds)
     rec = models[0]
     t0 = time.perf_counter()
     fcheck = _check_intrinsics(conf, rec, ds)
     times["intrinsics_check"] = round(time.perf_counter() - t0, 3)
-    _check_model(conf, models, names, ds, "final")
+    _check_reprojection(conf, rec, ds)
 
     # -- align
     t0 = time.perf_counter()

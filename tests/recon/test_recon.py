@@ -13,7 +13,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-
 import pytest
 
 from nvsaug.dataset import (DatasetMeta, read_dataset, read_poses_csv, write_dataset_files,
