@@ -37,8 +37,10 @@ install: $(STAMP)
 demo: install
 	$(BIN)/python -m nvsaug.demo --out $(DEMO_DIR)
 
+# The precision-sensitive tests run again on the bf16 MLP path (emulated where the CPU has no native bf16).
 test: install test-deps
 	$(BIN)/python -m pytest -q --timeout=900 tests
+	NVSAUG_MLP_PRECISION=bf16 $(BIN)/python -m pytest -q --timeout=900 -m precision tests
 
 clean:
 	rm -rf $(VENV) $(DEMO_DIR)

@@ -32,7 +32,7 @@ Cases
                  ``trust ≥ 0.5`` and the share the QA report flags (``trust < FlagConfig.min_trust`` or a
                  floater share above ``FlagConfig.max_floater_share``), beside the share really < 20 dB;
                  beside them the moved mean / min with the older mapping through the source
-                 frame's pose and the similarity fitted to all camera centres (``via_source``, sessions ≤ 10),
+                 frame's pose and the similarity fitted to all camera centres (``via_source``, until 2026-12-17),
                  and the SfM deformation that separates the two (the source frames' rotation and depth scale
                  against that similarity). Each moved view's true surface is checked against the training
                  views' true depth maps (``unseen_pixels``): "seen views" are those with at most 5 % of their
@@ -520,28 +520,28 @@ MOVED_SCENES = {
     # the pillar with the lamps off (a shallow daylight survey): a lamp model must not brighten what no lamp lights
     "moved-daylight": dict(scene="pillar", turbidity="clear", enhance="none", lamp=0.0),
 }
-#: the sessions-12–13 photometric choices: RGB exposure gains and an 8-d appearance code
+#: the photometric choices of the 2026-12-17 defaults: RGB exposure gains and an 8-d appearance code
 _S12_GAINS = dict(water_medium=True, lamp=True, exposure_colour=True, appearance_dim=8)
 #: field variants compared on every moved case (FieldConfig overrides)
 VARIANTS = {
     "plain": dict(water_medium=False, depth_weight=0.0, free_space_weight=0.0, lamp=False),
     "water": dict(water_medium=True, depth_weight=0.0, free_space_weight=0.0, lamp=False),
     "water-fs": dict(water_medium=True, lamp=False),
-    "water-fs-lamp": dict(water_medium=True, lamp=True),                 # the defaults (session 14)
-    # the defaults of sessions 12–13: one lamp share, RGB exposure gains, an 8-d appearance code
+    "water-fs-lamp": dict(water_medium=True, lamp=True),                 # the defaults (since 2026-12-18)
+    # the defaults of 2026-12-17: one lamp share, RGB exposure gains, an 8-d appearance code
     "water-fs-lamp-s12": dict(_S12_GAINS, lamp_local=False),
-    "water-fs-lamp-r512": dict(water_medium=True, lamp=True, max_resolution=512),   # the finest level before s10
-    "water-fs-lamp-no-open": dict(water_medium=True, lamp=True, open_water_weight=0.0),  # the defaults before s12
+    "water-fs-lamp-r512": dict(water_medium=True, lamp=True, max_resolution=512),   # finest level before the data set it
+    "water-fs-lamp-no-open": dict(water_medium=True, lamp=True, open_water_weight=0.0),  # before exposure gains + open water
     "water-fs-lamp-robust": dict(water_medium=True, lamp=True, robust=True),
     "water-fs-lamp-sh1": dict(water_medium=True, lamp=True, sh_degree=1),    # colour independent of view direction
     "water-fs-lamp-t17": dict(water_medium=True, lamp=True, log2_table_size=17),   # 4× the hash table
-    # session 14's steps from the s12 defaults: per-point lamp share (prior 1e-4 / 1e-6 / 0), then one exposure
-    # gain per frame, then no appearance code (= the defaults)
+    # the steps from the water-fs-lamp-s12 defaults to today's: per-point lamp share (prior 1e-4 / 1e-6 / 0),
+    # then one exposure gain per frame, then no appearance code (= the defaults)
     "water-fs-lamp-local-w4": dict(_S12_GAINS, lamp_local_weight=1e-4),
     "water-fs-lamp-local": dict(_S12_GAINS),
     "water-fs-lamp-local-w0": dict(_S12_GAINS, lamp_local_weight=0.0),
     "water-fs-lamp-local-grey": dict(_S12_GAINS, exposure_colour=False),
-    # session 15: colour with view-direction degrees 0..1 instead of 0..3 (linear in the direction: a level camera's
+    # colour with view-direction degrees 0..1 instead of 0..3 (linear in the direction: a level camera's
     # elevation, which is the image elevation, cannot carry the lamp's beam, which is even in it)
     "water-fs-lamp-sh2": dict(water_medium=True, lamp=True, sh_degree=2),
     # the medium's, lamp's and exposure's parameters at 10× the learning rate (their values barely leave the start)

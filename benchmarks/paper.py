@@ -1,5 +1,11 @@
 """The paper's tables on synthetic runs with exact truth: seeded, trained to convergence, beside the paper.
 
+**Kinds of run** (``--runs``, default both): ``aimed`` (synth aims the camera at the structure: it looks 36° down
+at D1's −1.5 m and 8° at D2 / D3) and ``level`` (the pitch held at ``--level-pitch`` 8° at every depth, an ROV
+flying level). Each kind is a full set of runs, fields, renders and models in ``CACHE/<kind>/`` and its own
+``<name>_<kind>.json``; the config and sea tables run on the first kind only. A survey team does not know how
+the next run will be flown, so the D4 policy is judged on both.
+
 **Data** (the paper's design at one stated scale ``--scale s``). Basin runs (``nvsaug synth basin``, 320×240,
 10 Hz camera) at mean depths D1 −1.5 m, D2 −3 m, D3 −4 m with different noise seeds, ingested at ``rate`` (5 Hz),
 each run ``N_k/rate`` seconds long for ``N_k = round(s·P_k)`` frames with the paper's sizes
@@ -7,53 +13,59 @@ each run ``N_k/rate`` seconds long for ``N_k = round(s·P_k)`` frames with the p
 path, 12 s per lane, so the shorter D3 flies the start of what D1 and D2 flew, at its own depth); training labels
 are ingest's (USBL x/y, altimeter z, compass), as for a real run. D4: ``recon D1`` → ``train-field`` →
 ``render-views`` at posegen depth offsets (positive = deeper, toward D2/D3) and standoff offsets, rendered at the
-pose regressor's input size. ``⌈o·N_4⌉`` poses are rendered (oversampling ``o``) and D4 keeps ``N_4`` of the views
-whose ``trust`` column (render-views, multi-view support of the rendered surface) is ``≥ --min-trust``; a
-shortfall is reported. The sea variant (``synth --turbidity sea``, recon ``--enhance clahe``) is the paper's
-D5 / D6 / D7 analogue: D5 (train, −1.5 m, size of D1), D6 (test, −4 m, size of D3), D7 (rendered from D5,
-size of D4) — those sizes are our choice, the paper's D5–D7 sizes are not used here.
+pose regressor's input size, with the orientation policy ``--orientation`` (default: posegen's,
+``keep:0.5,aim:0.5``); ``--d4-policies`` (default ``keep``, the paper's rule) renders one more set per policy
+(``D4keep``, …) from the same field. ``⌈o·N_4⌉`` poses are rendered (oversampling ``o``) and each set keeps ``N_4``
+of the views whose ``trust`` column is ``≥ --min-trust``; a shortfall is reported. ``D4deg`` is D4 through
+``nvsaug degrade --match D1`` (blur, noise, JPEG and colour of the mapping run's frames at the input size). The
+sea variant (``synth --turbidity sea``, recon ``--enhance clahe``) is the paper's D5 / D6 / D7 analogue: D5
+(train, −1.5 m, size of D1), D6 (test, −4 m, size of D3), D7 (rendered from D5 with ``--orientation``, size of D4)
+— those sizes are our choice, the paper's D5–D7 sizes are not used here.
 
 **Splits.** Every training set is split at random (seed 0) into train / val = ``1 − v`` / ``v`` (``v = 0.15``);
 validation (early stopping) pools the val rows of all training sets of a row, never a test frame. The
 configuration table uses D1 with the paper's 60 / 20 / 20 split (train / val / *test*). Test sets carry the
 run's true camera poses (``gt_camera_poses.csv``), so every error is against the truth.
 
-**Training.** ``nvsaug train-pose`` (Adam, lr 1e-3, batch 16, random init, no pretrained weights), the lr times 0.3
-after 2 epochs without a new best pooled val loss (``--lr-drop``), early stopping after ``patience`` (5) such
-epochs, at most ``epochs`` (30); the model kept is the best-val epoch.
+**Training.** ``nvsaug train-pose`` (batch 16, random init, no pretrained weights) with each config's optimizer
+(the paper's protocol: SGD for C1–C3 at ``lr_sgd`` 1e-2, Adam for C4–C6 at ``lr`` 1e-3; no grid search here, a
+stated deviation), the lr times 0.3 after 2 epochs without a new best pooled val loss (``--lr-drop``), early
+stopping after ``patience`` (5) such epochs, at most ``epochs`` (40); the model kept is the best-val epoch.
 Every row reports the epochs run, the best epoch, whether it stopped early and the final training loss. CPU
-configs (default): C1 = GoogLeNet (as cheap as ResNet18 on a CPU), C2–C6 with ``--backbone`` (ResNet18) at
-``image_size``² (96); ``--paper-configs`` runs C1–C6 exactly (GoogLeNet / ResNet50, LSTM, 224²). The
-generalization and sea tables use ``--general-config`` (C6, or ``best``: the lowest mean L of the config table).
+configs (default) keep each config's architecture, loss and colour and change only the backbone and the input
+size: GoogLeNet stays (C1, C2, C3, C5), ResNet50 becomes ``--backbone`` (ResNet18; C4, C6), at ``image_size``² (96);
+``--paper-configs`` runs C1–C6 exactly (GoogLeNet / ResNet50, 224²). The generalization and sea tables use
+``--general-config`` (C6, or ``best``: the lowest mean L of the config table).
 
-**Metrics** (CONVENTIONS.md): per test frame ``L_p = ‖p − p̂‖₂`` and the exact angle ``θ``; a cell is
+**General table rows:** D1, D1+D2, D1+D2+EKF, +D4 keep (the paper's method; one row per ``--d4-policies``),
++D4 (the default policy), +D4+degrade, and the EKF on the last. Models are trained seed by seed, so a run cut
+short has whole seeds.
+
+**Metrics** (docs/conventions.md): per test frame ``L_p = ‖p − p̂‖₂`` and the exact angle ``θ``; a cell is
 ``L = median L_p + d·median θ`` (θ in rad, d = 3 m, eval-pose's ``L_m``), ``L_p`` = median L_p, ``L_θ`` = median θ
 (deg). Over the ``n`` seeds a cell is ``mean ± std`` with the sample std ``√(Σ(x − x̄)²/(n − 1))``. The relative
 change of a step a → b is ``Δ = (L̄_b − L̄_a)/L̄_a`` (of the seed means), printed beside the per-seed paired change
 ``mean_s((L_b,s − L_a,s)/L_a,s) ± std`` and the paper's (+D4 −30 %, +jitter −61.5 %, +EKF 0.20 → 0.11 m = −45 %).
 "+EKF" rows: ``nvsaug fuse`` of the row's model on the test run with compass + altimeter (MC dropout).
 
-**Jitter.** The render-vs-real gap is measured on the images as the network sees them (``image_size``², area
-resampling) with :func:`nvsaug.qa.metrics.image_stats` plus mean chroma and noise (:func:`noise_sigma`), D4
-against D1 and D2 (D7 against D5), and turned into torchvision ColorJitter ranges by :func:`jitter_from_gap`.
-The sensitivity table trains D1+D2+D4 with jitter ``none`` / ``measured`` / ``2x`` (and ``default``: 0.4, 0.4,
-0.4, 0.1 on request). Noise and sharpness gaps are reported but colour jitter does not cover them.
+**Render-vs-real gap.** Measured on the images as the network sees them (``image_size``², area resampling) with
+:func:`nvsaug.qa.metrics.image_stats` plus mean chroma and noise (:func:`nvsaug.qa.metrics.noise_sigma`), each
+D4 set against D1 and D2 (D7 against D5). ``--jitter-levels`` (default none) adds a table of D1+D2+D4 with
+torchvision ColorJitter ranges from the gap (:func:`jitter_from_gap`): ``none`` / ``measured`` / ``2x`` /
+``default`` (0.4, 0.4, 0.4, 0.1).
 
-**Outputs.** Prints the tables, writes ``benchmarks/out/paper.json`` (``paper_quick.json``) and the plots in
-``benchmarks/out/paper_plots/`` (``paper_quick_plots/``): CDFs of position and angle error per row and table, and
+**Outputs.** Prints the tables, writes ``benchmarks/out/<name>_<kind>.json`` (and ``<name>.json`` over the kinds)
+and the plots in ``benchmarks/out/<name>_<kind>_plots/``: CDFs of position and angle error per row and table, and
 the D3 trajectory (truth, raw, +EKF). Each step is one ``nvsaug`` command cached under
-``benchmarks/out/paper_cache[_quick]`` (``benchmarks/_steps.py``): a rerun skips finished steps, changed
+``benchmarks/out/<name>_cache/<kind>`` (``benchmarks/_steps.py``): a rerun skips finished steps, changed
 arguments redo them. ``--jobs 2`` runs two training chains at once (one torch thread each).
 
-**Budget.** Default: scale 0.04 (D1 87, D2 118, D3 37, D4 168 of 210 rendered; D5 87, D6 37, D7 168), 3 seeds,
-39 models (config 6, generalization + jitter 5, sea 2 per seed), ``--jobs 2``: estimated ≈ 2 h on 2 idle cores
-(1.6–2.3 h for 18–30 epochs per model), from steps measured niced on a shared machine at scale 0.05: one
-D1+D2+D4 model (396 train + 70 val images, 96², C6/ResNet18) ran 18 epochs in 552 s (13.7 images/s on one
-core); data phase ≈ 25 min (synth 36–85 s per run, recon 59–130 s, field 4 min each, render 1.4 s per view).
-``--quick``: scale 0.01, 2 seeds, 64², 3 epochs, 160×120 runs, 15 field steps, in-process: 7.5 min on one niced
-core (the 160×120 sea run does not register, so its D7 comes from the scene mesh and the table says so).
+**Budget.** Default: scale 0.04 (D1 87, D2 118, D3 37, D4 168 of 336 rendered; D5 87, D6 37, D7 168), 3 seeds.
+Measured times are in docs/results.md.
+``--quick``: scale 0.01, 2 seeds, 64², 3 epochs, 160×120 runs, 15 field steps, in-process, the aimed kind only
+(the 160×120 runs may not register; their D4 / D7 then come from the scene mesh and the table says so).
 
-Run:  ``.venv/bin/python benchmarks/paper.py [--quick] [--scale S] [--seeds N] [--tables config,general,sea]``
+Run:  ``.venv/bin/python benchmarks/paper.py [--quick] [--runs aimed,level] [--tables config,general,sea]``
 """
 
 from __future__ import annotations
@@ -73,6 +85,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from nvsaug.posegen.orientation import DEFAULT_ORIENTATION  # noqa: E402
 from _steps import (ROOT, add_config_options, apply_overrides, Runner, StepFailed, code_state, count, dataset_digest, file_digest,  # noqa: E402
                     linked_dataset, pick_metrics, read_json)
 
@@ -85,7 +98,11 @@ RUNS = {  # real (camera) runs: depth (world z), noise seed, turbidity
     "D5": (-1.5, 5, "sea"), "D6": (-4.0, 6, "sea"),
 }
 RENDERED = {"D4": "D1", "D7": "D5"}  # rendered set → the run its field is trained on
-#: the paper's reported relative changes of L (issue 12); None: not known here
+#: the general table's rendered variants: D4 (the default policy), D4keep / D4aim / D4perturb (one policy each)
+#: and D4deg (D4 through the degradation model fitted to D1); each is rendered from D1's field
+D4_VARIANT_PREFIX = "D4"
+KINDS = ("aimed", "level")  # the runs' attitude: the camera aimed at the structure, or its pitch held
+#: the paper's reported relative changes of L; None: not known here
 PAPER = {"d4": -0.30, "jitter": -0.615, "ekf_from_m": 0.20, "ekf_to_m": 0.11, "ekf": (0.11 - 0.20) / 0.20}
 CONFIGS = ("C1", "C2", "C3", "C4", "C5", "C6")
 TABLES = ("config", "general", "sea")
@@ -109,33 +126,39 @@ class PaperConfig:
     field_iters: int | None = None
     depth_offsets: str = "1,2"       # D4 at D1's depth +1 / +2 m deeper (−2.5 / −3.5 m, toward D2/D3)
     standoff_offsets: str = "-0.5,0,0.5"
+    orientation: str = DEFAULT_ORIENTATION  # posegen policy of D4 / D7 (the "+D4" row)
+    d4_policies: str = "keep"        # one more D4 row per policy here (keep: the paper's method)
+    degrade: bool = True             # the "+D4+degrade" row: D4 through `nvsaug degrade --match D1`
     min_trust: float = 0.5           # D4 keeps renders with trust ≥ this (README: 0.5 keeps the ≥ 20 dB views)
-    trust_oversample: float = 1.25   # poses rendered per D4 view kept (when min_trust > 0)
+    trust_oversample: float = 2.0    # poses rendered per D4 view kept (when min_trust > 0)
     image_size: int = 96
     backbone: str = "resnet18"       # CPU backbone of C2–C6 (C1 keeps GoogLeNet)
     paper_configs: bool = False      # C1–C6 exactly (GoogLeNet / ResNet50, LSTM) at 224²
     general_config: str = "C6"       # config of the generalization / sea tables, or "best"
     batch_size: int = 16
-    epochs: int = 30                 # cap; early stopping ends most rows before
+    epochs: int = 40                 # cap; early stopping ends most rows before (30 left 6 of 21 models at the cap)
     patience: int = 5                # early stopping: epochs without a new best pooled val loss
-    lr: float = 1e-3
+    lr: float = 1e-3                 # Adam configs (C4–C6)
+    lr_sgd: float = 1e-2             # SGD configs (C1–C3, the paper's protocol)
     lr_drop: float = 0.3             # plateau schedule: lr × 0.3 after lr_drop_patience epochs without a new best
     lr_drop_patience: int = 2
     val_fraction: float = 0.15
     d: float = 3.0                   # basin: mean camera-to-structure distance (m)
     mc_samples: int = 50             # MC-dropout samples of fuse
     gate_prob: float = 0.999         # fuse's χ² gate (1 disables it)
-    jitter_levels: str = "none,measured,2x"
+    jitter_levels: str = ""          # a jitter table of D1+D2+D4 at these levels (none,measured,2x,default)
     jobs: int = 2                    # training chains at once (subprocesses, one torch thread each)
     inprocess: bool = False          # run the nvsaug commands in this interpreter (no start-up per step)
     device: str = "cpu"              # train-pose / eval-pose / fuse / render-views device (cuda for --paper-configs)
     threads: int = 1                 # torch threads of each pose-training / eval step
     field_threads: int = 2           # train-field runs alone in the data phase: both cores
     seed: int = 0                    # seed of data-side steps (recon, field, posegen, splits)
-    # the runs' camera pitch (synth --pitch, degrees nose-down): None = aim at the structure, which looks 36° down
-    # at D1's −1.5 m and 8° at D2 / D3; a number holds it at every depth (an ROV flying level), where D4's kept
-    # orientations are D3's
-    pitch: float | None = None
+    # the kinds of run, each a full set of runs and tables in its own cache folder: "aimed" (synth aims the camera at
+    # the structure: it looks 36° down at D1's −1.5 m and 8° at D2 / D3) and "level" (the pitch held at
+    # level_pitch at every depth, an ROV flying level). The config and sea tables run on the first kind only
+    runs: str = "aimed,level"
+    level_pitch: float = 8.0
+    pitch: float | None = None       # synth --pitch of the runs: set per kind (aimed None, level level_pitch)
 
     @staticmethod
     def full() -> "PaperConfig":
@@ -145,7 +168,7 @@ class PaperConfig:
     def quick() -> "PaperConfig":
         return PaperConfig(scale=0.01, seeds=2, width=160, height=120,
                            recon_max_image_size=640, field_minutes=None, field_iters=15, field_threads=1,
-                           min_trust=0.0, image_size=64,
+                           min_trust=0.0, image_size=64, runs="aimed",
                            batch_size=8, epochs=3, patience=1, lr_drop_patience=1, mc_samples=10, jobs=1,
                            inprocess=True)
 
@@ -155,6 +178,20 @@ class PaperConfig:
         if bad:
             raise SystemExit(f"--tables: unknown {bad}; choose from {','.join(TABLES)}")
         return t
+
+    def run_kinds(self) -> list[str]:
+        k = [x.strip() for x in self.runs.split(",") if x.strip()]
+        bad = [x for x in k if x not in KINDS]
+        if bad or not k:
+            raise SystemExit(f"--runs: unknown {bad or k}; choose from {','.join(KINDS)}")
+        return k
+
+    def d4_keys(self) -> dict[str, str]:
+        """The rendered general-table sets: ``{key: policy}`` (D4: the default, then one per extra policy)."""
+        out = {"D4": self.orientation}
+        for pol in (x.strip() for x in self.d4_policies.split(",") if x.strip()):
+            out[f"D4{pol}"] = pol
+        return out
 
     def jitter_list(self) -> list[str]:
         lv = [x.strip() for x in self.jitter_levels.split(",") if x.strip()]
@@ -190,8 +227,9 @@ def rel_change(a: float | None, b: float | None) -> float | None:
 
 
 def paired_change(a: dict[int, float], b: dict[int, float]) -> dict:
-    """Per-seed ``(b_s − a_s)/a_s`` over the seeds both have, as :func:`mean_std`."""
-    return mean_std([rel_change(a[s], b[s]) for s in sorted(set(a) & set(b))])
+    """Per-seed ``(b_s − a_s)/a_s`` over the seeds both have, as :func:`mean_std` plus the list (``per_seed``)."""
+    per = [rel_change(a[s], b[s]) for s in sorted(set(a) & set(b))]
+    return {**mean_std(per), "per_seed": [x for x in per if x is not None]}
 
 
 def fmt_ms(c: dict | None, digits: int = 3) -> str:
@@ -208,23 +246,9 @@ def fmt_pct(x: float | None) -> str:
 # image statistics → jitter ranges
 # ----------------------------------------------------------------------------------------------------------
 
-def noise_sigma(y: np.ndarray) -> float:
-    """Immerkær's (1996) noise estimate of a grey image ``y`` (0–255):
-    ``σ = √(π/2) · Σ|y ∗ N| / (6 (W − 2)(H − 2))``, ``N = [[1, −2, 1], [−2, 4, −2], [1, −2, 1]]`` (the Laplacian
-    difference that cancels smooth structure)."""
-    import cv2
-
-    y = np.asarray(y, np.float64)
-    if y.shape[0] < 3 or y.shape[1] < 3:
-        return float("nan")
-    k = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float64)
-    conv = cv2.filter2D(y, cv2.CV_64F, k, borderType=cv2.BORDER_REFLECT)[1:-1, 1:-1]
-    return float(math.sqrt(math.pi / 2) * np.abs(conv).sum() / (6.0 * conv.shape[0] * conv.shape[1]))
-
-
 def image_stats_row(img: np.ndarray) -> dict[str, float]:
     """QA's brightness, contrast, colour cast (a*, b*), sharpness (:func:`nvsaug.qa.metrics.image_stats`) plus
-    mean chroma ``mean √(a*² + b*²)`` (what ColorJitter's saturation scales) and :func:`noise_sigma` of 255·Y."""
+    mean chroma ``mean √(a*² + b*²)`` (what ColorJitter's saturation scales) and :func:`nvsaug.qa.metrics.noise_sigma` of 255·Y."""
     import cv2
 
     from nvsaug.qa import metrics as M
@@ -234,7 +258,7 @@ def image_stats_row(img: np.ndarray) -> dict[str, float]:
     lab = cv2.cvtColor(np.ascontiguousarray(f), cv2.COLOR_RGB2LAB)
     return {"brightness": s["brightness"], "contrast": s["contrast"], "cast_a": s["cast_a"], "cast_b": s["cast_b"],
             "chroma": float(np.hypot(lab[..., 1], lab[..., 2]).mean()), "sharpness": s["sharpness"],
-            "noise": noise_sigma(255.0 * (f @ M.LUMA))}
+            "noise": M.noise_sigma(255.0 * (f @ M.LUMA))}
 
 
 def set_stats(ds_dir: Path, size: int, max_images: int = 200) -> dict[str, list[float]]:
@@ -344,18 +368,20 @@ def make_run(r: Runner, conf: PaperConfig, cache: Path, key: str, n_frames: int)
     return cache / key
 
 
-def make_rendered(r: Runner, conf: PaperConfig, cache: Path, key: str, n_views: int) -> tuple[Path, dict]:
+def make_rendered(r: Runner, conf: PaperConfig, cache: Path, key: str, n_views: int,
+                  policy: str | None = None) -> tuple[Path, dict]:
     """``recon`` → ``train-field`` → ``render-views`` (posegen offsets, trust flagged) of D4 / D7.
 
     ``⌈o·n⌉`` poses are rendered when trust selects (``min_trust > 0``), else ``n``. If recon or the field
     fails, the views are rendered from the synthetic scene mesh (an oracle renderer, no trust) and the
     returned info says so (``source``)."""
-    src = RENDERED[key]
+    src = RENDERED[key[:2]]
     turb = RUNS[src][2]
     recon, fld, out = cache / f"recon_{src}", cache / f"field_{src}", cache / f"{key}_all"
     planned = int(math.ceil(conf.trust_oversample * n_views)) if conf.min_trust > 0 else n_views
     posegen = [f"--depth-offsets={conf.depth_offsets}", f"--standoff-offsets={conf.standoff_offsets}", "--count",
-               planned, "--width", conf.image_size, "--height", conf.image_size, "--seed", conf.seed]
+               planned, "--width", conf.image_size, "--height", conf.image_size, "--seed", conf.seed,
+               "--orientation", policy or conf.orientation]
     try:
         r.run(f"recon_{src}", ["recon", cache / src, "--out", recon, "--max-image-size", conf.recon_max_image_size,
                                "--seed", conf.seed, *(["--enhance", "clahe"] if turb == "sea" else [])], [recon],
@@ -473,11 +499,14 @@ def prepare_data(r: Runner, conf: PaperConfig, cache: Path, tables: list[str]) -
                  lambda: linked_dataset(cache / "D1", out, splits=sp))
         sets["D1_cfg"] = out
         truth("D1", splits=sp, suffix="_cfg_truth")
-    for key in [k for k, t in (("D4", "general"), ("D7", "sea")) if t in tables]:
-        r.say(f"[data] {key}: rendered from {RENDERED[key]}'s field, {n[key]} views wanted")
-        all_dir, info = make_rendered(r, conf, cache, key, n[key])
+    rendered = [(k, pol) for k, pol in conf.d4_keys().items()] if "general" in tables else []
+    rendered += [("D7", conf.orientation)] if "sea" in tables else []
+    for key, pol in rendered:
+        want = n[key[:2]]
+        r.say(f"[data] {key}: rendered from {RENDERED[key[:2]]}'s field, orientation {pol}, {want} views wanted")
+        all_dir, info = make_rendered(r, conf, cache, key, want, pol)
         oracle = info["source"].startswith("mesh")
-        names, sel = select_trusted(all_dir, n[key], 0.0 if oracle else conf.min_trust, conf.seed)
+        names, sel = select_trusted(all_dir, want, 0.0 if oracle else conf.min_trust, conf.seed)
         if oracle:
             data.setdefault("notes", []).append(f"{key} rendered from the scene mesh (oracle, no trust): "
                                                 f"{info['source']}")
@@ -488,7 +517,15 @@ def prepare_data(r: Runner, conf: PaperConfig, cache: Path, tables: list[str]) -
             r.say(f"  note: {key} keeps {sel['kept']} of {sel['wanted']} wanted views (trust ≥ {conf.min_trust}: "
                   f"{sel['trusted']} of {sel['rendered']} rendered)")
         tv(key, all_dir, names)
-        data["rendered"][key] = {**info, "selection": sel}
+        data["rendered"][key] = {**info, "selection": sel, "orientation": pol}
+        if key == "D4" and conf.degrade:  # the degraded copy of the same views
+            deg = cache / "D4deg_all"
+            r.run("degrade_D4", ["degrade", all_dir, "--match", cache / "D1", "--out", deg, "--size", conf.image_size,
+                                 "--seed", conf.seed], [deg], key={"gen": dataset_digest(all_dir),
+                                                                   "real": dataset_digest(cache / "D1")})
+            tv("D4deg", deg, names)
+            data["rendered"]["D4deg"] = {**info, "selection": sel, "orientation": pol,
+                                         "degradation": read_json(deg / "degradation.json")}
     data["counts"] = {k: count(v) for k, v in sets.items()}
     return data
 
@@ -496,7 +533,7 @@ def prepare_data(r: Runner, conf: PaperConfig, cache: Path, tables: list[str]) -
 def measure_gaps(conf: PaperConfig, data: dict, cache: Path, tables: list[str]) -> dict:
     """Render-vs-real gap and the measured jitter ranges, D4 vs D1/D2 (general) and D7 vs D5 (sea); cached."""
     out = {}
-    pairs = {"D4": ["D1", "D2"]} if "general" in tables else {}
+    pairs = {k: ["D1", "D2"] for k in data["sets"] if k.startswith(D4_VARIANT_PREFIX)} if "general" in tables else {}
     if "sea" in tables:
         pairs["D7"] = ["D5"]
     for gen, reals in pairs.items():
@@ -541,11 +578,12 @@ def measure_fidelity(conf: PaperConfig, data: dict, cache: Path, tables: list[st
     from nvsaug.dataset import atomic_write_text
 
     out = {}
-    for key, run in [(k, RENDERED[k]) for k, t in (("D4", "general"), ("D7", "sea")) if t in tables]:
+    keys = ([k for k in conf.d4_keys()] if "general" in tables else []) + (["D7"] if "sea" in tables else [])
+    for key, run in [(k, RENDERED[k[:2]]) for k in keys]:
         src = cache / f"{key}_all"
         if not (src / "poses.csv").is_file() or str((data["rendered"].get(key) or {}).get("source", "")).startswith("mesh"):
             continue
-        ck = {"poses": file_digest(src / "poses.csv"), "size": [conf.width, conf.height], "v": 1}
+        ck = {"poses": file_digest(src / "poses.csv"), "size": [conf.width, conf.height], "v": 2}
         path = cache / f"fidelity_{key}.json"
         saved = read_json(path)
         if saved and saved.get("key") == ck:
@@ -561,8 +599,12 @@ def measure_fidelity(conf: PaperConfig, data: dict, cache: Path, tables: list[st
                     "psnr_min": float(psnr[m].min()) if m.any() else None, "below_20db": int((psnr[m] < 20).sum()),
                     "trusted": int((m & kept).sum())}
 
+        pol = np.array(extra.get("orientation", ["keep"] * len(psnr)), dtype=object)
         f = {"all": summ(np.ones(len(psnr), bool)), "trusted": summ(kept),
              "by_depth_offset": {f"{o:g}": summ(offs == o) for o in sorted(set(offs.tolist()))},
+             "by_orientation": {str(o): summ(pol == o) for o in sorted(set(pol.tolist()))},
+             "views": {"psnr": psnr.tolist(), "trust": trust.tolist(), "depth_offset": offs.tolist(),
+                       "orientation": pol.tolist()},
              "spearman_trust_psnr": float(spearmanr(trust, psnr).statistic) if np.isfinite(trust).all() else None,
              "min_trust": conf.min_trust}
         atomic_write_text(path, json.dumps({"key": ck, "fidelity": f}))
@@ -586,12 +628,33 @@ class Row:
     config: str | None = None       # None: the table's config
 
 
-GENERAL_ROWS = (Row("D1", ("D1",)), Row("D1+D2", ("D1", "D2")), Row("D1+D2+EKF", base="D1+D2", ekf=True),
-                Row("D1+D2+D4", ("D1", "D2", "D4")), Row("+jitter", ("D1", "D2", "D4"), "measured"),
-                Row("+jitter+EKF", base="+jitter", ekf=True))
-#: (from, to, the paper's relative change or None)
-GENERAL_STEPS = (("D1", "D1+D2", None), ("D1+D2", "D1+D2+EKF", None), ("D1+D2", "D1+D2+D4", PAPER["d4"]),
-                 ("D1+D2+D4", "+jitter", PAPER["jitter"]), ("+jitter", "+jitter+EKF", PAPER["ekf"]))
+def general_rows(conf: PaperConfig) -> tuple[Row, ...]:
+    """D1, D1+D2 (+EKF), one +D4 row per extra policy (keep: the paper's), +D4 (the default policy), +degrade
+    (+EKF): the general table (module doc)."""
+    rows = [Row("D1", ("D1",)), Row("D1+D2", ("D1", "D2")), Row("D1+D2+EKF", base="D1+D2", ekf=True)]
+    rows += [Row(f"+D4 {k[2:]}", ("D1", "D2", k)) for k in conf.d4_keys() if k != "D4"]
+    rows.append(Row("+D4", ("D1", "D2", "D4")))
+    last = "+D4"
+    if conf.degrade:
+        rows.append(Row("+D4+degrade", ("D1", "D2", "D4deg")))
+        last = "+D4+degrade"
+    rows.append(Row(f"{last}+EKF", base=last, ekf=True))
+    return tuple(rows)
+
+
+def general_steps(rows: tuple[Row, ...]) -> tuple:
+    """(from, to, the paper's relative change or None) of the general table's rows."""
+    labels = [r.label for r in rows]
+    steps = [("D1", "D1+D2", None), ("D1+D2", "D1+D2+EKF", None)]
+    steps += [("D1+D2", lb, PAPER["d4"]) for lb in labels if lb.startswith("+D4") and "degrade" not in lb
+              and not lb.endswith("EKF")]
+    if "+D4+degrade" in labels:
+        steps.append(("+D4", "+D4+degrade", None))
+    ekf = next(lb for lb in labels if lb.startswith("+D4") and lb.endswith("+EKF"))
+    steps.append((ekf[:-4], ekf, PAPER["ekf"]))
+    return tuple(steps)
+
+
 SEA_ROWS = (Row("D5", ("D5",), "measured"), Row("D5+D7", ("D5", "D7"), "measured"),
             Row("D5+D7+EKF", base="D5+D7", ekf=True))
 SEA_STEPS = (("D5", "D5+D7", None), ("D5+D7", "D5+D7+EKF", None))
@@ -606,11 +669,16 @@ def jitter_rows(levels: list[str]) -> tuple[Row, ...]:
 
 
 def config_args(conf: PaperConfig, name: str) -> list:
-    """train-pose options of a named config: exact (``--paper-configs``, 224²) or the CPU variant (module doc)."""
+    """train-pose options of a named config: exact (``--paper-configs``, 224²) or the CPU variant (module doc),
+    with the lr of its optimizer (``lr`` for Adam, ``lr_sgd`` for SGD)."""
+    from nvsaug.trainers.config import NAMED_CONFIGS
+
+    named = NAMED_CONFIGS[name]
+    lr = ["--lr", conf.lr_sgd if named["optimizer"] == "sgd" else conf.lr]
     if conf.paper_configs:
-        return ["--config", name, "--image-size", 224]
-    bb = [] if name == "C1" else ["--backbone", conf.backbone]
-    return ["--config", name, *bb, "--image-size", conf.image_size]
+        return ["--config", name, "--image-size", 224, *lr]
+    bb = ["--backbone", conf.backbone] if named["backbone"] == "resnet50" else []  # GoogLeNet stays
+    return ["--config", name, *bb, "--image-size", conf.image_size, *lr]
 
 
 @dataclass
@@ -677,7 +745,7 @@ def run_model(r: Runner, conf: PaperConfig, data: dict, m: Model, cache: Path) -
     test_dir = Path(m.test.rsplit(":", 1)[0] if m.test.endswith(":test") else m.test)
     r.run(f"train_{m.name}", ["train-pose", *train, *val, "--out", mdir, *config_args(conf, m.config), "--d", conf.d,
                               "--batch-size", conf.batch_size, "--epochs", conf.epochs, "--patience", conf.patience,
-                              "--lr", conf.lr, "--lr-drop", conf.lr_drop, "--lr-drop-patience", conf.lr_drop_patience,
+                              "--lr-drop", conf.lr_drop, "--lr-drop-patience", conf.lr_drop_patience,
                               "--seed", m.seed, *jit, "--device", conf.device, *th], [mdir],
           key={p: dataset_digest(sets[p]) for p in m.parts})
     (mdir / "checkpoint_last.pt").unlink(missing_ok=True)  # resume state (3× the model): never used here
@@ -713,8 +781,9 @@ def model_record(mdir: Path, edir: Path) -> dict:
 
 
 def run_models(r: Runner, conf: PaperConfig, data: dict, models: dict[str, Model], cache: Path) -> tuple[dict, dict]:
-    """Every model, the costliest first, ``conf.jobs`` at once; a failed model is recorded, the rest go on."""
-    order = sorted(models.values(), key=lambda m: -m.cost(conf.image_size))
+    """Every model, seed by seed and the costliest first within a seed (a run cut short has whole seeds),
+    ``conf.jobs`` at once; a failed model is recorded, the rest go on."""
+    order = sorted(models.values(), key=lambda m: (m.seed, -m.cost(conf.image_size)))
     recs, failed = {}, {}
     jobs = 1 if conf.inprocess else max(1, conf.jobs)
     t0, done = time.perf_counter(), 0
@@ -820,18 +889,79 @@ def missing_cells(res: dict) -> list[str]:
 
 
 def headline(res: dict) -> str | None:
-    """One sentence: does D4 help at the unseen depth, and by how much (from the general table)."""
+    """One sentence: does D4 help at the unseen depth, and by how much (from the general table), per policy."""
     tab = res["tables"].get("general")
     if not tab:
         return None
-    st = next((s for s in tab["steps"] if s["from"] == "D1+D2" and s["to"] == "D1+D2+D4"), None)
-    if not st or st["change"] is None:
+    parts = []
+    for st in tab["steps"]:
+        if st["from"] != "D1+D2" or not st["to"].startswith("+D4") or st["change"] is None:
+            continue
+        p = st["paired"]
+        per = p.get("per_seed") or []
+        every = (" (lower on every seed)" if per and all(x < 0 for x in per) else
+                 " (higher on every seed)" if per and all(x > 0 for x in per) else "")
+        parts.append(f"{st['to']} {fmt_pct(st['change'])}{every}")
+    deg = next((s for s in tab["steps"] if s["to"] == "+D4+degrade"), None)
+    if deg and deg["change"] is not None:
+        parts.append(f"+degrade vs +D4 {fmt_pct(deg['change'])}")
+    if not parts:
         return None
-    p = st["paired"]
-    verb = "helps" if st["change"] < 0 else "does not help"
-    spread = f"per-seed change {fmt_pct(p['mean'])} ± {100 * (p['std'] or 0):.1f} %, n = {p['n']}"
-    return (f"At the unseen depth (D3, −4 m) D4 {verb}: L {st['L_from']:.3f} → {st['L_to']:.3f} m "
-            f"({fmt_pct(st['change'])}; {spread}; the paper: −30 %).")
+    return ("At the unseen depth (D3, −4 m) against D1+D2: " + "; ".join(parts) + " (the paper: +D4 −30 %).")
+
+
+#: the paper's configuration findings: (claim, [(worse, better), ...]) — "better" should have the lower L
+CONFIG_FINDINGS = (
+    ("the d-loss beats the β-loss", (("C1", "C3"),)),
+    ("colour beats grayscale", (("C2", "C3"),)),
+    ("ResNet50 beats GoogLeNet", (("C3", "C4"), ("C5", "C6"))),
+    ("CNN+LSTM beats CNN", (("C3", "C5"), ("C4", "C6"))),
+)
+
+
+def config_findings(res: dict) -> list[str]:
+    """One line per finding of the paper's configuration table: holds on every seed / on the mean / not here."""
+    tab = res["tables"].get("config")
+    if not tab:
+        return []
+    by = {r["label"]: r for r in tab["rows"]}
+    out = []
+    for claim, pairs in CONFIG_FINDINGS:
+        parts, verdicts = [], []
+        for a, b in pairs:
+            if a not in by or b not in by or by[a]["agg"]["L_m"]["mean"] is None or by[b]["agg"]["L_m"]["mean"] is None:
+                parts.append(f"{a} → {b}: missing")
+                verdicts.append(None)
+                continue
+            La = {int(s): c["L_m"] for s, c in by[a]["seeds"].items()}
+            Lb = {int(s): c["L_m"] for s, c in by[b]["seeds"].items()}
+            per = paired_change(La, Lb)["per_seed"]
+            ch = rel_change(by[a]["agg"]["L_m"]["mean"], by[b]["agg"]["L_m"]["mean"])
+            every = bool(per) and all(x < 0 for x in per)
+            verdicts.append("every seed" if every else "mean" if ch is not None and ch < 0 else "no")
+            parts.append(f"{a} {by[a]['agg']['L_m']['mean']:.3f} → {b} {by[b]['agg']['L_m']['mean']:.3f} m "
+                         f"({fmt_pct(ch)}; per seed " + ", ".join(fmt_pct(x) for x in per) + ")")
+        if all(v == "every seed" for v in verdicts):
+            word = "holds here on every seed"
+        elif all(v in ("every seed", "mean") for v in verdicts):
+            word = "holds here on the mean, not on every seed"
+        elif any(v in ("every seed", "mean") for v in verdicts):
+            word = "holds here in part"
+        else:
+            word = "does not hold here"
+        out.append(f"{claim}: {word} — " + "; ".join(parts))
+    return out
+
+
+def convergence_note(res: dict) -> str | None:
+    """The models not converged by the rule "the best epoch falls before the last 3 epochs of the cap" (epochs are
+    counted from 0: with a cap of 40 the best must be epoch 36 or earlier)."""
+    cap = res["config"]["epochs"]
+    recs = res.get("models") or {}
+    late = sorted(n for n, r in recs.items() if r.get("best_epoch") is not None and r["best_epoch"] >= cap - 3)
+    return (f"{len(recs) - len(late)} of {len(recs)} models converged (best epoch ≤ {cap - 4}, counted from 0, of a "
+            f"cap of {cap})"
+            + (f"; not: {', '.join(late)}" if late else ""))
 
 
 def ekf_notes(res: dict) -> list[str]:
@@ -888,7 +1018,6 @@ def print_tables(res: dict) -> None:
 
     con = Console(width=170)
     conf = res["config"]
-    paper_step = {(a, b): p for a, b, p in (*GENERAL_STEPS, *SEA_STEPS)}
     titles = {"config": "configuration table C1–C6 on D1 (60/20/20; test = D1's 20 % with true poses)",
               "general": f"generalization to D3 (z −4 m, true poses), config {res['general_config']}",
               "sea": f"sea table: train D5 (−1.5 m), test D6 (−4 m), config {res['general_config']}, jitter measured",
@@ -922,9 +1051,10 @@ def print_tables(res: dict) -> None:
                 cells += [f"{fmt_pct(s['change'])} vs {s['from']}" if s else "",
                           f"{fmt_pct(s['paired']['mean'])} ± {100 * (s['paired']['std'] or 0):.1f} %" if s and
                           s["paired"]["mean"] is not None else "",
-                          fmt_pct(paper_step.get((s["from"], s["to"]))) if s else ""]
+                          fmt_pct(s.get("paper")) if s else ""]
             tb.add_row(*cells)
         con.print(tb)
+        con.print(per_seed_table(t, tab, conf["seeds"]))
     for gen, g in (res.get("gaps") or {}).items():
         tg = Table(title=f"render-vs-real gap, {gen} vs real, at {g['image_size']}² (as the network sees it); "
                          f"measured jitter: " + ", ".join(f"{k} {v:.3f}" for k, v in g["jitter_measured"].items()))
@@ -944,7 +1074,9 @@ def print_tables(res: dict) -> None:
                          f"Spearman(trust, PSNR) {f['spearman_trust_psnr']:.2f}")
         for c in ("depth offset (m)", "renders", "PSNR mean", "worst", "< 20 dB", f"trust ≥ {f['min_trust']}"):
             tf.add_column(c, justify="right")
-        for lbl, v in [*f["by_depth_offset"].items(), ("all", f["all"]), ("trusted", f["trusted"])]:
+        for lbl, v in [*f["by_depth_offset"].items(), *[(f"policy {k}", v) for k, v in
+                                                         (f.get("by_orientation") or {}).items()],
+                       ("all", f["all"]), ("trusted", f["trusted"])]:
             tf.add_row(lbl, str(v["n"]), *(f"{v[k]:.2f}" if v[k] is not None else "—" for k in ("psnr_mean", "psnr_min")),
                        str(v["below_20db"]), str(v["trusted"]))
         con.print(tf)
@@ -958,9 +1090,31 @@ def print_tables(res: dict) -> None:
     con.print("data (frames): " + ", ".join(f"{k} {n}" for k, n in res["data"]["counts"].items()))
     con.print("the paper's absolute table values are not in this repository; shown are its relative claims "
               "(+D4 −30 %, +jitter −61.5 %, +EKF 0.20 → 0.11 m)")
-    for line in (res.get("headline"), res.get("jitter_note"), *res.get("ekf_notes", []), *res.get("notes", [])):
+    for line in (res.get("headline"), *res.get("config_findings", []), res.get("convergence"), res.get("jitter_note"),
+                 *res.get("ekf_notes", []), *res.get("notes", [])):
         if line:
             con.print(f"• {line}")
+
+
+def per_seed_table(name: str, tab: dict, seeds: int):
+    """Each row's L per seed with its epochs run and best epoch (``L (epochs/best)``; EKF rows: fused L)."""
+    from rich.table import Table
+
+    t = Table(title=f"{name}: L (m) per seed (epochs run / best epoch)")
+    t.add_column("row")
+    for s in range(seeds):
+        t.add_column(f"seed {s}", justify="right")
+    for rw in tab["rows"]:
+        cells = []
+        for s in range(seeds):
+            c = rw["seeds"].get(str(s))
+            if not c:
+                cells.append("—")
+                continue
+            ep = "" if rw["ekf"] or c.get("epochs_run") is None else f" ({c['epochs_run']}/{c['best_epoch']})"
+            cells.append(f"{c['L_m']:.3f}{ep}")
+        t.add_row(rw["label"], *cells)
+    return t
 
 
 def _cfg_desc(rw: dict) -> str:
@@ -1029,11 +1183,11 @@ def plot_cdfs(res: dict, recs: dict, out_dir: Path) -> list[str]:
 
 
 def plot_trajectory(res: dict, recs: dict, out_dir: Path) -> str | None:
-    """``trajectory_D3.png``: truth, raw regressor and EKF of the +jitter+EKF row (seed 0): top view and z(t)."""
+    """``trajectory_D3.png``: truth, raw regressor and EKF of the general table's last EKF row (seed 0)."""
     tab = res["tables"].get("general")
     if not tab:
         return None
-    rw = next((r for r in tab["rows"] if r["label"] == "+jitter+EKF"), None)
+    rw = next((r for r in tab["rows"][::-1] if r["ekf"]), None)
     rec = recs.get(rw["model"][0]) if rw else None
     if not rec or "ekf" not in rec:
         return None
@@ -1061,7 +1215,7 @@ def plot_trajectory(res: dict, recs: dict, out_dir: Path) -> str | None:
     for a in (a1, a2):
         a.grid(alpha=0.3)
         a.legend(fontsize=8)
-    fig.suptitle("D3 (−4 m): truth, raw regressor and +EKF (+jitter model, seed 0)")
+    fig.suptitle(f"D3 (−4 m): truth, raw regressor and {rw['label']} (seed 0)")
     fig.tight_layout()
     return str(atomic_write_figure(fig, out_dir / "trajectory_D3.png"))
 
@@ -1109,8 +1263,9 @@ def run(conf: PaperConfig, cache: Path, out_dir: Path, quick: bool) -> dict:
     res["general_config"] = cfg
     rest: dict[str, tuple[Row, ...]] = {}
     if "general" in tables:
-        rest["general"] = GENERAL_ROWS
-        rest["jitter"] = jitter_rows(conf.jitter_list())
+        rest["general"] = general_rows(conf)
+        if conf.jitter_list():
+            rest["jitter"] = jitter_rows(conf.jitter_list())
     if "sea" in tables:
         rest["sea"] = SEA_ROWS
     if rest:
@@ -1119,7 +1274,7 @@ def run(conf: PaperConfig, cache: Path, out_dir: Path, quick: bool) -> dict:
         recs.update(rc)
         failed.update(fl)
         for t, rows in rest.items():
-            steps = {"general": GENERAL_STEPS, "sea": SEA_STEPS,
+            steps = {"general": general_steps(rows), "sea": SEA_STEPS,
                      "jitter": tuple(("none", lv, PAPER["jitter"] if lv == "measured" else None)
                                      for lv in conf.jitter_list() if lv != "none")}[t]
             built[t] = build_table(t, rows, where, recs, conf.seeds, steps)
@@ -1131,6 +1286,8 @@ def run(conf: PaperConfig, cache: Path, out_dir: Path, quick: bool) -> dict:
     res["headline"] = headline(res)
     res["jitter_note"] = jitter_note(res)
     res["ekf_notes"] = ekf_notes(res)
+    res["config_findings"] = config_findings(res)
+    res["convergence"] = convergence_note(res)
     res["missing"] = missing_cells(res)
     if res["missing"]:
         res["notes"].append(f"{len(res['missing'])} cells missing: {res['missing'][:6]}")
@@ -1167,7 +1324,18 @@ def parse_args(argv: list[str] | None) -> tuple[PaperConfig, argparse.Namespace]
         conf.image_size = 224
     if conf.seeds < 1:
         raise SystemExit("--seeds must be >= 1")
+    a.pitch_given = "pitch" in over
     return conf, a
+
+
+def kind_config(conf: PaperConfig, kind: str, first: bool, pitch_given: bool) -> PaperConfig:
+    """One kind's config: its pitch (aimed None, level ``level_pitch``; ``--pitch`` given wins) and its tables (the
+    config and sea tables on the first kind only)."""
+    from dataclasses import replace
+
+    pitch = conf.pitch if pitch_given else (None if kind == "aimed" else conf.level_pitch)
+    tables = [t for t in conf.table_list() if first or t == "general"]
+    return replace(conf, pitch=pitch, runs=kind, tables=",".join(tables))
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -1178,14 +1346,30 @@ def main(argv: list[str] | None = None) -> dict:
     if a.fresh and cache.exists():
         shutil.rmtree(cache)
     cache.mkdir(parents=True, exist_ok=True)
-    res = run(conf, cache, out_dir / f"{name}_plots", a.quick)
     from nvsaug.dataset import atomic_write_json
 
-    path = atomic_write_json(out_dir / f"{name}.json", res)
-    print_tables(res)
-    print(f"steps total {res['wall_s_all_steps']:.0f} s (data {res['wall_s_data']:.0f} s; this invocation "
-          f"{res['wall_s_this_invocation']:.0f} s) → {path}; plots in {out_dir / f'{name}_plots'}")
-    return res
+    kinds = conf.run_kinds()
+    out: dict = {"config": asdict(conf), "kinds": {}}
+    for i, kind in enumerate(kinds):
+        ck = kind_config(conf, kind, i == 0, a.pitch_given)
+        if not ck.table_list():
+            continue
+        sub = f"_{kind}"
+        print(f"[paper] kind {kind}: pitch {ck.pitch if ck.pitch is not None else 'aimed'}, tables {ck.tables}")
+        res = run(ck, cache / kind, out_dir / f"{name}{sub}_plots", a.quick)
+        res["kind"] = kind
+        atomic_write_json(out_dir / f"{name}{sub}.json", res)  # each kind as soon as it is done
+        out["kinds"][kind] = res
+        print_tables(res)
+        print(f"[{kind}] steps total {res['wall_s_all_steps']:.0f} s (data {res['wall_s_data']:.0f} s; this "
+              f"invocation {res['wall_s_this_invocation']:.0f} s) → {out_dir / f'{name}{sub}.json'}")
+    if len(out["kinds"]) > 1:
+        out["headlines"] = {k: v.get("headline") for k, v in out["kinds"].items()}
+        path = atomic_write_json(out_dir / f"{name}.json", out)
+        for k, h in out["headlines"].items():
+            print(f"• {k}: {h}")
+        print(f"→ {path}")
+    return out if len(out["kinds"]) != 1 else next(iter(out["kinds"].values()))
 
 
 if __name__ == "__main__":

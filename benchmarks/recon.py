@@ -4,9 +4,9 @@ Cases
     basin-clear            synthetic 20 s clear basin run, ingested at 5 Hz (100 frames), sequential matching
     basin-clear-60s        the same scene and seed over 60 s (300 frames, ≈ 115 USBL fixes): the alignment floor
                            (the USBL's mean error over the run, see nvsaug.recon.evaluate) falls like 1/√fixes
-    basin-clear-540        108 s: 540 frames, the size of the paper's NVS set (issue 13's target: < 10 min on 2
+    basin-clear-540        108 s: 540 frames, the size of the paper's NVS set (target: < 10 min on 2
                            cores); every case reports the recon's peak resident memory
-    basin-clear-2000       400 s: 2,000 frames (issue 13's long-run target: < 30 min on 2 cores)
+    basin-clear-2000       400 s: 2,000 frames (long-run target: < 30 min on 2 cores)
     basin-overlay          the clear basin with a burned-in clock and a fixed occluder (synth --overlay), ingested
                            with its detected static-overlay mask (images_mask.png: no SIFT features there)
     basin-overlay-nomask   the same run ingested with --mask none: features on the overlay match across frames

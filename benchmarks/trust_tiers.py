@@ -3,16 +3,18 @@
 The QA report flags ``low_trust`` below ``FlagConfig.min_trust`` ("likely below 20 dB") and counts views below
 ``FlagConfig.unconfirmed_trust`` as unconfirmed, not flagged. This script pools scored views — every moved view of
 ``benchmarks/field.py`` JSON files (``quality[*].variants[*].at[*].moved_views``: trust and true PSNR) and, with
-``--paper NAME``, every D4 render of a ``benchmarks/paper.py`` run (``{NAME}_cache/D4_all``, scored against true
-renders) — and prints
+``--paper NAME``, every rendered D4 set of a ``benchmarks/paper.py`` run (``{NAME}_cache/<kind>/D4*_all``,
+scored against true renders) — and prints
 
 * the share below 20 dB per trust bin, pooled (``P(PSNR < 20 | trust)``);
 * per case, the share the QA report would flag at each candidate threshold beside the share really below 20 dB,
   and the recall of the bad views;
+* per case, at each candidate ``--min-trust`` cut, the share of the kept views that are ≥ 20 dB and the share of
+  the ≥ 20 dB views that are kept;
 * for the per-image ``floater`` column (QA: ``FlagConfig.max_floater_share``), the share flagged above each
   threshold and how many of those views really are below 20 dB.
 
-Usage: ``python benchmarks/trust_tiers.py [--field benchmarks/out/field.json ...] [--paper paper_s16 ...]``;
+Usage: ``python benchmarks/trust_tiers.py [--field benchmarks/out/field.json ...] [--paper paper ...]``;
 writes ``benchmarks/out/trust_tiers.json``.
 """
 
@@ -21,6 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +31,7 @@ import numpy as np
 OUT = Path(__file__).resolve().parent / "out"
 BINS = (0.0, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5, 1.0 + 1e-9)
 THRESHOLDS = (0.1, 0.15, 0.2, 0.3, 0.5)
+KEEP_CUTS = (0.0, 0.1, 0.15, 0.2, 0.3, 0.5)
 FLOATER_THRESHOLDS = (0.02, 0.05, 0.1, 0.2)
 
 
@@ -46,22 +50,66 @@ def field_views(path: Path) -> list[dict]:
     return runs
 
 
-def paper_views(name: str) -> dict:
-    """Trust, floater share and true PSNR of every D4 render of the paper run ``name`` (all, trusted or not)."""
+def paper_views(name: str) -> list[dict]:
+    """Trust, floater share and true PSNR of every rendered D4 set (all renders, trusted or not) of the paper run
+    ``name``: one entry per kind of run and set (``{name}_cache/<kind>/<set>_all``)."""
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     import paper
+    from nvsaug.dataset import read_poses_csv
 
-    conf = json.loads((OUT / f"{name}.json").read_text())["config"]
-    psnr, extra = paper.rendered_psnr(OUT / f"{name}_cache" / "D4_all", conf["width"], conf["height"],
-                                      paper.RUNS[paper.RENDERED["D4"]][2])
-    return {"case": f"paper:{name}", "run": name, "trust": [float(t) for t in extra["trust"]],
-            "floater": [float(x) for x in extra.get("floater", [float("nan")] * len(psnr))],
-            "psnr": psnr.tolist()}
+    out = []
+    for kind in paper.KINDS:
+        res_path = OUT / f"{name}_{kind}.json"
+        cache = OUT / f"{name}_cache" / kind
+        if not cache.is_dir():
+            continue
+        # the runs' camera size (the run's JSON once it has finished; the defaults while it runs)
+        conf = json.loads(res_path.read_text())["config"] if res_path.is_file() else asdict(paper.PaperConfig())
+        for src in sorted(cache.glob("D4*_all")):
+            if src.name.startswith("D4deg"):
+                continue  # the same views degraded: not another render
+            saved = paper.read_json(cache / f"fidelity_{src.name[:-4]}.json") or {}
+            views = (saved.get("fidelity") or {}).get("views")
+            _, extra = read_poses_csv(src / "poses.csv", keep_extra=True)
+            if views:
+                psnr = np.asarray(views["psnr"], float)
+            else:
+                psnr, extra = paper.rendered_psnr(src, conf["width"], conf["height"], "clear")
+            out.append({"case": f"paper:{kind}", "run": f"{name}/{kind}/{src.name}",
+                        "trust": [float(t) for t in extra["trust"]],
+                        "floater": [float(x) for x in extra.get("floater", [float("nan")] * len(psnr))],
+                        "psnr": [float(x) for x in psnr]})
+    return out
+
+
+def keep_table(runs: list[dict]) -> dict:
+    """Per case, at each candidate cut: the share of kept views ≥ 20 dB (precision) and of the ≥ 20 dB views kept
+    (recall), both pooled over the case's sets."""
+    cases: dict[str, list[dict]] = {}
+    for r in runs:
+        cases.setdefault(r["case"], []).append(r)
+    out = {}
+    print("\nkeeping trust ≥ cut: share of kept views ≥ 20 dB (precision) / share of the ≥ 20 dB views kept (recall)\n")
+    print("| case | views | ≥ 20 dB | " + " | ".join(f"cut {t}" for t in KEEP_CUTS) + " |")
+    print("|---|---|---|" + "---|" * len(KEEP_CUTS))
+    for c, rs in cases.items():
+        T = np.concatenate([r["trust"] for r in rs])
+        good = np.concatenate([r["psnr"] for r in rs]) >= 20.0
+        cells = {}
+        for t in KEEP_CUTS:
+            kept = T >= t
+            cells[str(t)] = {"precision": float(good[kept].mean()) if kept.any() else None,
+                             "recall": float(kept[good].mean()) if good.any() else None, "kept": int(kept.sum())}
+        out[c] = {"views": int(len(T)), "good": float(good.mean()), "at": cells}
+        print(f"| {c} | {len(T)} | {100 * good.mean():.1f} % | " + " | ".join(
+            (f"{100 * v['precision']:.0f} / " if v["precision"] is not None else "– / ") +
+            (f"{100 * v['recall']:.0f} %" if v["recall"] is not None else "–") for v in cells.values()) + " |")
+    return out
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--field", nargs="*", default=[str(OUT / "field.json")])
+    ap.add_argument("--field", nargs="*", default=[])
     ap.add_argument("--paper", nargs="*", default=[])
     args = ap.parse_args()
     from nvsaug.dataset import atomic_write_text
@@ -76,7 +124,7 @@ def main() -> None:
             if key not in seen:                        # the same field scored again in a later JSON
                 seen.add(key)
                 runs.append(r)
-    runs += [paper_views(n) for n in args.paper]
+    runs += [v for n in args.paper for v in paper_views(n)]
     T = np.concatenate([r["trust"] for r in runs])
     P = np.concatenate([r["psnr"] for r in runs])
     bins = []
@@ -122,9 +170,10 @@ def main() -> None:
                          "low_trust": int((m & (T < fc.min_trust)).sum())})
         print(f"| {t} | {m.sum()} ({100 * floaters[-1]['flagged']:.1f} %) | "
               + (f"{100 * floaters[-1]['below_20']:.0f} %" if m.any() else "–") + f" | {floaters[-1]['low_trust']} |")
+    keep = keep_table(runs)
     OUT.mkdir(parents=True, exist_ok=True)
     atomic_write_text(OUT / "trust_tiers.json", json.dumps(
-        {"bins": bins, "cases": per_case, "floaters": floaters, "runs": [r["run"] for r in runs],
+        {"bins": bins, "cases": per_case, "floaters": floaters, "keep_cuts": keep, "runs": [r["run"] for r in runs],
          "min_trust": fc.min_trust, "unconfirmed_trust": fc.unconfirmed_trust}, indent=1))
 
 

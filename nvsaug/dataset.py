@@ -1,4 +1,4 @@
-"""The one implementation of the dataset layout (``../shared/CONVENTIONS.md``).
+"""The one implementation of the dataset layout (``docs/conventions.md``).
 
 ::
 

@@ -24,8 +24,9 @@ class DemoConfig:
     field_minutes: float = 3.0     # wall-clock training budget of the field
     depth_offsets: str = "-0.5,0.5"
     standoff_offsets: str = "-0.5,0,0.5"
-    views: int = 48                # poses rendered for the augmented set (D4-style)
-    min_trust: float = 0.5         # D4 keeps the renders with trust ≥ this (render-views --min-trust; 0 keeps all)
+    views: int = 48                # views kept in the augmented set (D4-style): rendered until this many pass trust
+    max_planned: int = 96          # the budget: poses planned (render-views --max-planned)
+    min_trust: float = 0.15        # D4 keeps the renders with trust ≥ this (render-views --min-trust; 0 keeps all)
     size: int = 224                # pose-regressor input size
     fidelity_frames: int = 12      # QA: held-out real frames rendered
     fidelity_width: int = 160      # QA: their render width
@@ -39,7 +40,7 @@ def steps(conf: DemoConfig, out: Path) -> list[tuple[str, Callable[[], Path]]]:
     from nvsaug.augment.render_views import RendererSpec, RenderViewsConfig
     from nvsaug.ingest import IngestConfig
     from nvsaug.ingest import main as ingest
-    from nvsaug.posegen.cli import OPT, config_from_options
+    from nvsaug.posegen.cli import config_from_options
     from nvsaug.qa.config import QAConfig
     from nvsaug.recon.pipeline import ReconConfig
     from nvsaug.recon.pipeline import main as recon_main
@@ -49,11 +50,8 @@ def steps(conf: DemoConfig, out: Path) -> list[tuple[str, Callable[[], Path]]]:
 
     run, d1, recon, field = out / "run", out / "D1", out / "recon", out / "field"
     d4, train, qa = out / "D4", out / "train", out / "qa"
-    opt = {k: OPT[k].default for k in ("standoff_scales", "mode", "per_pose", "stride", "clearance", "max_unmapped",
-                                       "max_range", "seabed_z", "surface_z")}
-    posegen = config_from_options(conf.depth_offsets, conf.standoff_offsets, opt["standoff_scales"], opt["mode"],
-                                  opt["per_pose"], conf.views, conf.seed, opt["stride"], opt["clearance"],
-                                  opt["max_unmapped"], opt["max_range"], opt["seabed_z"], opt["surface_z"])
+    posegen = config_from_options(depth_offsets=conf.depth_offsets, standoff_offsets=conf.standoff_offsets,
+                                  count=max(conf.max_planned, conf.views), seed=conf.seed)
     field_conf = preset("cpu-fast", seed=conf.seed, minutes=conf.field_minutes, threads=2)
     # the demo owns its folder: a changed input replaces what depends on it (overwrite)
     return [
@@ -63,7 +61,8 @@ def steps(conf: DemoConfig, out: Path) -> list[tuple[str, Callable[[], Path]]]:
         ("recon (SfM + USBL alignment)", lambda: recon_main(ReconConfig(), d1, recon)),
         ("train the field", lambda: stages.train_field(field_conf, recon, field, overwrite=True, progress=False)),
         ("render new views (D4)", lambda: stages.render_views(
-            RenderViewsConfig(width=conf.size, height=conf.size, min_trust=conf.min_trust, overwrite=True), d4, RendererSpec("field", str(field)),
+            RenderViewsConfig(width=conf.size, height=conf.size, min_trust=conf.min_trust, keep=conf.views,
+                              order_seed=conf.seed, overwrite=True), d4, RendererSpec("field", str(field)),
             source=recon / "dataset", posegen=posegen, points=recon / "points3D.ply", progress=False)),
         ("merge real + generated", lambda: stages.merge(MergeConfig(overwrite=True), [d1, d4], train)),
         ("QA report", lambda: stages.qa(QAConfig(fidelity_max_frames=conf.fidelity_frames,

@@ -1,4 +1,4 @@
-"""The one implementation of the project's geometric conventions (``../shared/CONVENTIONS.md``).
+"""The one implementation of the project's geometric conventions (``docs/conventions.md``).
 
 Frames
     world  ENU (x east, y north, z up), metres; depth below the surface is ``-z``.

@@ -1,6 +1,6 @@
 """Headless OpenGL for pyrender: the one place that imports it.
 
-- ``PYOPENGL_PLATFORM`` defaults to ``osmesa`` (Mesa llvmpipe; see ../shared/SETUP.md), ``egl`` also works.
+- ``PYOPENGL_PLATFORM`` defaults to ``osmesa`` (Mesa llvmpipe; see docs/setup.md), ``egl`` also works.
 - torch/torchvision are imported *before* pyrender: torchvision pulls in triton, whose LLVM clashes with
   the LLVM that Mesa's llvmpipe has already loaded — ``import pyrender`` (and a render) followed by
   ``import torchvision`` segfaults the process, while the reverse order is fine.

@@ -2,7 +2,7 @@
 
 import os
 
-# Headless rendering for pyrender (see ../shared/SETUP.md); set before any OpenGL import.
+# Headless rendering for pyrender (see docs/setup.md); set before any OpenGL import.
 os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
 
 # torchvision before any OpenGL/Mesa import (see nvsaug/gl.py: the reverse order segfaults).

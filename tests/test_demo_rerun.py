@@ -1,5 +1,5 @@
 """``make demo`` at small size: a second run is a no-op (stage markers), a changed input recomputes only
-what depends on it (issue 14)."""
+what depends on it."""
 
 from pathlib import Path
 

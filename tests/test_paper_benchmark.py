@@ -29,10 +29,16 @@ def test_relative_and_paired_change():
     assert p["n"] == 2 and p["mean"] == pytest.approx(-0.25) and p["std"] == pytest.approx(np.std([-0.5, 0], ddof=1))
 
 
+def general():
+    conf = paper.PaperConfig()
+    return paper.general_rows(conf), conf
+
+
 def fake_recs(L: dict[str, list[float]], fused: dict[str, list[float]]) -> tuple[dict, dict]:
     """Records as run_model returns them, for the general table rows; ``L[row][seed]``."""
     recs, where = {}, {}
-    for rw in paper.GENERAL_ROWS:
+    rows, _ = general()
+    for rw in rows:
         src = rw.base if rw.ekf else rw.label
         for s in range(3):
             name = f"{src}_s{s}"
@@ -43,34 +49,58 @@ def fake_recs(L: dict[str, list[float]], fused: dict[str, list[float]]) -> tuple
             recs[name] = {"L_m": v, "median_L_p_m": 0.8 * v, "median_L_theta_deg": 2.0, "mean_L_m": v,
                           "epochs_run": 10 + s, "best_epoch": 5, "final_train_loss": 0.1, "train_wall_s": 1.0,
                           "inference_ms_batch1": 3.0, "n_train": 100, "n_val": 20, "stopped_early": True,
-                          "config": {"arch": "lstm", "backbone": "resnet18", "loss": "d", "colour": "gray"}}
+                          "config": {"arch": "lstm", "backbone": "resnet18", "loss": "d", "colour": "rgb"}}
             if src in fused:
                 recs[name]["ekf"] = {"raw": {"L_m": v}, "fused": {"L_m": fused[src][s], "median_L_p_m": 0.1,
                                                                    "median_L_theta_deg": 1.0}}
     return recs, where
 
 
+def test_general_rows_follow_the_config():
+    rows, conf = general()
+    labels = [r.label for r in rows]
+    assert labels == ["D1", "D1+D2", "D1+D2+EKF", "+D4 keep", "+D4", "+D4+degrade", "+D4+degrade+EKF"]
+    by = {r.label: r for r in rows}
+    assert by["+D4 keep"].parts == ("D1", "D2", "D4keep") and by["+D4+degrade"].parts == ("D1", "D2", "D4deg")
+    assert conf.d4_keys() == {"D4": conf.orientation, "D4keep": "keep"}
+    conf = paper.PaperConfig(d4_policies="keep,aim", degrade=False)
+    labels = [r.label for r in paper.general_rows(conf)]
+    assert labels == ["D1", "D1+D2", "D1+D2+EKF", "+D4 keep", "+D4 aim", "+D4", "+D4+EKF"]
+    steps = paper.general_steps(paper.general_rows(conf))
+    assert ("D1+D2", "+D4 aim", paper.PAPER["d4"]) in steps and ("+D4", "+D4+EKF", paper.PAPER["ekf"]) in steps
+    # the kinds of run: their pitch, and the config / sea tables on the first kind only
+    full = paper.PaperConfig(tables="config,general,sea")
+    assert full.run_kinds() == ["aimed", "level"]
+    a = paper.kind_config(full, "aimed", True, False)
+    b = paper.kind_config(full, "level", False, False)
+    assert a.pitch is None and a.tables == "config,general,sea" and b.pitch == 8.0 and b.tables == "general"
+
+
 def test_table_aggregates_seeds_steps_and_detects_missing_cells():
-    L = {"D1": [2.0, 2.2, 1.8], "D1+D2": [1.0, 1.2, 0.8], "D1+D2+D4": [0.7, 0.8, 0.9], "+jitter": [0.3, 0.3, 0.3]}
-    fused = {"D1+D2": [0.9, 1.0, 1.1], "+jitter": [0.2, 0.1, 0.15]}
+    L = {"D1": [2.0, 2.2, 1.8], "D1+D2": [1.0, 1.2, 0.8], "+D4 keep": [1.1, 1.3, 0.9], "+D4": [0.7, 0.8, 0.9],
+         "+D4+degrade": [0.3, 0.3, 0.3]}
+    fused = {"D1+D2": [0.9, 1.0, 1.1], "+D4+degrade": [0.2, 0.1, 0.15]}
     recs, where = fake_recs(L, fused)
-    tab = paper.build_table("general", paper.GENERAL_ROWS, where, recs, 3, paper.GENERAL_STEPS)
-    rows = {r["label"]: r for r in tab["rows"]}
-    assert rows["D1"]["agg"]["L_m"]["mean"] == pytest.approx(2.0)
-    assert rows["D1"]["agg"]["L_m"]["std"] == pytest.approx(0.2)
-    assert rows["+jitter+EKF"]["agg"]["L_m"]["mean"] == pytest.approx(0.15)   # EKF rows: the fused L
-    assert rows["+jitter+EKF"]["agg"]["raw_L_m"]["mean"] == pytest.approx(0.3)
+    rows, _ = general()
+    tab = paper.build_table("general", rows, where, recs, 3, paper.general_steps(rows))
+    by = {r["label"]: r for r in tab["rows"]}
+    assert by["D1"]["agg"]["L_m"]["mean"] == pytest.approx(2.0)
+    assert by["D1"]["agg"]["L_m"]["std"] == pytest.approx(0.2)
+    assert by["+D4+degrade+EKF"]["agg"]["L_m"]["mean"] == pytest.approx(0.15)   # EKF rows: the fused L
+    assert by["+D4+degrade+EKF"]["agg"]["raw_L_m"]["mean"] == pytest.approx(0.3)
     steps = {(s["from"], s["to"]): s for s in tab["steps"]}
-    d4 = steps[("D1+D2", "D1+D2+D4")]
+    d4 = steps[("D1+D2", "+D4")]
     assert d4["change"] == pytest.approx((0.8 - 1.0) / 1.0) and d4["paper"] == -0.30
     assert d4["paired"]["mean"] == pytest.approx(np.mean([-0.3, 0.8 / 1.2 - 1, 0.9 / 0.8 - 1]))
-    assert steps[("D1+D2+D4", "+jitter")]["paper"] == -0.615
-    assert steps[("+jitter", "+jitter+EKF")]["change"] == pytest.approx(-0.5)
+    assert steps[("D1+D2", "+D4 keep")]["change"] == pytest.approx(0.1)
+    assert steps[("+D4", "+D4+degrade")]["change"] == pytest.approx(0.3 / 0.8 - 1)
+    assert steps[("+D4+degrade", "+D4+degrade+EKF")]["change"] == pytest.approx(-0.5)
     res = {"config": {"seeds": 3, "scale": 0.05, "paper_configs": False, "image_size": 96}, "tables": {"general": tab}}
     assert paper.missing_cells(res) == []
-    assert "D4 helps" in paper.headline(res) and "−30 %" in paper.headline(res)
-    del tab["rows"][3]["seeds"]["2"]  # a seed that did not finish is named
-    assert paper.missing_cells(res) == ["general/D1+D2+D4/seed 2"]
+    h = paper.headline(res)
+    assert "+D4 keep +10.0 % (higher on every seed)" in h and "+D4 -20.0 %" in h and "−30 %" in h
+    del tab["rows"][4]["seeds"]["2"]  # a seed that did not finish is named
+    assert paper.missing_cells(res) == ["general/+D4/seed 2"]
     # the printed tables render from this structure
     res.update(general_config="C6", gaps={}, jitter_ranges={}, data={"rendered": {}, "counts": {"D1": 5}}, notes=[])
     paper.print_tables(res)
@@ -79,9 +109,11 @@ def test_table_aggregates_seeds_steps_and_detects_missing_cells():
 def test_noise_estimate_and_gap_to_jitter(tmp_path):
     rng = np.random.default_rng(0)
     flat = np.full((96, 96), 120.0) + rng.normal(0, 5.0, (96, 96))
-    assert paper.noise_sigma(flat) == pytest.approx(5.0, rel=0.1)
+    from nvsaug.qa.metrics import noise_sigma
+
+    assert noise_sigma(flat) == pytest.approx(5.0, rel=0.1)
     ramp = np.tile(np.linspace(0, 200, 96), (96, 1))  # smooth structure is not noise
-    assert paper.noise_sigma(ramp) < 0.5
+    assert noise_sigma(ramp) < 0.5
     base = rng.uniform(0.2, 0.8, (6, 48, 48, 3)).astype(np.float32)
     real = [paper.image_stats_row((255 * im).astype(np.uint8)) for im in base]
     darker = [paper.image_stats_row((255 * 0.8 * im).astype(np.uint8)) for im in base]
@@ -145,3 +177,35 @@ def test_run_models_pool_records_failures_and_keeps_going(monkeypatch, tmp_path)
     seen.clear()
     paper.run_models(Runner(tmp_path, 1), conf, {}, models, tmp_path)
     assert seen == ["bad", "c", "a"]  # the costliest first
+    models["late"] = paper.Model("late", "C6", ("D1",), None, 1, "x", n_train=99)
+    seen.clear()
+    paper.run_models(Runner(tmp_path, 1), conf, {}, models, tmp_path)
+    assert seen == ["bad", "c", "a", "late"]  # seed by seed: a run cut short has whole seeds
+
+
+def test_config_findings_say_which_hold():
+    L = {"C1": [2.0, 2.0, 2.0], "C2": [1.0, 1.0, 1.0], "C3": [0.8, 0.9, 1.1], "C4": [0.7, 0.7, 0.7],
+         "C5": [0.9, 1.0, 1.2], "C6": [0.5, 0.6, 0.8]}
+    rows = paper.config_rows()
+    recs, where = {}, {}
+    for rw in rows:
+        for s in range(3):
+            name = f"{rw.label}_s{s}"
+            where[("config", rw.label, s)] = name
+            recs[name] = {"L_m": L[rw.label][s], "median_L_p_m": 0.1, "median_L_theta_deg": 1.0}
+    tab = paper.build_table("config", rows, where, recs, 3)
+    lines = paper.config_findings({"tables": {"config": tab}})
+    assert len(lines) == 4
+    assert lines[0].startswith("the d-loss beats the β-loss: holds here on every seed")
+    # C3 (0.8, 0.9, 1.1) against C2 (1.0 each): lower on the mean, not on seed 2
+    assert lines[1].startswith("colour beats grayscale: holds here on the mean, not on every seed")
+    assert lines[2].startswith("ResNet50 beats GoogLeNet: holds here on every seed")
+    # C5 against C3: higher on every seed; C6 against C4: lower on two seeds, higher on one
+    assert lines[3].startswith("CNN+LSTM beats CNN: holds here in part")
+
+
+def test_convergence_note_names_models_whose_best_epoch_is_in_the_last_three():
+    res = {"config": {"epochs": 40}, "models": {"a": {"best_epoch": 36}, "b": {"best_epoch": 37},
+                                                "c": {"best_epoch": 12}}}
+    assert paper.convergence_note(res).startswith("2 of 3 models converged") and paper.convergence_note(res).endswith(
+        "not: b")

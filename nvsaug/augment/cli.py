@@ -21,8 +21,9 @@ def render_views(
     height: int = typer.Option(224, "--height"),
     min_confidence: float = typer.Option(0.0, "--min-confidence", help="renders below are dropped or flagged"),
     min_trust: float = typer.Option(0.0, "--min-trust", help="renders whose trust (0-1: how much of the view the "
-                                    "training views confirm) is below are dropped or flagged; 0.5 keeps views that "
-                                    "measured >= 20 dB (benchmarks/field.py)"),
+                                    "training views confirm) is below are dropped or flagged; 0.15 (the QA report's "
+                                    "low_trust tier) kept 86-92 % of the >= 20 dB views of the paper benchmark's D4 "
+                                    "sets and none below 20 dB; 0.5 kept 61-62 % (benchmarks/trust_tiers.py)"),
     low_confidence: str = typer.Option("drop", "--low-confidence", help="drop | flag"),
     workers: int = typer.Option(1, "--workers", help="local worker processes (or Ray actors with --ray)"),
     ray: str = typer.Option(None, "--ray", help="auto | local | ADDRESS: shard over Ray actors"),
@@ -42,7 +43,10 @@ def render_views(
     count: int = OPT["count"], seed: int = OPT["seed"], stride: int = OPT["stride"],
     clearance: float = OPT["clearance"], max_unmapped: float = OPT["max_unmapped"],
     max_range: float = OPT["max_range"], seabed_z: float = OPT["seabed_z"], surface_z: float = OPT["surface_z"],
-    voxel: float = OPT["voxel"],
+    voxel: float = OPT["voxel"], orientation: str = OPT["orientation"], rotation_deg: float = OPT["rotation_deg"],
+    max_planned: int = typer.Option(None, "--max-planned", help="with --from: plan up to this many poses and render "
+                                    "them in a seeded random order until --count views pass --min-trust / "
+                                    "--min-confidence (the count asked is the count kept, within this budget)"),
 ) -> None:
     """Render world poses through a field into a D4/D7-style dataset (kind nvs) with depth, accumulation
     and per-image confidence. Resumable; local workers or Ray."""
@@ -56,21 +60,45 @@ def render_views(
         raise typer.BadParameter("give exactly one renderer: --field FIELD or --mesh MESH")
     if (from_ is None) == (poses is None):
         raise typer.BadParameter("give exactly one of --from DATASET (posegen) or --poses POSES.csv")
+    if max_planned is not None and (from_ is None or count is None):
+        raise typer.BadParameter("--max-planned needs --from DATASET and --count (the views to keep)")
     conf = RenderViewsConfig(width=width, height=height, min_confidence=min_confidence, min_trust=min_trust,
                              low_confidence=low_confidence, appearance=appearance, workers=workers, ray=ray,
                              batch=batch, device=device, overwrite=overwrite,
-                             fine_samples=fine_samples or None, coarse_stride=coarse_stride or None)
+                             fine_samples=fine_samples or None, coarse_stride=coarse_stride or None,
+                             keep=count if max_planned is not None else None, order_seed=seed)
     spec = RendererSpec("field", str(field), device) if field is not None else RendererSpec("mesh", str(mesh))
     pg = None
     if from_ is not None:
-        pg = config_from_options(depth_offsets, standoff_offsets, standoff_scales, mode, per_pose, count, seed,
-                                 stride, clearance, max_unmapped, max_range, seabed_z, surface_z)
+        pg = config_from_options(
+            depth_offsets=depth_offsets, standoff_offsets=standoff_offsets, standoff_scales=standoff_scales,
+            mode=mode, per_pose=per_pose, count=max_planned if max_planned is not None else count, seed=seed,
+            stride=stride, clearance=clearance,
+            max_unmapped=max_unmapped, max_range=max_range, seabed_z=seabed_z, surface_z=surface_z,
+            orientation=orientation, rotation_deg=rotation_deg)
     path = run(conf, out, spec, poses_csv=poses, source=from_ or source, posegen=pg,
                points=points if from_ is not None else None,
                structure_mesh=structure_mesh if from_ is not None else None, voxel=voxel)
-    counts = json.loads((path / "dataset.json").read_text())["provenance"]["counts"]
-    typer.echo(f"{path}: {counts['written']} images ({counts['dropped_low_confidence']} dropped, "
-               f"{counts['flagged_low_confidence']} flagged low-confidence of {counts['planned']} planned)")
+    typer.echo(render_summary(path, min_trust, min_confidence))
+
+
+def render_summary(path: Path, min_trust: float, min_confidence: float) -> str:
+    """One line: views written, wanted and passing, rendered of planned, by depth offset, and why the rest went."""
+    import json
+
+    c = json.loads((path / "dataset.json").read_text())["provenance"]["counts"]
+    line = (f"{path}: {c['written']} images ({c['dropped_low_confidence']} dropped, {c['flagged_low_confidence']} "
+            f"flagged below trust {min_trust:g} / confidence {min_confidence:g}; {c.get('rendered', c['planned'])} "
+            f"rendered of {c['planned']} planned)")
+    if c.get("wanted"):
+        short = c["passed"] < c["wanted"]
+        line += (f"; {c['passed']} of {c['wanted']} wanted passed" +
+                 (" — the plan is spent: raise --max-planned, lower --min-trust or train the field longer"
+                  if short else ""))
+    if c.get("by_depth_offset"):
+        line += "; passed / rendered by depth offset: " + ", ".join(
+            f"{k} m {v['passed']}/{v['rendered']}" for k, v in c["by_depth_offset"].items())
+    return line
 
 
 def merge_cmd(
@@ -115,7 +143,34 @@ def split_cmd(
     typer.echo(f"{dataset}: train {len(sp['train'])}, val {len(sp['val'])}, test {len(sp['test'])}")
 
 
+def degrade_cmd(
+    generated: Path = typer.Argument(..., help="generated dataset (render-views output)"),
+    match: Path = typer.Option(..., "--match", help="real dataset whose look to match (e.g. the mapping run)"),
+    out: Path = typer.Option(..., "--out", help="dataset folder to write: GENERATED with degraded images"),
+    size: int = typer.Option(224, "--size", help="the pose regressor's input size: statistics compared at SIZE²"),
+    max_images: int = typer.Option(60, "--max-images", help="images of each set used for the fit"),
+    seed: int = typer.Option(0, "--seed", help="noise seed (per image: name and seed)"),
+    overwrite: bool = typer.Option(False, "--overwrite", help="replace an OUT made from other inputs"),
+) -> None:
+    """Fit blur, sensor noise, JPEG quality and colour of the real frames (--match) and apply them to the
+    generated views; writes OUT/degradation.json with the model and the generated/real statistics before and
+    after."""
+    import json
+
+    from nvsaug.augment.degrade import DegradeConfig, main
+
+    path = main(DegradeConfig(size=size, max_images=max_images, seed=seed, overwrite=overwrite), generated, match,
+                out)
+    rep = json.loads((path / "degradation.json").read_text())
+    m = rep["model"]
+    typer.echo(f"{path}: blur σ {m['blur_sigma']:.2f} px, noise σ {m['noise_sigma']:.2f}, JPEG "
+               f"{m['jpeg_quality'] or 'none'}; generated/real before → after: " + ", ".join(
+                   f"{k} {rep['ratio_before'][k]:.2f}→{rep['ratio_after'][k]:.2f}"
+                   for k in ("brightness", "contrast", "sharpness", "noise") if rep["ratio_before"].get(k)))
+
+
 def register(app: typer.Typer) -> None:
     app.command("render-views")(render_views)
+    app.command("degrade")(degrade_cmd)
     app.command("merge")(merge_cmd)
     app.command("split")(split_cmd)

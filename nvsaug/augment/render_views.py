@@ -79,7 +79,7 @@ class RenderViewsConfig:
     depth_min_accumulation: float = 0.5   #: a_min: opaque enough to carry a depth
     appearance: int | None = None         #: appearance embedding index (None: the field's default)
     #: field renders: samples per ray (None: the field's training value). 24 renders the demo field's held-out
-    #: views within 0.01 dB of 32 (0.3 % depth change) at 1.4× the speed (issue 5's D4 budget)
+    #: views within 0.01 dB of 32 (0.3 % depth change) at 1.4× the speed (the D4 render budget)
     fine_samples: int | None = 24
     coarse_stride: int | None = None      #: field renders: shared coarse pass s×s (None: the field's auto rule)
     workers: int = 1
@@ -87,6 +87,10 @@ class RenderViewsConfig:
     batch: int = 4                        #: poses per task
     device: str = "auto"
     overwrite: bool = False
+    #: render the plan in a seeded random order until this many views pass (min_trust, min_confidence), then stop;
+    #: None renders the whole plan. The plan (posegen's --count, render-views' --max-planned) is the budget
+    keep: int | None = None
+    order_seed: int = 0
 
     def __post_init__(self):
         if self.width < 8 or self.height < 8:
@@ -99,12 +103,14 @@ class RenderViewsConfig:
             raise ConfigError(f"fine_samples must be ≥ 2 (or None: the field's value), got {self.fine_samples}")
         if self.coarse_stride is not None and self.coarse_stride < 1:
             raise ConfigError(f"coarse_stride must be ≥ 1 (or None: auto), got {self.coarse_stride}")
+        if self.keep is not None and self.keep < 1:
+            raise ConfigError(f"keep (views wanted) must be ≥ 1, got {self.keep}")
 
     def result_params(self) -> dict:
         """The settings that change the output (not how it is computed)."""
         return {k: getattr(self, k) for k in ("width", "height", "min_confidence", "min_trust", "low_confidence",
                                               "spread_rel", "depth_min_accumulation", "appearance",
-                                              "fine_samples", "coarse_stride")}
+                                              "fine_samples", "coarse_stride", "keep", "order_seed")}
 
 
 @dataclass(frozen=True)
@@ -405,58 +411,44 @@ def main(conf: RenderViewsConfig, out: Path, renderer: RendererSpec | Renderer, 
             except json.JSONDecodeError:
                 pass
     T = plan.matrices()
-    jobs = [(i, n, T[i].tolist()) for i, n in enumerate(plan.images) if n not in records]
     params = conf.result_params()
-    workers_seen: dict[str, int] = {}
-    loads: dict[str, int] = {}
-    t_render = time.time()
-    if jobs:
-        if conf.ray:
-            it = _run_ray(jobs, spec or local, cam_out, params, conf.ray, conf.workers, conf.batch)
-        elif conf.workers > 1:
-            it = _run_processes(jobs, spec or local, cam_out, params, conf.workers, conf.batch)
-        else:
-            it = _run_serial(jobs, local, cam_out, params)
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(plan), initial=len(records), unit="img", desc="render-views", disable=not progress)
-        try:
-            for r in it:
-                name = r["name"]
-                low = bool(r["confidence"] < conf.min_confidence or r["trust"] < conf.min_trust)
-                keep = not low or conf.low_confidence == "flag"
-                if keep:
-                    stem = _stem(name)
-                    atomic_write_bytes(confined_path(out, f"depth/{stem}.png"), r["depth"])
-                    atomic_write_bytes(confined_path(out, f"accumulation/{stem}.png"), r["acc"])
-                    atomic_write_bytes(confined_path(out, f"images/{name}"), r["rgb"])
-                rec = {"args_hash": args_hash, "name": name, "kept": bool(keep),
-                       "low_confidence": low,
-                       **{k: r[k] for k in STAT_COLUMNS}}
-                atomic_write_json(confined_path(done_dir, f"{name}.json"), rec)
-                records[name] = rec
-                workers_seen[r["worker"]] = workers_seen.get(r["worker"], 0) + 1
-                loads[r["worker"]] = r.get("loads", 1)
-                bar.update(1)
-        finally:
-            bar.close()
-    t_done = time.time()
+    run = _Run(conf, out, spec or local, local, cam_out, params, args_hash, records, progress, len(plan))
+    order = _render_order(len(plan), conf)
+    if conf.keep is None:
+        run.render([(i, plan.images[i], T[i].tolist()) for i in order if plan.images[i] not in records])
+    else:  # rounds sized by the pass rate so far, until `keep` views pass or the plan is spent
+        while True:
+            upto, passed = _cutoff(order, plan.images, records, conf.keep)
+            todo = [i for i in order if plan.images[i] not in records]
+            if passed >= conf.keep or not todo:
+                break
+            done = len(order) - len(todo)
+            rate = max(passed / done, 0.2) if done else 1.0
+            n = int(np.ceil((conf.keep - passed) / rate))
+            run.render([(i, plan.images[i], T[i].tolist()) for i in todo[:max(n, conf.batch)]])
+    run.close()
+    t_render, t_done, jobs = run.t0, time.time(), run.rendered
+    workers_seen, loads = run.workers_seen, run.loads
 
     # ---- assemble the dataset -------------------------------------------------------------------
-    missing = [n for n in plan.images if n not in records]
+    upto, passed = _cutoff(order, plan.images, records, conf.keep) if conf.keep else (len(order), None)
+    considered = sorted(order[:upto])  # the views that count: all, or the rendered prefix up to the keep-th pass
+    missing = [plan.images[i] for i in considered if plan.images[i] not in records]
     if missing:
         raise NvsaugError(f"{len(missing)} renders missing after the run (first {missing[0]}); rerun to finish")
-    kept = [i for i, n in enumerate(plan.images) if records[n]["kept"]]
-    low = [n for n in plan.images if records[n]["low_confidence"]]
+    kept = [i for i in considered if records[plan.images[i]]["kept"]]
+    low = [plan.images[i] for i in considered if records[plan.images[i]]["low_confidence"]]
     poses = plan.subset(np.array(kept, dtype=int))
     extra = {k: [plan_extra[k][i] for i in kept] for k in plan_extra}
     for k in STAT_COLUMNS:
         extra[k] = [_fmt(records[plan.images[i]].get(k, float("nan"))) for i in kept]  # older records lack floater
     if conf.low_confidence == "flag":
         extra["low_confidence"] = [int(records[plan.images[i]]["low_confidence"]) for i in kept]
-    counts = {"planned": len(plan), "written": len(kept), "low_confidence": len(low),
-              "dropped_low_confidence": len(plan) - len(kept),
-              "flagged_low_confidence": len(low) if conf.low_confidence == "flag" else 0}
+    counts = {"planned": len(plan), "rendered": len(considered), "written": len(kept), "low_confidence": len(low),
+              "dropped_low_confidence": len(considered) - len(kept),
+              "flagged_low_confidence": len(low) if conf.low_confidence == "flag" else 0,
+              "wanted": conf.keep, "passed": passed if conf.keep else len(considered) - len(low),
+              "by_depth_offset": _by_offset(plan_extra, considered, plan.images, records)}
     if not kept:
         raise DatasetError(out, f"every render was below --min-confidence {conf.min_confidence} ({counts}); "
                            "lower it or check the field and poses")
@@ -482,11 +474,94 @@ def main(conf: RenderViewsConfig, out: Path, renderer: RendererSpec | Renderer, 
     meta = DatasetMeta(out.name, "nvs", cam_out, T_body_camera=T_bc, provenance=prov)
     write_dataset_files(out, meta, poses, extra)
     atomic_write_json(state / "report.json", {
-        "seconds_total": time.time() - t0, "seconds_render": t_done - t_render, "rendered_now": len(jobs),
-        "resumed_from": len(plan) - len(jobs), "images_per_s": len(jobs) / max(t_done - t_render, 1e-9),
+        "seconds_total": time.time() - t0, "seconds_render": t_done - t_render, "rendered_now": jobs,
+        "resumed_from": len(considered) - jobs, "images_per_s": jobs / max(t_done - t_render, 1e-9),
         "workers": workers_seen, "loads_per_worker": loads, "partials_removed": removed, "counts": counts})
     return out
 
 
 def _fmt(v: float) -> str:
     return "nan" if v is None or not np.isfinite(v) else f"{float(v):.6g}"
+
+
+def _render_order(n: int, conf: RenderViewsConfig) -> list[int]:
+    """Plan order, or with ``keep`` a seeded permutation (the views kept are a uniform draw of the plan)."""
+    if conf.keep is None:
+        return list(range(n))
+    return [int(i) for i in np.random.default_rng(conf.order_seed).permutation(n)]
+
+
+def _cutoff(order: list[int], names: list[str], records: dict, keep: int) -> tuple[int, int]:
+    """(length of the rendered prefix of ``order`` that holds the first ``keep`` passing views, passes in it); the
+    prefix stops at the first view not rendered yet."""
+    passed = 0
+    for k, i in enumerate(order):
+        rec = records.get(names[i])
+        if rec is None:
+            return k, passed
+        passed += not rec["low_confidence"]
+        if passed >= keep:
+            return k + 1, passed
+    return len(order), passed
+
+
+def _by_offset(extra: dict, idx: list[int], names: list[str], records: dict) -> dict:
+    """Rendered and passed views per posegen depth offset (when the plan has that column)."""
+    offs = extra.get("depth_offset")
+    if not offs:
+        return {}
+    out: dict[str, dict] = {}
+    for i in idx:
+        d = out.setdefault(str(offs[i]), {"rendered": 0, "passed": 0})
+        d["rendered"] += 1
+        d["passed"] += int(not records[names[i]]["low_confidence"])
+    return dict(sorted(out.items(), key=lambda kv: float(kv[0]) if kv[0] not in ("", "nan") else np.inf))
+
+
+class _Run:
+    """Renders jobs through the configured executor and commits each result (files, then its record)."""
+
+    def __init__(self, conf, out, spec_or_local, local, camera, params, args_hash, records, progress, total):
+        from tqdm import tqdm
+
+        self.conf, self.out, self.spec, self.local, self.camera, self.params = conf, out, spec_or_local, local, \
+            camera, params
+        self.args_hash, self.records, self.rendered = args_hash, records, 0
+        self.workers_seen: dict[str, int] = {}
+        self.loads: dict[str, int] = {}
+        self.t0 = time.time()
+        self.bar = tqdm(total=conf.keep or total, initial=0 if conf.keep else len(records), unit="img",
+                        desc="render-views" + (" (views passing)" if conf.keep else ""), disable=not progress)
+
+    def _executor(self, jobs):
+        c = self.conf
+        if c.ray:
+            return _run_ray(jobs, self.spec, self.camera, self.params, c.ray, c.workers, c.batch)
+        if c.workers > 1:
+            return _run_processes(jobs, self.spec, self.camera, self.params, c.workers, c.batch)
+        return _run_serial(jobs, self.local, self.camera, self.params)
+
+    def render(self, jobs: list) -> None:
+        if not jobs:
+            return
+        c, out = self.conf, self.out
+        for r in self._executor(jobs):
+            name = r["name"]
+            low = bool(r["confidence"] < c.min_confidence or r["trust"] < c.min_trust)
+            keep = not low or c.low_confidence == "flag"
+            if keep:
+                stem = _stem(name)
+                atomic_write_bytes(confined_path(out, f"depth/{stem}.png"), r["depth"])
+                atomic_write_bytes(confined_path(out, f"accumulation/{stem}.png"), r["acc"])
+                atomic_write_bytes(confined_path(out, f"images/{name}"), r["rgb"])
+            rec = {"args_hash": self.args_hash, "name": name, "kept": bool(keep), "low_confidence": low,
+                   **{k: r[k] for k in STAT_COLUMNS}}
+            atomic_write_json(confined_path(out / STATE_DIR / "done", f"{name}.json"), rec)
+            self.records[name] = rec
+            self.rendered += 1
+            self.workers_seen[r["worker"]] = self.workers_seen.get(r["worker"], 0) + 1
+            self.loads[r["worker"]] = r.get("loads", 1)
+            self.bar.update(1 if c.keep is None else int(not low))
+
+    def close(self) -> None:
+        self.bar.close()

@@ -1,4 +1,4 @@
-"""nvsaug.ingest: mapping run (ROS1 / ROS2 bag or frames + CSV logs) → dataset (``CONVENTIONS.md``).
+"""nvsaug.ingest: mapping run (ROS1 / ROS2 bag or frames + CSV logs) → dataset (``docs/conventions.md``).
 
 Library entry ``main(IngestConfig(...), run, out) -> out``; CLI ``nvsaug ingest RUN --out DATASET``.
 

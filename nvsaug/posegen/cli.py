@@ -6,6 +6,8 @@ from pathlib import Path
 
 import typer
 
+from nvsaug.posegen.orientation import DEFAULT_ORIENTATION
+
 # Options shared with `render-views --from` (typer OptionInfo objects may be reused as defaults).
 OPT = {
     "depth_offsets": typer.Option("", "--depth-offsets", help="metres, comma separated, positive = deeper "
@@ -25,7 +27,14 @@ OPT = {
     "seabed_z": typer.Option(None, "--seabed-z", help="seabed height (m, world z); default: from the structure"),
     "surface_z": typer.Option(0.0, "--surface-z", help="water surface height (m, world z)"),
     "voxel": typer.Option(None, "--voxel", help="voxel edge (m) for point structures; default: from spacing"),
+    "orientation": typer.Option(DEFAULT_ORIENTATION, "--orientation", help="keep (the source rotation) | aim (look at the "
+                                "point the source view was centred on, roll level) | perturb (--rotation-deg per "
+                                "axis) | a mixture, e.g. keep:0.5,aim:0.5"),
+    "rotation_deg": typer.Option(5.0, "--rotation-deg", help="perturb: σ of the random rotation per camera axis "
+                                 "(degrees)"),
 }
+#: the PosegenConfig fields that the options above set (voxel belongs to the structure)
+CONFIG_OPTIONS = tuple(k for k in OPT if k != "voxel")
 
 
 def parse_floats(text: str | None, what: str) -> tuple[float, ...]:
@@ -38,17 +47,17 @@ def parse_floats(text: str | None, what: str) -> tuple[float, ...]:
         raise typer.BadParameter(f"{what} must be comma-separated numbers, got {text!r}") from None
 
 
-def config_from_options(depth_offsets: str, standoff_offsets: str, standoff_scales: str, mode: str, per_pose: int,
-                        count: int | None, seed: int, stride: int, clearance: float, max_unmapped: float,
-                        max_range: float | None, seabed_z: float | None, surface_z: float):
+def config_from_options(**options):
+    """A PosegenConfig from the CLI options (names of :data:`OPT`); omitted ones take their CLI default."""
     from nvsaug.posegen.core import PosegenConfig
 
-    return PosegenConfig(
-        depth_offsets=parse_floats(depth_offsets, "--depth-offsets"),
-        standoff_offsets=parse_floats(standoff_offsets, "--standoff-offsets"),
-        standoff_scales=parse_floats(standoff_scales, "--standoff-scales"),
-        mode=mode, per_pose=per_pose, count=count, seed=seed, stride=stride, clearance=clearance,
-        max_unmapped=max_unmapped, max_range=max_range, seabed_z=seabed_z, surface_z=surface_z)
+    unknown = set(options) - set(CONFIG_OPTIONS)
+    if unknown:
+        raise TypeError(f"config_from_options: unknown option(s) {sorted(unknown)}")
+    o = {k: options.get(k, OPT[k].default) for k in CONFIG_OPTIONS}
+    for k in ("depth_offsets", "standoff_offsets", "standoff_scales"):
+        o[k] = parse_floats(o[k], "--" + k.replace("_", "-"))
+    return PosegenConfig(**o)
 
 
 def posegen(
@@ -62,11 +71,11 @@ def posegen(
     count: int = OPT["count"], seed: int = OPT["seed"], stride: int = OPT["stride"],
     clearance: float = OPT["clearance"], max_unmapped: float = OPT["max_unmapped"],
     max_range: float = OPT["max_range"], seabed_z: float = OPT["seabed_z"], surface_z: float = OPT["surface_z"],
-    voxel: float = OPT["voxel"],
+    voxel: float = OPT["voxel"], orientation: str = OPT["orientation"], rotation_deg: float = OPT["rotation_deg"],
     overwrite: bool = typer.Option(False, "--overwrite", help="recompute even when OUT matches the arguments"),
 ) -> None:
-    """New poses from DATASET's poses (orientation kept), rejected and counted by reason; writes the poses
-    with their source frame (column source_image)."""
+    """New poses from DATASET's poses (orientation by --orientation), rejected and counted by reason; writes the
+    poses with their source frame (column source_image) and the orientation applied (orientation, rot_*_deg)."""
     import json
 
     from rich.console import Console
@@ -74,8 +83,11 @@ def posegen(
 
     from nvsaug.posegen.core import REASONS, main
 
-    conf = config_from_options(depth_offsets, standoff_offsets, standoff_scales, mode, per_pose, count, seed,
-                               stride, clearance, max_unmapped, max_range, seabed_z, surface_z)
+    conf = config_from_options(
+        depth_offsets=depth_offsets, standoff_offsets=standoff_offsets, standoff_scales=standoff_scales, mode=mode,
+        per_pose=per_pose, count=count, seed=seed, stride=stride, clearance=clearance, max_unmapped=max_unmapped,
+        max_range=max_range, seabed_z=seabed_z, surface_z=surface_z, orientation=orientation,
+        rotation_deg=rotation_deg)
     if sum(x is not None for x in (field, points, mesh)) != 1:
         raise typer.BadParameter("give exactly one of --field, --points, --mesh")
     path = main(conf, dataset, out, mesh=mesh, points=points, field=field, voxel=voxel, overwrite=overwrite)

@@ -1,4 +1,4 @@
-"""New camera poses from a dataset's poses: vary depth and standoff, keep the orientation.
+"""New camera poses from a dataset's poses: vary depth and standoff; orient by policy (keep, aim, perturb).
 
 For a source pose with centre ``c``, rotation ``R_wc`` and optical axis ``a = R_wc·[0, 0, 1]ᵀ``:
 
@@ -8,7 +8,9 @@ For a source pose with centre ``c``, rotation ``R_wc`` and optical axis ``a = R_
 
 ``d`` is the source's *measured* standoff: the median z-depth of probe rays cast through an
 ``nx × ny`` pixel grid of the source camera against the structure (mesh, recon points or field depth).
-A grid draw takes every combination of {0} ∪ depth offsets with {none} ∪ standoff variations except the
+The orientation of each candidate follows ``orientation`` (:mod:`nvsaug.posegen.orientation`: ``keep`` the source
+rotation, ``aim`` at the point the source view was centred on, ``perturb`` by ``rotation_deg`` per axis, or a
+mixture); the rejection tests below see the final pose. A grid draw takes every combination of {0} ∪ depth offsets with {none} ∪ standoff variations except the
 unchanged pose; a random draw takes ``per_pose`` uniform samples from the same ranges.
 
 Candidates are rejected, first failing test wins, and counted by reason:
@@ -29,10 +31,13 @@ import numpy as np
 
 from nvsaug.errors import ConfigError, NvsaugError
 from nvsaug.dataset import Camera, DatasetError, Poses, atomic_write_json, read_dataset, write_poses_csv
+from nvsaug.geometry import matrix_to_quat
+from nvsaug.posegen.orientation import DEFAULT_ORIENTATION, applied_rotvec_deg, assign, orient, parse_mixture
 from nvsaug.posegen.structure import PointStructure, Structure, pixel_rays, points_from_field
 
 REASONS = ("above_water", "below_seabed", "outside_volume", "too_close", "standoff_unknown", "unmapped_view")
-EXTRA_COLUMNS = ("source_image", "depth_offset", "standoff_shift", "standoff_m")
+EXTRA_COLUMNS = ("source_image", "depth_offset", "standoff_shift", "standoff_m", "orientation", "rotation_deg",
+                 "rot_x_deg", "rot_y_deg", "rot_z_deg")
 
 
 @dataclass
@@ -53,6 +58,9 @@ class PosegenConfig:
     seabed_z: float | None = None              #: default: estimated from the structure
     probe_nx: int = 8
     probe_ny: int = 6
+    #: orientation policy or mixture (nvsaug.posegen.orientation), e.g. "keep", "aim", "keep:0.5,aim:0.5"
+    orientation: str = DEFAULT_ORIENTATION
+    rotation_deg: float = 5.0                  #: σ per camera axis of the perturb policy (degrees)
 
     def __post_init__(self):
         self.depth_offsets = tuple(float(v) for v in self.depth_offsets)
@@ -68,6 +76,9 @@ class PosegenConfig:
             raise ConfigError(f"count must be ≥ 1, got {self.count}")
         if self.stride < 1 or self.per_pose < 1:
             raise ConfigError("stride and per_pose must be ≥ 1")
+        if not (np.isfinite(self.rotation_deg) and self.rotation_deg >= 0):
+            raise ConfigError(f"rotation_deg must be ≥ 0, got {self.rotation_deg}")
+        parse_mixture(self.orientation)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -157,6 +168,10 @@ def generate_poses(conf: PosegenConfig, poses: Poses, camera: Camera, structure:
     cs = np.asarray(cand_src, int)
     cc = np.asarray(cand_c, float).reshape(-1, 3)
     reason = np.full(n, "", dtype=object)
+    targets = C + np.where(np.isfinite(d_src), d_src, np.nan)[:, None] * axis  # the point each source centred on
+    rng_o = np.random.default_rng([conf.seed, 1])  # its own stream: the keep policy draws as before
+    asked = assign(parse_mixture(conf.orientation), n, rng_o)
+    Rc, policy = orient(asked, R[cs], cc, targets[cs], conf.rotation_deg, rng_o)
 
     def reject(mask: np.ndarray, why: str):
         m = mask & (reason == "")
@@ -169,7 +184,7 @@ def generate_poses(conf: PosegenConfig, poses: Poses, camera: Camera, structure:
         live = np.flatnonzero(reason == "")
         near = np.full(n, np.inf)
         near[live] = structure.nearest(cc[live])
-        hit, med, back = _probe(structure, cc[live], R[cs[live]], rays_c, max_range)
+        hit, med, back = _probe(structure, cc[live], Rc[live], rays_c, max_range)
         inside = np.zeros(n, bool)
         inside[live] = back > 0.5  # most probe rays leave through a back face: the camera is inside
         # line of sight from the source camera: a candidate beyond a surface crossed the structure
@@ -198,14 +213,20 @@ def generate_poses(conf: PosegenConfig, poses: Poses, camera: Camera, structure:
     for j in ok:
         stem = Path(src.images[cs[j]]).stem
         names.append(f"{stem}_v{cand_var[j]:02d}.png")
-    out = Poses(names, src.t_ns[cs[ok]], cc[ok], src.quats[cs[ok]])
+    out = Poses(names, src.t_ns[cs[ok]], cc[ok], matrix_to_quat(Rc[ok]) if len(ok) else np.zeros((0, 4)))
+    rv = applied_rotvec_deg(R[cs[ok]], Rc[ok]) if len(ok) else np.zeros((0, 3))
     extra = {
         "source_image": [src.images[cs[j]] for j in ok],
         "depth_offset": [_fmt(cand_dd[j]) for j in ok],
         "standoff_shift": [_fmt(cand_shift[j]) for j in ok],
         "standoff_m": [_fmt(d_new[j]) for j in ok],
+        "orientation": [str(policy[j]) for j in ok],
+        "rotation_deg": [_fmt(v) for v in np.linalg.norm(rv, axis=1)],
+        **{f"rot_{a}_deg": [_fmt(v) for v in rv[:, k]] for k, a in enumerate("xyz")},
     }
-    info = {"seabed_z": float(seabed), "surface_z": conf.surface_z, "max_range": max_range,
+    counts["aim_fallback"] = int(np.sum((asked == "aim") & (policy != "aim")))
+    info = {"orientation_asked": {k: int(np.sum(asked == k)) for k in ("keep", "aim", "perturb")},
+            "seabed_z": float(seabed), "surface_z": conf.surface_z, "max_range": max_range,
             "volume_lo": lo.tolist(), "volume_hi": hi.tolist(), "source_poses": len(src),
             "source_standoff_median": float(np.nanmedian(d_src)) if np.isfinite(d_src).any() else None}
     return PosegenResult(out, extra, counts, info)

@@ -12,6 +12,10 @@ All functions take RGB images as uint8 ``(H, W, 3)`` or float ``[0, 1]``; they a
   colour cast = mean CIE-L*a*b* ``a*`` (green−/red+) and ``b*`` (blue−/yellow+) and its magnitude
   ``√(a*² + b*²)``; sharpness = variance of the Laplacian of ``255·Y`` (3×3 kernel, ``cv2.Laplacian``);
   clipped = fraction of pixels with ``Y < 2/255`` or ``Y > 253/255``.
+- noise = Immerkær's (1996) estimate of the noise σ of ``255·Y``: ``σ = √(π/2)·Σ|Y ∗ N| / (6 (W − 2)(H − 2))`` with
+  ``N = [[1, −2, 1], [−2, 4, −2], [1, −2, 1]]`` (the Laplacian difference that cancels smooth structure);
+- blockiness = mean absolute luma step across the 8-pixel JPEG block boundaries over the mean step inside the
+  blocks (rows and columns; about 1 without block artefacts, above 1 with them);
 - perceptual hash (pHash): 8×8 low-frequency block of the 2-D DCT of the 32×32 grey image, each bit
   = coefficient > median of the 63 AC coefficients; distance = Hamming distance of the 64 bits.
 """
@@ -88,6 +92,32 @@ def ssim(a: np.ndarray, b: np.ndarray) -> float:
 
 def luma(img: np.ndarray) -> np.ndarray:
     return to_float(img) @ LUMA
+
+
+def noise_sigma(y: np.ndarray) -> float:
+    """Immerkær's noise σ of a grey image ``y`` (any scale; module doc); NaN below 3×3."""
+    import cv2
+
+    y = np.asarray(y, np.float64)
+    if y.ndim != 2 or y.shape[0] < 3 or y.shape[1] < 3:
+        return float("nan")
+    k = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float64)
+    conv = cv2.filter2D(y, cv2.CV_64F, k, borderType=cv2.BORDER_REFLECT)[1:-1, 1:-1]
+    return float(np.sqrt(np.pi / 2) * np.abs(conv).sum() / (6.0 * conv.shape[0] * conv.shape[1]))
+
+
+def blockiness(img: np.ndarray, block: int = 8) -> float:
+    """Mean |luma step| across ``block``-pixel boundaries / mean |step| inside the blocks (module doc)."""
+    y = 255.0 * luma(img).astype(np.float64)
+    steps = []
+    for d in (np.abs(np.diff(y, axis=1)), np.abs(np.diff(y, axis=0)).T):
+        at = (np.arange(d.shape[1]) % block) == block - 1  # step between pixel 8k+7 and 8k+8
+        if at.any() and (~at).any():
+            steps.append((d[:, at].mean(), d[:, ~at].mean()))
+    if not steps:
+        return float("nan")
+    across, inside = np.sum(steps, axis=0)
+    return float(across / inside) if inside > 0 else float("nan")
 
 
 def image_stats(img: np.ndarray) -> dict[str, float]:

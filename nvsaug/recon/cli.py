@@ -37,6 +37,10 @@ def recon(
                                      "OPENCV_FISHEYE (fx, fy, k1..k4: wide-angle / fisheye lenses)"),
     align_max_error: float = typer.Option(None, "--align-max-error",
                                           help="alignment inlier threshold in dataset units (default: from the data)"),
+    align_orientations: bool = typer.Option(True, "--align-orientations/--no-align-orientations",
+                                            help="use the dataset's orientations (compass) in the USBL alignment; "
+                                            "--no-align-orientations aligns on positions alone (a compass that "
+                                            "disagrees with the camera)"),
     drop_bad_frames: bool = typer.Option(False, "--drop-bad-frames", help="leave out blank/duplicated frames"),
     image_link: str = typer.Option("symlink", "--image-link", help="symlink | hardlink | copy for dataset/images"),
     threads: int = typer.Option(-1, "--threads", help="CPU threads (-1: all)"),
@@ -51,7 +55,7 @@ def recon(
                        loop_closure=loop_closure, max_image_size=max_image_size, max_num_features=max_num_features,
                        refine_intrinsics=refine_intrinsics, intrinsics=intrinsics, camera_model=camera_model,
                        intrinsics_tolerance=intrinsics_tolerance,
-                       align_max_error=align_max_error,
+                       align_max_error=align_max_error, align_orientations=align_orientations,
                        drop_bad_frames=drop_bad_frames, image_link=image_link, num_threads=threads, seed=seed,
                        verbose=verbose)
     main(conf, dataset, out)  # errors: the one boundary in nvsaug.cli (one line, exit 2)

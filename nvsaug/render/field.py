@@ -19,6 +19,7 @@ a light at the camera, brighter at shorter range), see :mod:`nvsaug.render.lamp`
 
 from __future__ import annotations
 
+import os
 from functools import lru_cache
 
 import torch
@@ -58,6 +59,20 @@ def _cpu_has_fast_bf16() -> bool:
     return _mkldnn_bf16_available() and bool({"avx512_bf16", "amx_bf16"} & _cpu_flags())
 
 
+PRECISION_ENV = "NVSAUG_MLP_PRECISION"
+
+
+def forced_precision() -> str | None:
+    """``$NVSAUG_MLP_PRECISION``: ``auto`` / unset (the config decides), ``fp32`` or ``bf16`` (forced on any CPU; a
+    CPU without native bf16 emulates it: slow, but the same path)."""
+    v = os.environ.get(PRECISION_ENV, "auto").strip().lower()
+    if v in ("", "auto"):
+        return None
+    if v not in ("fp32", "bf16"):
+        raise ConfigError(f"{PRECISION_ENV} must be auto, fp32 or bf16, got {v!r}; unset it for auto")
+    return "float32" if v == "fp32" else "bfloat16"
+
+
 def inference_mode(device: torch.device, dtype: str) -> str:
     """How MLPs run: ``onednn`` (CPU bf16, fused linear+ReLU, row blocks), ``blocked`` (fp32 without gradients, row
     blocks), ``autocast`` (bf16 autocast) or ``fp32`` (eager, with gradients).
@@ -66,6 +81,7 @@ def inference_mode(device: torch.device, dtype: str) -> str:
     """
     if dtype not in ("auto", "bfloat16", "float32"):
         raise ConfigError(f"inference_dtype must be auto, bfloat16 or float32, got {dtype!r}")
+    dtype = forced_precision() or dtype
     if torch.is_grad_enabled():
         return "fp32"
     if device.type == "cpu":

@@ -45,7 +45,7 @@ MIN_RANGE_SHARE = 0.35     # s_min = 0.35·s_ref: ≤ 8× the reference light (a
 LOCAL_LOGIT_MAX = 4.0
 MIN_LIGHT = 1e-6
 #: the lamp's share b/(a+b) at the start (a + b = 1): the tracks' estimate (nvsaug.render.priors.estimate_lamp_share),
-#: at most START_SHARE_MAX (the start of every field before session 15; the estimate overstates a lamp that is
+#: at most START_SHARE_MAX (every field's start before the estimate; the estimate overstates a lamp that is
 #: there) and at least START_SHARE_MIN (no lamp: the pillar with the lamps off gives −0.07)
 START_SHARE_MAX = 0.5
 START_SHARE_MIN = 0.02

@@ -16,7 +16,7 @@ import torch
 
 from nvsaug.device import resolve_device  # noqa: F401 - re-exported: the one meaning of --device auto
 from nvsaug.files import CheckpointError, torch_load, torch_save_atomic
-from nvsaug.trainers.config import PoseTrainConfig
+from nvsaug.trainers.config import PoseTrainConfig, reconcile_name
 from nvsaug.trainers.data import PositionNormalizer
 
 FORMAT = "nvsaug-pose/1"
@@ -49,7 +49,7 @@ def load_model(path: Path | str, device: str | torch.device = "cpu"):
     from nvsaug.trainers.models import PoseRegressor
 
     ck = read_checkpoint(path)
-    conf = PoseTrainConfig.from_dict({**ck["config"], "pretrained": None})
+    conf = reconcile_name(PoseTrainConfig.from_dict({**ck["config"], "pretrained": None}))
     model = PoseRegressor(conf)
     sd = dict(ck["state_dict"])
     sd.setdefault("input_keep", torch.ones_like(model.input_keep))   # models written before the input mask

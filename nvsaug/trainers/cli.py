@@ -13,7 +13,11 @@ def train_pose(
     val: Optional[list[str]] = typer.Option(None, "--val", help="validation dataset PATH or PATH:SPLIT (early "
                                             "stopping; repeatable: the rows of all are pooled)"),
     out: Path = typer.Option(..., "--out", help="model folder to write"),
-    config: str = typer.Option("C6", "--config", help="named configuration C1..C6 or 'custom'"),
+    config: str = typer.Option("C6", "--config", help="named configuration or 'custom'. The paper's table "
+                               "(arch/backbone/loss/colour/optimizer): C1 cnn/googlenet/beta/rgb/sgd, C2 cnn/googlenet/"
+                               "d/gray/sgd, C3 cnn/googlenet/d/rgb/sgd, C4 cnn/resnet50/d/rgb/adam, C5 lstm/googlenet/"
+                               "d/rgb/adam, C6 lstm/resnet50/d/rgb/adam. Changed 2026-12: C2-C6 meant another "
+                               "ladder before (C6 was grayscale); models saved then load as legacy-Ck"),
     arch: Optional[str] = typer.Option(None, "--arch", help="cnn | lstm"),
     backbone: Optional[str] = typer.Option(None, "--backbone", help="googlenet | resnet18 | resnet34 | resnet50"),
     colour: Optional[str] = typer.Option(None, "--colour", help="rgb | gray"),
@@ -43,12 +47,18 @@ def train_pose(
     jitter_hue: Optional[float] = typer.Option(None, "--jitter-hue", help="jitter: hue shift drawn from [−h, h]"),
     pretrained: Optional[Path] = typer.Option(None, "--pretrained", help="backbone state-dict file (never downloaded)"),
     seed: Optional[int] = typer.Option(None, "--seed"),
-    grid: bool = typer.Option(False, "--grid", help="small search over lr × weight decay (× β for the β-loss)"),
+    grid: bool = typer.Option(False, "--grid", help="search lr × weight decay (× β for the β-loss) on the "
+                              "validation L; lr grid by optimizer (sgd 1e-3,1e-2; adam 1e-4,1e-3)"),
     resume: bool = typer.Option(False, "--resume", help="continue from OUT/checkpoint_last.pt"),
     device: str = typer.Option("auto", "--device", help="auto | cpu | cuda | cuda:N | mps"),
     threads: Optional[int] = typer.Option(None, "--threads", help="torch CPU threads"),
 ) -> None:
-    """Train a PoseNet-style regressor (CNN or CNN+LSTM) on one or more datasets."""
+    """Train a PoseNet-style regressor (CNN or CNN+LSTM) on one or more datasets.
+
+    --config follows the paper's table (arch / backbone / loss / colour / optimizer): C1 cnn googlenet β rgb sgd,
+    C2 cnn googlenet d gray sgd, C3 cnn googlenet d rgb sgd, C4 cnn resnet50 d rgb adam, C5 lstm googlenet d rgb
+    adam, C6 lstm resnet50 d rgb adam. Changed 2026-12-22: C2–C6 meant another ladder before (the old C6 was
+    grayscale); a model saved under the old names loads with its stored fields as legacy-Ck."""
     import torch
 
     from nvsaug.trainers import train as train_mod

@@ -1,21 +1,24 @@
-"""Typed training configuration and the named configurations ``C1``…``C6``.
+"""Typed training configuration and the named configurations ``C1``…``C6`` of the paper.
 
-The named configurations vary one factor at a time along the paper's axes (architecture, backbone,
-loss, image format). The paper's own table could not be retrieved while writing this, so the table
-below is *our* definition (a documented ablation ladder), not a transcription:
+The paper's table of configurations (architecture, backbone, loss, colour) with its protocol's optimizer
+(SGD for C1–C3, Adam for C4–C6):
 
-====  ==========  =========  ======  =========
-name  arch        backbone   loss    colour
-====  ==========  =========  ======  =========
-C1    cnn         googlenet  beta    rgb        (original PoseNet)
-C2    cnn         resnet50   beta    rgb        (deeper feature extractor)
-C3    lstm        resnet50   beta    rgb        (+ LSTM, Walch et al. 2017)
-C4    lstm        resnet50   d       rgb        (d-loss)
-C5    lstm        resnet50   beta    gray       (grayscale input)
-C6    lstm        resnet50   d       gray       (d-loss + grayscale)
-====  ==========  =========  ======  =========
+====  ==========  =========  ======  =========  =========
+name  arch        backbone   loss    colour     optimizer
+====  ==========  =========  ======  =========  =========
+C1    cnn         googlenet  beta    rgb        sgd
+C2    cnn         googlenet  d       gray       sgd
+C3    cnn         googlenet  d       rgb        sgd
+C4    cnn         resnet50   d       rgb        adam
+C5    lstm        googlenet  d       rgb        adam
+C6    lstm        resnet50   d       rgb        adam
+====  ==========  =========  ======  =========  =========
 
-Any field can be overridden (``--backbone resnet18`` etc.).
+Any field can be overridden (``--backbone resnet18`` for a CPU-sized variant, ``--lr`` …); a change of the
+loss or colour makes it another model, and the name is only a starting point. Until 2026-12 the names meant
+another ladder (C2 cnn/resnet50/β/rgb, C3 lstm/resnet50/β/rgb, C4 lstm/resnet50/d/rgb, C5 lstm/resnet50/β/gray,
+C6 lstm/resnet50/d/gray); a model saved under that ladder keeps its stored fields, and
+:func:`reconcile_name` renames it ``legacy-Ck`` so it is never reported as today's ``Ck``.
 """
 
 from __future__ import annotations
@@ -61,7 +64,7 @@ class PoseTrainConfig:
     jitter_hue: float = 0.1
     seed: int = 0
     pretrained: str | None = None  # state-dict file for the backbone (never downloaded)
-    grid_lr: list[float] = field(default_factory=lambda: [1e-4, 1e-3])
+    grid_lr: list[float] | None = None  # None: GRID_LR of the optimizer
     grid_weight_decay: list[float] = field(default_factory=lambda: [0.0, 1e-4])
     grid_beta: list[float] = field(default_factory=lambda: [100.0, 500.0])
 
@@ -96,14 +99,21 @@ class PoseTrainConfig:
         return PoseTrainConfig(**d).validate()
 
 
+#: the learning rates ``--grid`` tries by optimizer (unless ``grid_lr`` is given)
+GRID_LR = {"sgd": [1e-3, 1e-2], "adam": [1e-4, 1e-3]}
+#: the learning rate a named config starts from, by optimizer (the paper grid-searches it: ``--grid``)
+DEFAULT_LR = {"sgd": 1e-2, "adam": 1e-4}
+
 NAMED_CONFIGS: dict[str, dict] = {
-    "C1": dict(arch="cnn", backbone="googlenet", loss="beta", colour="rgb"),
-    "C2": dict(arch="cnn", backbone="resnet50", loss="beta", colour="rgb"),
-    "C3": dict(arch="lstm", backbone="resnet50", loss="beta", colour="rgb"),
-    "C4": dict(arch="lstm", backbone="resnet50", loss="d", colour="rgb"),
-    "C5": dict(arch="lstm", backbone="resnet50", loss="beta", colour="gray"),
-    "C6": dict(arch="lstm", backbone="resnet50", loss="d", colour="gray"),
+    "C1": dict(arch="cnn", backbone="googlenet", loss="beta", colour="rgb", optimizer="sgd"),
+    "C2": dict(arch="cnn", backbone="googlenet", loss="d", colour="gray", optimizer="sgd"),
+    "C3": dict(arch="cnn", backbone="googlenet", loss="d", colour="rgb", optimizer="sgd"),
+    "C4": dict(arch="cnn", backbone="resnet50", loss="d", colour="rgb", optimizer="adam"),
+    "C5": dict(arch="lstm", backbone="googlenet", loss="d", colour="rgb", optimizer="adam"),
+    "C6": dict(arch="lstm", backbone="resnet50", loss="d", colour="rgb", optimizer="adam"),
 }
+#: what fixes a named config's identity: a model whose stored fields differ here is not that config
+IDENTITY_FIELDS = ("arch", "loss", "colour")
 
 
 def named_config(name: str, **overrides) -> PoseTrainConfig:
@@ -111,5 +121,20 @@ def named_config(name: str, **overrides) -> PoseTrainConfig:
     key = name.upper()
     if key != "CUSTOM" and key not in NAMED_CONFIGS:
         raise ConfigError(f"unknown config {name!r}; choose one of {sorted(NAMED_CONFIGS)} or 'custom'")
-    base = PoseTrainConfig(name=key if key != "CUSTOM" else "custom", **NAMED_CONFIGS.get(key, {}))
-    return replace(base, **{k: v for k, v in overrides.items() if v is not None}).validate()
+    named = NAMED_CONFIGS.get(key, {})
+    base = PoseTrainConfig(name=key if key != "CUSTOM" else "custom", **named,
+                           **({"lr": DEFAULT_LR[named["optimizer"]]} if named else {}))
+    over = {k: v for k, v in overrides.items() if v is not None}
+    if "optimizer" in over and "lr" not in over and named:
+        over["lr"] = DEFAULT_LR[over["optimizer"]]
+    return replace(base, **over).validate()
+
+
+def reconcile_name(conf: PoseTrainConfig) -> PoseTrainConfig:
+    """A stored config named ``Ck`` whose arch / loss / colour are not today's ``Ck``: renamed ``legacy-Ck``.
+
+    Its stored fields decide what the model is; only the name changes, so no report calls it ``Ck``."""
+    named = NAMED_CONFIGS.get(str(conf.name).upper())
+    if named and any(getattr(conf, k) != named[k] for k in IDENTITY_FIELDS):
+        return replace(conf, name=f"legacy-{str(conf.name).upper()}")
+    return conf

@@ -30,7 +30,7 @@ PRED_HEADER = ["image", "x", "y", "z", "qw", "qx", "qy", "qz", "px", "py", "pz",
 
 
 def pose_errors(p_true, q_true, p_pred, q_pred) -> tuple[np.ndarray, np.ndarray]:
-    """(position error m, angular error deg) per row; the angle is the exact θ of CONVENTIONS.md."""
+    """(position error m, angular error deg) per row; the angle is the exact θ of docs/conventions.md."""
     return (np.linalg.norm(np.asarray(p_true) - np.asarray(p_pred), axis=1),
             quat_angle_deg(np.asarray(q_true), np.asarray(q_pred)))
 

@@ -1,6 +1,6 @@
 """Pose-regression losses (torch) and the torch twin of the angular error.
 
-Notation (CONVENTIONS.md): ground truth position ``p`` (m) and unit quaternion ``q`` (scalar first);
+Notation (docs/conventions.md): ground truth position ``p`` (m) and unit quaternion ``q`` (scalar first);
 prediction ``p̂`` and raw quaternion output ``q̂`` (normalised inside the losses).
 
 - ``L_p = ‖p − p̂‖₂`` (metres; positions are de-normalised before the loss, so ``d`` and ``β`` act on metres).

@@ -30,7 +30,7 @@ from nvsaug.errors import ConfigError
 from nvsaug.dataset import atomic_write_json, atomic_write_text
 from nvsaug.files import CheckpointError, torch_load, torch_save_atomic
 from nvsaug.trainers.checkpoint import LAST_FILE, MODEL_FILE, resolve_device, save_model
-from nvsaug.trainers.config import PoseTrainConfig
+from nvsaug.trainers.config import GRID_LR, PoseTrainConfig
 from nvsaug.trainers.data import (PoseSamples, PoseTensorDataset, PositionNormalizer, input_mask, load_images,
                                   load_samples, to_input_tensor)
 from nvsaug.trainers.losses import PoseLoss, position_error, quat_angle_rad_torch
@@ -228,10 +228,11 @@ def train_one(conf: PoseTrainConfig, train: PoseSamples, val: PoseSamples | None
 
 
 def grid_configs(conf: PoseTrainConfig) -> list[PoseTrainConfig]:
-    """lr × weight decay (× β for the β-loss) from ``conf.grid_*``."""
+    """lr × weight decay (× β for the β-loss) from ``conf.grid_*`` (lr: by optimizer unless ``grid_lr``)."""
     betas = conf.grid_beta if conf.loss == "beta" else [conf.beta]
+    lrs = conf.grid_lr if conf.grid_lr else GRID_LR[conf.optimizer]
     return [replace(conf, lr=lr, weight_decay=wd, beta=b)
-            for lr, wd, b in itertools.product(conf.grid_lr, conf.grid_weight_decay, betas)]
+            for lr, wd, b in itertools.product(lrs, conf.grid_weight_decay, betas)]
 
 
 def main(conf: PoseTrainConfig, train: list[str | Path], val: str | Path | list[str | Path] | None, out: Path | str,

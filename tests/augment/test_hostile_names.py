@@ -1,4 +1,4 @@
-"""render-views with hostile image names in --poses writes nothing outside --out (issue 14)."""
+"""render-views with hostile image names in --poses writes nothing outside --out."""
 
 from pathlib import Path
 

@@ -280,3 +280,53 @@ def test_posegen_main_with_field_depth(toy_field, tmp_path):
     assert rep["counts"]["candidates"] == 12 and rep["source_standoff_median"] > 0.3
     poses, extra = read_poses_csv(out, keep_extra=True)
     assert len(poses) == rep["counts"]["written"]
+
+
+def test_keep_renders_until_the_count_asked_passes(pillar, tmp_path):
+    """``keep``: views rendered in a seeded random order until that many pass; a spent plan says so."""
+    from nvsaug.augment.cli import render_summary
+
+    mesh, d1 = pillar
+    pg = PosegenConfig(depth_offsets=(0.5,), standoff_offsets=(0.5, 3.0))
+    spec = RendererSpec("mesh", str(mesh))
+    full = main(RenderViewsConfig(width=32, height=24), tmp_path / "all", spec, source=d1, posegen=pg, progress=False)
+    poses, ex = read_poses_csv(full / "poses.csv", keep_extra=True)
+    conf = dict(zip(poses.images, np.array(ex["confidence"], float)))
+    thr = float(np.median(list(conf.values())))
+    passing = {n for n, c in conf.items() if c >= thr}
+    want = len(passing) // 2
+    kw = dict(width=32, height=24, min_confidence=thr, keep=want, order_seed=3)
+    got = main(RenderViewsConfig(**kw), tmp_path / "keep", spec, source=d1, posegen=pg, progress=False)
+    d = read_dataset(got)
+    c = d.meta.provenance["counts"]
+    assert len(d.poses) == want == c["passed"] == c["wanted"] and set(d.poses.images) <= passing
+    assert c["rendered"] < c["planned"] == len(conf)             # it stopped once enough passed
+    assert sum(v["passed"] for v in c["by_depth_offset"].values()) == want
+    # the same arguments give the same views (the order is seeded), and another seed draws others
+    again = main(RenderViewsConfig(**kw), tmp_path / "keep2", spec, source=d1, posegen=pg, progress=False)
+    assert read_dataset(again).poses.images == d.poses.images
+    other = main(RenderViewsConfig(**{**kw, "order_seed": 4}), tmp_path / "keep3", spec, source=d1, posegen=pg,
+                 progress=False)
+    assert read_dataset(other).poses.images != d.poses.images
+    # a plan too small for the count asked: everything is rendered, the passing ones kept, and the summary says so
+    short = main(RenderViewsConfig(**{**kw, "keep": len(passing) + 3}), tmp_path / "short", spec, source=d1,
+                 posegen=pg, progress=False)
+    cs = read_dataset(short).meta.provenance["counts"]
+    assert cs["written"] == cs["passed"] == len(passing) and cs["rendered"] == cs["planned"]
+    line = render_summary(short, 0.0, thr)
+    assert f"{len(passing)} of {len(passing) + 3} wanted passed" in line and "--max-planned" in line
+
+
+def test_cli_max_planned_keeps_the_count(pillar, tmp_path):
+    from typer.testing import CliRunner
+
+    from nvsaug.cli import app
+
+    mesh, d1 = pillar
+    r = CliRunner().invoke(app, ["render-views", "--mesh", str(mesh), "--from", str(d1), "--out", str(tmp_path / "D4"),
+                                 "--width", "16", "--height", "12", "--standoff-offsets", "0.5,3", "--count", "5",
+                                 "--max-planned", "12", "--min-confidence", "0.5"])
+    assert r.exit_code == 0, r.output
+    assert "5 of 5 wanted passed" in r.output
+    c = read_dataset(tmp_path / "D4").meta.provenance["counts"]
+    assert c["planned"] <= 12 and c["written"] == 5 and c["rendered"] <= c["planned"]

@@ -1,4 +1,4 @@
-"""Hand-checkable cases pinning the conventions of ../shared/CONVENTIONS.md."""
+"""Hand-checkable cases pinning the conventions of docs/conventions.md."""
 
 import numpy as np
 import pytest

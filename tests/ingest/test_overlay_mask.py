@@ -1,4 +1,4 @@
-"""Static-overlay masks (issue 13 item 3): ``nvsaug ingest`` finds a burned-in clock and a fixed occluder
+"""Static-overlay masks: ``nvsaug ingest`` finds a burned-in clock and a fixed occluder
 (``nvsaug synth --overlay``) and writes ``images_mask.png``; a normal run gets none; ``--mask FILE|none``."""
 
 from __future__ import annotations

@@ -55,7 +55,8 @@ def test_rejections_per_reason(kw, expected, backend, mesh_structure, point_stru
 
 
 def test_grid_combinations_and_orientation_kept(mesh_structure):
-    conf = PosegenConfig(depth_offsets=(-4, 2, 0.5), standoff_offsets=(10, -1.8, 0.5), standoff_scales=(1.25,))
+    conf = PosegenConfig(depth_offsets=(-4, 2, 0.5), standoff_offsets=(10, -1.8, 0.5), standoff_scales=(1.25,),
+                         orientation="keep")
     src = source_poses()
     res = generate_poses(conf, src, CAMERA, mesh_structure)
     # 4 depths × 5 standoff variations − the unchanged pose = 19 candidates per source pose

@@ -87,8 +87,12 @@ def test_bad_inputs_name_the_problem(tmp_path):
         preset("fast-please")
 
 
-def test_bf16_inference_renders_like_fp32(tiny_field, toy_scene):
+@pytest.mark.precision
+def test_bf16_inference_renders_like_fp32(tiny_field, toy_scene, monkeypatch):
     """The gradient-free bf16 MLP path (oneDNN on CPUs with bf16, else autocast) changes renders by noise only."""
+    from nvsaug.render.field import PRECISION_ENV
+
+    monkeypatch.delenv(PRECISION_ENV, raising=False)  # the config decides here, whatever the run forces
     ds = read_dataset(toy_scene)
     r = load_field(tiny_field, device="cpu")
     T = ds.poses.matrices()[4]
@@ -102,6 +106,13 @@ def test_bf16_inference_renders_like_fp32(tiny_field, toy_scene):
     assert np.median(np.abs(a.depth - b.depth) / a.depth) < 0.01
     r.model.conf.inference_dtype = "fp16"
     with pytest.raises(ValueError, match="inference_dtype"):
+        r.render(T, ds.meta.camera)
+    r.model.conf.inference_dtype = "auto"
+    for forced, same_as in (("fp32", "float32"), ("bf16", "bfloat16")):  # the switch overrides the config
+        monkeypatch.setenv(PRECISION_ENV, forced)
+        assert np.array_equal(r.render(T, ds.meta.camera, coarse_stride=1).rgb, outs[same_as].rgb)
+    monkeypatch.setenv(PRECISION_ENV, "fp64")
+    with pytest.raises(ValueError, match=PRECISION_ENV):
         r.render(T, ds.meta.camera)
 
 

@@ -150,8 +150,9 @@ def test_per_point_shares_are_recovered_from_ranges():
     assert float(loss.detach()) < 1e-6
 
 
+@pytest.mark.precision
 def test_field_per_point_share_starts_at_zero_and_matches_in_both_paths():
-    from nvsaug.render.field import Field
+    from nvsaug.render.field import Field, inference_mode
 
     conf = tiny_conf(lamp=True, lamp_local=True, max_resolution=96)
     f = Field(conf, n_images=3)
@@ -165,7 +166,11 @@ def test_field_per_point_share_starts_at_zero_and_matches_in_both_paths():
     sig, rgb, delta = f(x, d, app)                                                    # autograd path
     with torch.no_grad():
         sig_b, rgb_b, delta_b = f(x, d, app)                                          # blocked inference path
-    assert delta.shape == (4, 5) and torch.allclose(delta, delta_b, atol=1e-4)
+        mode = inference_mode(torch.device("cpu"), conf.inference_dtype)
+    # the tolerance of the path taken: fp32 blocks agree to float rounding; bf16 (native, forced or emulated) keeps
+    # 8 bits of mantissa, ≈ 0.4 % per layer
+    atol = 1e-4 if mode == "blocked" else 2e-2
+    assert delta.shape == (4, 5) and torch.allclose(delta, delta_b, atol=atol)
     assert Field(tiny_conf(lamp=True, lamp_local=False, max_resolution=96), 3)(x, d, app)[2] is None   # one share
 
 

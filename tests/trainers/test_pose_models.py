@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 import torch
+import torchvision
 
 from nvsaug.trainers.config import NAMED_CONFIGS, PoseTrainConfig, named_config
 from nvsaug.trainers.data import PositionNormalizer, parse_dataset_arg, to_input_tensor
@@ -60,7 +61,7 @@ def test_lstm_reduction_reads_four_directions():
 
 
 def test_gray_model_and_input():
-    conf = named_config("C6", backbone="resnet18", image_size=32)
+    conf = named_config("C2", backbone="resnet18", image_size=32)  # the paper's grayscale config, CPU backbone
     m = PoseRegressor(conf).eval()
     img = (np.random.default_rng(0).random((2, 32, 32, 3)) * 255).astype(np.uint8)
     x = to_input_tensor(img, "gray")
@@ -98,12 +99,72 @@ def test_pretrained_state_dict_is_loaded(tmp_path):
         PoseRegressor(named_config("custom", backbone="resnet18", pretrained=str(tmp_path / "bad.pth")))
 
 
+#: the paper's table of configurations and its protocol's optimizer (SGD for C1–C3, Adam for C4–C6)
+PAPER_TABLE = {
+    "C1": ("cnn", "googlenet", "beta", "rgb", "sgd"),
+    "C2": ("cnn", "googlenet", "d", "gray", "sgd"),
+    "C3": ("cnn", "googlenet", "d", "rgb", "sgd"),
+    "C4": ("cnn", "resnet50", "d", "rgb", "adam"),
+    "C5": ("lstm", "googlenet", "d", "rgb", "adam"),
+    "C6": ("lstm", "resnet50", "d", "rgb", "adam"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(PAPER_TABLE))
+def test_named_configs_build_the_papers_table(name):
+    from nvsaug.trainers.losses import PoseLoss
+    from nvsaug.trainers.train import make_optimizer
+
+    arch, backbone, loss, colour, opt = PAPER_TABLE[name]
+    conf = named_config(name, image_size=32)
+    m = PoseRegressor(conf)
+    # architecture: the LSTM reduction over the 2048 feature, or none
+    assert isinstance(m.reduce, LSTMReduction) == (arch == "lstm")
+    # backbone: the torchvision network, by class
+    want = torchvision.models.GoogLeNet if backbone == "googlenet" else torchvision.models.ResNet
+    assert isinstance(m.backbone, want)
+    if backbone == "resnet50":
+        assert len(m.backbone.layer3) == 6  # ResNet50's 3-4-6-3 blocks, not ResNet18's
+    # colour: the first convolution takes 1 or 3 channels
+    assert first_conv(m.backbone, conf.backbone).in_channels == (1 if colour == "gray" else 3)
+    # loss: β-loss weighs the quaternion distance by β, the d-loss the angle by d
+    lf = PoseLoss(conf.loss, conf.beta, conf.d)
+    p = torch.zeros(1, 3)
+    q = torch.tensor([[1.0, 0.0, 0.0, 0.0]])
+    q_hat = torch.tensor([[np.cos(0.05), np.sin(0.05), 0.0, 0.0]])  # 0.1 rad about x
+    got = float(lf.per_sample(p, q, p, q_hat))
+    expect = conf.d * 0.1 if loss == "d" else conf.beta * float(torch.linalg.norm(q - q_hat))
+    assert got == pytest.approx(expect, rel=1e-4) and conf.loss == loss
+    # optimizer of the protocol
+    o = make_optimizer(conf, m.parameters())
+    assert isinstance(o, torch.optim.SGD if opt == "sgd" else torch.optim.Adam)
+
+
+def test_a_model_saved_under_the_old_ladder_is_not_reported_as_todays(tmp_path):
+    from nvsaug.trainers.checkpoint import load_model, save_model
+    from nvsaug.trainers.config import reconcile_name
+    from nvsaug.trainers.data import PositionNormalizer
+
+    # the pre-2026-12 C6: LSTM ResNet50 d-loss *gray*; stored with its fields, as train-pose wrote it
+    old = named_config("custom", arch="lstm", backbone="resnet18", loss="d", colour="gray", image_size=32)
+    old = PoseTrainConfig.from_dict({**old.to_dict(), "name": "C6"})
+    norm = PositionNormalizer(np.zeros(3), np.ones(3))
+    save_model(tmp_path / "model.pt", PoseRegressor(old), old, norm, 1, 0.5)
+    model, conf, _ = load_model(tmp_path)
+    assert conf.name == "legacy-C6" and conf.colour == "gray"        # its stored fields decide
+    assert model.in_channels == 1
+    new = named_config("C6", backbone="resnet18", image_size=32)     # a CPU variant keeps its name
+    assert reconcile_name(new).name == "C6"
+
+
 def test_named_configs_and_overrides():
     assert sorted(NAMED_CONFIGS) == ["C1", "C2", "C3", "C4", "C5", "C6"]
     combos = {(c["arch"], c["backbone"], c["loss"], c["colour"]) for c in NAMED_CONFIGS.values()}
     assert len(combos) == 6
     c6 = named_config("c6", backbone="resnet18", d=1.0, epochs=None)
-    assert (c6.name, c6.arch, c6.loss, c6.colour, c6.backbone, c6.d) == ("C6", "lstm", "d", "gray", "resnet18", 1.0)
+    assert (c6.name, c6.arch, c6.loss, c6.colour, c6.backbone, c6.d) == ("C6", "lstm", "d", "rgb", "resnet18", 1.0)
+    assert named_config("C1").lr == 1e-2 and named_config("C6").lr == 1e-4         # lr by optimizer
+    assert named_config("C1", optimizer="adam").lr == 1e-4 and named_config("C1", lr=0.5).lr == 0.5
     assert c6.epochs == PoseTrainConfig().epochs
     assert PoseTrainConfig.from_dict(c6.to_dict()) == c6
     with pytest.raises(ValueError, match="unknown config"):

@@ -196,7 +196,14 @@ def test_train_pose_cli_and_grid(toy_ds, tmp_path):
                                  "--out", str(out)])
     assert r.exit_code == 0, r.output
     s = json.loads((out / "train_summary.json").read_text())
-    assert s["config"]["name"] == "C6" and s["config"]["colour"] == "gray" and s["config"]["arch"] == "lstm"
+    c = s["config"]
+    assert (c["name"], c["arch"], c["loss"], c["colour"], c["optimizer"]) == ("C6", "lstm", "d", "rgb", "adam")
+    # the grid of a named config: lr by its optimizer × weight decay (× β for C1's β-loss)
+    from nvsaug.trainers.config import named_config
+
+    g1 = train.grid_configs(named_config("C1"))
+    assert {x.lr for x in g1} == {1e-3, 1e-2} and {x.beta for x in g1} == {100.0, 500.0} and len(g1) == 8
+    assert {x.lr for x in train.grid_configs(named_config("C6"))} == {1e-4, 1e-3}
     assert s["data"]["n_train"] == len((toy_ds / "splits" / "train.txt").read_text().split())
     # grid: lr × wd × β for the β-loss; the winner's files are copied to OUT
     conf = tiny_conf(loss="beta", epochs=1, grid_lr=[1e-3, 1e-2], grid_weight_decay=[0.0], grid_beta=[10.0, 100.0])
