@@ -148,6 +148,7 @@ class PaperConfig:
     gate_prob: float = 0.999         # fuse's χ² gate (1 disables it)
     jitter_levels: str = ""          # a jitter table of D1+D2+D4 at these levels (none,measured,2x,default)
     jobs: int = 2                    # training chains at once (subprocesses, one torch thread each)
+    collect_only: bool = False       # train nothing: tables from the models already in the cache (a cut-short run)
     inprocess: bool = False          # run the nvsaug commands in this interpreter (no start-up per step)
     device: str = "cpu"              # train-pose / eval-pose / fuse / render-views device (cuda for --paper-configs)
     threads: int = 1                 # torch threads of each pose-training / eval step
@@ -780,11 +781,32 @@ def model_record(mdir: Path, edir: Path) -> dict:
                                                    "jitter_hue")}}
 
 
+def cached_record(m: Model, cache: Path) -> dict | None:
+    """The record of a model whose train / eval (/ fuse) steps finished earlier, or None."""
+    mdir, edir, fdir = cache / "models" / m.name, cache / "eval" / m.name, cache / "fuse" / m.name
+    if not ((mdir / "train_summary.json").is_file() and (edir / "metrics.json").is_file()):
+        return None
+    rec = model_record(mdir, edir)
+    if m.fuse and (fdir / "metrics.json").is_file():
+        f = json.loads((fdir / "metrics.json").read_text())
+        rec["ekf"] = {"raw": pick_metrics(f["raw"]), "fused": pick_metrics(f["fused"]), "gate": f.get("gate"),
+                      "fused_dir": str(fdir)}
+    return rec
+
+
 def run_models(r: Runner, conf: PaperConfig, data: dict, models: dict[str, Model], cache: Path) -> tuple[dict, dict]:
     """Every model, seed by seed and the costliest first within a seed (a run cut short has whole seeds),
     ``conf.jobs`` at once; a failed model is recorded, the rest go on."""
     order = sorted(models.values(), key=lambda m: (m.seed, -m.cost(conf.image_size)))
     recs, failed = {}, {}
+    if conf.collect_only:
+        for m in order:
+            rec = cached_record(m, cache)
+            if rec is None:
+                failed[m.name] = "not trained (--collect-only)"
+            else:
+                recs[m.name] = rec
+        return recs, failed
     jobs = 1 if conf.inprocess else max(1, conf.jobs)
     t0, done = time.perf_counter(), 0
 

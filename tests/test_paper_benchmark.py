@@ -209,3 +209,22 @@ def test_convergence_note_names_models_whose_best_epoch_is_in_the_last_three():
                                                 "c": {"best_epoch": 12}}}
     assert paper.convergence_note(res).startswith("2 of 3 models converged") and paper.convergence_note(res).endswith(
         "not: b")
+
+
+def test_collect_only_reads_finished_models_and_trains_nothing(tmp_path):
+    cache = tmp_path
+    done = paper.Model("gen_done_s0", "C6", ("D1",), None, 0, "x")
+    todo = paper.Model("gen_todo_s0", "C6", ("D1",), None, 0, "x")
+    (cache / "models" / done.name).mkdir(parents=True)
+    (cache / "eval" / done.name).mkdir(parents=True)
+    (cache / "models" / done.name / "train_summary.json").write_text(json.dumps({
+        "epochs_run": 9, "best_epoch": 4, "stopped_early": True, "final_train_loss": 0.2, "best_val_loss": 0.3,
+        "wall_s": 5.0, "data": {"n_train": 10, "n_val": 2},
+        "config": {k: "x" for k in ("name", "arch", "backbone", "colour", "loss", "image_size", "jitter",
+                                    "jitter_brightness", "jitter_contrast", "jitter_saturation", "jitter_hue")}}))
+    (cache / "eval" / done.name / "metrics.json").write_text(json.dumps({
+        "L_m": 1.5, "median_pos_err_m": 1.0, "median_ang_err_deg": 9.5, "mean_L_m": 1.7, "n_images": 7}))
+    conf = paper.PaperConfig(collect_only=True)
+    recs, failed = paper.run_models(Runner(cache, 1), conf, {}, {m.name: m for m in (done, todo)}, cache)
+    assert recs[done.name]["L_m"] == 1.5 and recs[done.name]["best_epoch"] == 4
+    assert list(failed) == [todo.name] and not (cache / "models" / todo.name).exists()
