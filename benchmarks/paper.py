@@ -128,6 +128,9 @@ class PaperConfig:
     standoff_offsets: str = "-0.5,0,0.5"
     orientation: str = DEFAULT_ORIENTATION  # posegen policy of D4 / D7 (the "+D4" row)
     d4_policies: str = "keep"        # one more D4 row per policy here (keep: the paper's method)
+    # the runs D4's field (recon → train-field) and its source poses come from: the paper trains its NVS model on
+    # images of D1 and D2, so D4's poses 1–2 m deeper than D2's reach D3's depth; "D1": one mapping run alone
+    field_runs: str = "D1,D2"
     degrade: bool = True             # the "+D4+degrade" row: D4 through `nvsaug degrade --match D1`
     min_trust: float = 0.5           # D4 keeps renders with trust ≥ this (README: 0.5 keeps the ≥ 20 dB views)
     trust_oversample: float = 2.0    # poses rendered per D4 view kept (when min_trust > 0)
@@ -187,11 +190,26 @@ class PaperConfig:
             raise SystemExit(f"--runs: unknown {bad or k}; choose from {','.join(KINDS)}")
         return k
 
+    def field_run_list(self) -> list[str]:
+        runs = [x.strip() for x in self.field_runs.split(",") if x.strip()]
+        if not runs or any(x not in ("D1", "D2") for x in runs):
+            raise SystemExit(f"--field-runs: D1 and/or D2, got {self.field_runs!r}")
+        return runs
+
+    def d4_tag(self) -> str:
+        """'' for a field of D1 alone (the names of earlier runs), else ``f12``-style (D4f12, D4keepf12, …)."""
+        runs = self.field_run_list()
+        return "" if runs == ["D1"] else "f" + "".join(x[1:] for x in runs)
+
+    def d4_default(self) -> str:
+        return f"D4{self.d4_tag()}"
+
     def d4_keys(self) -> dict[str, str]:
         """The rendered general-table sets: ``{key: policy}`` (D4: the default, then one per extra policy)."""
-        out = {"D4": self.orientation}
+        t = self.d4_tag()
+        out = {f"D4{t}": self.orientation}
         for pol in (x.strip() for x in self.d4_policies.split(",") if x.strip()):
-            out[f"D4{pol}"] = pol
+            out[f"D4{pol}{t}"] = pol
         return out
 
     def jitter_list(self) -> list[str]:
@@ -369,6 +387,20 @@ def make_run(r: Runner, conf: PaperConfig, cache: Path, key: str, n_frames: int)
     return cache / key
 
 
+def field_source(r: Runner, conf: PaperConfig, cache: Path, key: str) -> str:
+    """The dataset D4's (D7's) field is trained on: D5 for D7; for D4 the one run of ``field_runs`` or their merge
+    (``nvsaug merge D1 D2 --out D12``, cached)."""
+    if key[:2] == "D7":
+        return RENDERED["D7"]
+    runs = conf.field_run_list()
+    if len(runs) == 1:
+        return runs[0]
+    tag = "D" + "".join(x[1:] for x in runs)
+    r.run(f"merge_{tag}", ["merge", *[cache / x for x in runs], "--out", cache / tag], [cache / tag],
+          key={x: dataset_digest(cache / x) for x in runs})
+    return tag
+
+
 def make_rendered(r: Runner, conf: PaperConfig, cache: Path, key: str, n_views: int,
                   policy: str | None = None) -> tuple[Path, dict]:
     """``recon`` → ``train-field`` → ``render-views`` (posegen offsets, trust flagged) of D4 / D7.
@@ -376,16 +408,19 @@ def make_rendered(r: Runner, conf: PaperConfig, cache: Path, key: str, n_views: 
     ``⌈o·n⌉`` poses are rendered when trust selects (``min_trust > 0``), else ``n``. If recon or the field
     fails, the views are rendered from the synthetic scene mesh (an oracle renderer, no trust) and the
     returned info says so (``source``)."""
-    src = RENDERED[key[:2]]
-    turb = RUNS[src][2]
+    src = field_source(r, conf, cache, key)
+    run0 = RENDERED[key[:2]] if key[:2] == "D7" else conf.field_run_list()[0]
+    turb = RUNS[run0][2]
     recon, fld, out = cache / f"recon_{src}", cache / f"field_{src}", cache / f"{key}_all"
     planned = int(math.ceil(conf.trust_oversample * n_views)) if conf.min_trust > 0 else n_views
     posegen = [f"--depth-offsets={conf.depth_offsets}", f"--standoff-offsets={conf.standoff_offsets}", "--count",
                planned, "--width", conf.image_size, "--height", conf.image_size, "--seed", conf.seed,
                "--orientation", policy or conf.orientation]
     try:
+        # runs merged (D12): every pair is matched, since the sequential window never crosses from one run to the other
         r.run(f"recon_{src}", ["recon", cache / src, "--out", recon, "--max-image-size", conf.recon_max_image_size,
-                               "--seed", conf.seed, *(["--enhance", "clahe"] if turb == "sea" else [])], [recon],
+                               "--seed", conf.seed, *(["--enhance", "clahe"] if turb == "sea" else []),
+                               *(["--matcher", "exhaustive"] if src not in RUNS else [])], [recon],
               key=dataset_digest(cache / src))
         budget = ["--minutes", conf.field_minutes] if conf.field_minutes else ["--iters", conf.field_iters]
         r.run(f"train_field_{src}", ["train-field", recon, "--out", fld, *budget, "--seed", conf.seed, "--threads",
@@ -399,7 +434,7 @@ def make_rendered(r: Runner, conf: PaperConfig, cache: Path, key: str, n_views: 
         reason = next((x for x in reversed(first) if x.strip()), first[0])
         r.say(f"!! {first[0]}\n!! {key} falls back to the synthetic scene mesh (render-views --mesh, an oracle)")
         out = cache / f"{key}_mesh_all"
-        r.run(f"render_{key}_mesh", ["render-views", "--mesh", cache / f"run_{src}" / "scene.ply", "--from",
+        r.run(f"render_{key}_mesh", ["render-views", "--mesh", cache / f"run_{run0}" / "scene.ply", "--from",
                                      cache / src, *posegen, "--out", out], [out],
               key=dataset_digest(cache / src))
         source = f"mesh (oracle; the field path failed: {reason.strip()[:160]})"
@@ -504,7 +539,8 @@ def prepare_data(r: Runner, conf: PaperConfig, cache: Path, tables: list[str]) -
     rendered += [("D7", conf.orientation)] if "sea" in tables else []
     for key, pol in rendered:
         want = n[key[:2]]
-        r.say(f"[data] {key}: rendered from {RENDERED[key[:2]]}'s field, orientation {pol}, {want} views wanted")
+        fr = "D5" if key[:2] == "D7" else "+".join(conf.field_run_list())
+        r.say(f"[data] {key}: rendered from {fr}'s field, orientation {pol}, {want} views wanted")
         all_dir, info = make_rendered(r, conf, cache, key, want, pol)
         oracle = info["source"].startswith("mesh")
         names, sel = select_trusted(all_dir, want, 0.0 if oracle else conf.min_trust, conf.seed)
@@ -519,13 +555,14 @@ def prepare_data(r: Runner, conf: PaperConfig, cache: Path, tables: list[str]) -
                   f"{sel['trusted']} of {sel['rendered']} rendered)")
         tv(key, all_dir, names)
         data["rendered"][key] = {**info, "selection": sel, "orientation": pol}
-        if key == "D4" and conf.degrade:  # the degraded copy of the same views
-            deg = cache / "D4deg_all"
-            r.run("degrade_D4", ["degrade", all_dir, "--match", cache / "D1", "--out", deg, "--size", conf.image_size,
+        if key == conf.d4_default() and conf.degrade:  # the degraded copy of the same views
+            dkey = f"D4deg{conf.d4_tag()}"
+            deg = cache / f"{dkey}_all"
+            r.run(f"degrade_{key}", ["degrade", all_dir, "--match", cache / "D1", "--out", deg, "--size", conf.image_size,
                                  "--seed", conf.seed], [deg], key={"gen": dataset_digest(all_dir),
                                                                    "real": dataset_digest(cache / "D1")})
-            tv("D4deg", deg, names)
-            data["rendered"]["D4deg"] = {**info, "selection": sel, "orientation": pol,
+            tv(dkey, deg, names)
+            data["rendered"][dkey] = {**info, "selection": sel, "orientation": pol,
                                          "degradation": read_json(deg / "degradation.json")}
     data["counts"] = {k: count(v) for k, v in sets.items()}
     return data
@@ -633,11 +670,11 @@ def general_rows(conf: PaperConfig) -> tuple[Row, ...]:
     """D1, D1+D2 (+EKF), one +D4 row per extra policy (keep: the paper's), +D4 (the default policy), +degrade
     (+EKF): the general table (module doc)."""
     rows = [Row("D1", ("D1",)), Row("D1+D2", ("D1", "D2")), Row("D1+D2+EKF", base="D1+D2", ekf=True)]
-    rows += [Row(f"+D4 {k[2:]}", ("D1", "D2", k)) for k in conf.d4_keys() if k != "D4"]
-    rows.append(Row("+D4", ("D1", "D2", "D4")))
+    rows += [Row(f"+D4 {pol}", ("D1", "D2", k)) for k, pol in conf.d4_keys().items() if k != conf.d4_default()]
+    rows.append(Row("+D4", ("D1", "D2", conf.d4_default())))
     last = "+D4"
     if conf.degrade:
-        rows.append(Row("+D4+degrade", ("D1", "D2", "D4deg")))
+        rows.append(Row("+D4+degrade", ("D1", "D2", f"D4deg{conf.d4_tag()}")))
         last = "+D4+degrade"
     rows.append(Row(f"{last}+EKF", base=last, ekf=True))
     return tuple(rows)
@@ -665,8 +702,8 @@ def config_rows() -> tuple[Row, ...]:
     return tuple(Row(c, ("D1_cfg",), config=c) for c in CONFIGS)
 
 
-def jitter_rows(levels: list[str]) -> tuple[Row, ...]:
-    return tuple(Row(lv, ("D1", "D2", "D4"), lv) for lv in levels)
+def jitter_rows(levels: list[str], d4: str = "D4") -> tuple[Row, ...]:
+    return tuple(Row(lv, ("D1", "D2", d4), lv) for lv in levels)
 
 
 def config_args(conf: PaperConfig, name: str) -> list:
@@ -717,7 +754,7 @@ def plan_models(conf: PaperConfig, data: dict, gaps: dict, tables: dict[str, tup
         for rw in rows:
             src = byl[rw.base] if rw.ekf else rw
             c = src.config or cfg
-            ref = "D7" if table == "sea" else "D4"
+            ref = "D7" if table == "sea" else conf.d4_default()
             jit = jitter_level(src.jitter, gaps[ref]["jitter_measured"]) if src.jitter != "none" else None
             test = f"{sets['D1_cfg_truth']}:test" if table == "config" else str(
                 sets["D6_truth" if table == "sea" else "D3_truth"])
@@ -1287,7 +1324,7 @@ def run(conf: PaperConfig, cache: Path, out_dir: Path, quick: bool) -> dict:
     if "general" in tables:
         rest["general"] = general_rows(conf)
         if conf.jitter_list():
-            rest["jitter"] = jitter_rows(conf.jitter_list())
+            rest["jitter"] = jitter_rows(conf.jitter_list(), conf.d4_default())
     if "sea" in tables:
         rest["sea"] = SEA_ROWS
     if rest:
@@ -1301,8 +1338,9 @@ def run(conf: PaperConfig, cache: Path, out_dir: Path, quick: bool) -> dict:
                                      for lv in conf.jitter_list() if lv != "none")}[t]
             built[t] = build_table(t, rows, where, recs, conf.seeds, steps)
     res["tables"] = built
-    res["jitter_ranges"] = {lv: jitter_level(lv, gaps["D4"]["jitter_measured"]) for lv in conf.jitter_list()} \
-        if "D4" in gaps else {}
+    d4 = conf.d4_default()
+    res["jitter_ranges"] = {lv: jitter_level(lv, gaps[d4]["jitter_measured"]) for lv in conf.jitter_list()} \
+        if d4 in gaps else {}
     res["failed"] = failed
     res["models"] = recs
     res["headline"] = headline(res)

@@ -61,8 +61,10 @@ def test_general_rows_follow_the_config():
     labels = [r.label for r in rows]
     assert labels == ["D1", "D1+D2", "D1+D2+EKF", "+D4 keep", "+D4", "+D4+degrade", "+D4+degrade+EKF"]
     by = {r.label: r for r in rows}
-    assert by["+D4 keep"].parts == ("D1", "D2", "D4keep") and by["+D4+degrade"].parts == ("D1", "D2", "D4deg")
-    assert conf.d4_keys() == {"D4": conf.orientation, "D4keep": "keep"}
+    assert by["+D4 keep"].parts == ("D1", "D2", "D4keepf12") and by["+D4+degrade"].parts == ("D1", "D2", "D4degf12")
+    assert conf.d4_keys() == {"D4f12": conf.orientation, "D4keepf12": "keep"}   # the field of D1 + D2 (the paper's)
+    one = paper.PaperConfig(field_runs="D1")                                     # one mapping run: the earlier names
+    assert one.d4_keys() == {"D4": one.orientation, "D4keep": "keep"} and one.d4_default() == "D4"
     conf = paper.PaperConfig(d4_policies="keep,aim", degrade=False)
     labels = [r.label for r in paper.general_rows(conf)]
     assert labels == ["D1", "D1+D2", "D1+D2+EKF", "+D4 keep", "+D4 aim", "+D4", "+D4+EKF"]
