@@ -26,7 +26,7 @@ class DemoConfig:
     standoff_offsets: str = "-0.5,0,0.5"
     views: int = 48                # views kept in the augmented set (D4-style): rendered until this many pass trust
     max_planned: int = 96          # the budget: poses planned (render-views --max-planned)
-    min_trust: float = 0.15        # D4 keeps the renders with trust ≥ this (render-views --min-trust; 0 keeps all)
+    min_trust: float = 0.5         # D4 keeps the renders with trust ≥ this (render-views --min-trust; 0 keeps all)
     size: int = 224                # pose-regressor input size
     fidelity_frames: int = 12      # QA: held-out real frames rendered
     fidelity_width: int = 160      # QA: their render width
