@@ -13,9 +13,9 @@ each run ``N_k/rate`` seconds long for ``N_k = round(s·P_k)`` frames with the p
 path, 12 s per lane, so the shorter D3 flies the start of what D1 and D2 flew, at its own depth); training labels
 are ingest's (USBL x/y, altimeter z, compass), as for a real run. D4: ``recon D1`` → ``train-field`` →
 ``render-views`` at posegen depth offsets (positive = deeper, toward D2/D3) and standoff offsets, rendered at the
-pose regressor's input size, with the orientation policy ``--orientation`` (default: posegen's,
-``keep:0.5,aim:0.5``); ``--d4-policies`` (default ``keep``, the paper's rule) renders one more set per policy
-(``D4keep``, …) from the same field. ``⌈o·N_4⌉`` poses are rendered (oversampling ``o``) and each set keeps ``N_4``
+pose regressor's input size, with the orientation policy ``--orientation`` (default: posegen's, ``keep``, the
+paper's rule); ``--d4-policies`` (default ``keep:0.5,aim:0.5``) renders one more set per policy (``D4keep05aim05``,
+…) from the same field. ``⌈o·N_4⌉`` poses are rendered (oversampling ``o``) and each set keeps ``N_4``
 of the views whose ``trust`` column is ``≥ --min-trust``; a shortfall is reported. ``D4deg`` is D4 through
 ``nvsaug degrade --match D1`` (blur, noise, JPEG and colour of the mapping run's frames at the input size). The
 sea variant (``synth --turbidity sea``, recon ``--enhance clahe``) is the paper's D5 / D6 / D7 analogue: D5
@@ -37,8 +37,8 @@ size: GoogLeNet stays (C1, C2, C3, C5), ResNet50 becomes ``--backbone`` (ResNet1
 ``--paper-configs`` runs C1–C6 exactly (GoogLeNet / ResNet50, 224²). The generalization and sea tables use
 ``--general-config`` (C6, or ``best``: the lowest mean L of the config table).
 
-**General table rows:** D1, D1+D2, D1+D2+EKF, +D4 keep (the paper's method; one row per ``--d4-policies``),
-+D4 (the default policy), +D4+degrade, and the EKF on the last. Models are trained seed by seed, so a run cut
+**General table rows:** D1, D1+D2, D1+D2+EKF, one ``+D4 <policy>`` row per ``--d4-policies``, +D4 (the default
+policy, keep: the paper's method), +D4+degrade, and the EKF on the last. Models are trained seed by seed, so a run cut
 short has whole seeds.
 
 **Metrics** (docs/conventions.md): per test frame ``L_p = ‖p − p̂‖₂`` and the exact angle ``θ``; a cell is
@@ -85,7 +85,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from nvsaug.posegen.orientation import DEFAULT_ORIENTATION  # noqa: E402
+from nvsaug.posegen.orientation import DEFAULT_ORIENTATION, policy_tag  # noqa: E402
 from _steps import (ROOT, add_config_options, apply_overrides, Runner, StepFailed, code_state, count, dataset_digest, file_digest,  # noqa: E402
                     linked_dataset, pick_metrics, read_json)
 
@@ -127,7 +127,7 @@ class PaperConfig:
     depth_offsets: str = "1,2"       # D4 at D1's depth +1 / +2 m deeper (−2.5 / −3.5 m, toward D2/D3)
     standoff_offsets: str = "-0.5,0,0.5"
     orientation: str = DEFAULT_ORIENTATION  # posegen policy of D4 / D7 (the "+D4" row)
-    d4_policies: str = "keep"        # one more D4 row per policy here (keep: the paper's method)
+    d4_policies: str = "keep:0.5,aim:0.5"  # one more D4 row per policy, ";"-separated (beside the default, keep)
     # the runs D4's field (recon → train-field) and its source poses come from: the paper trains its NVS model on
     # images of D1 and D2, so D4's poses 1–2 m deeper than D2's reach D3's depth; "D1": one mapping run alone
     field_runs: str = "D1,D2"
@@ -208,8 +208,8 @@ class PaperConfig:
         """The rendered general-table sets: ``{key: policy}`` (D4: the default, then one per extra policy)."""
         t = self.d4_tag()
         out = {f"D4{t}": self.orientation}
-        for pol in (x.strip() for x in self.d4_policies.split(",") if x.strip()):
-            out[f"D4{pol}{t}"] = pol
+        for pol in (x.strip() for x in self.d4_policies.split(";") if x.strip()):  # ";": a mixture has commas
+            out[f"D4{policy_tag(pol)}{t}"] = pol
         return out
 
     def jitter_list(self) -> list[str]:

@@ -59,13 +59,15 @@ def fake_recs(L: dict[str, list[float]], fused: dict[str, list[float]]) -> tuple
 def test_general_rows_follow_the_config():
     rows, conf = general()
     labels = [r.label for r in rows]
-    assert labels == ["D1", "D1+D2", "D1+D2+EKF", "+D4 keep", "+D4", "+D4+degrade", "+D4+degrade+EKF"]
+    assert labels == ["D1", "D1+D2", "D1+D2+EKF", "+D4 keep:0.5,aim:0.5", "+D4", "+D4+degrade", "+D4+degrade+EKF"]
     by = {r.label: r for r in rows}
-    assert by["+D4 keep"].parts == ("D1", "D2", "D4keepf12") and by["+D4+degrade"].parts == ("D1", "D2", "D4degf12")
-    assert conf.d4_keys() == {"D4f12": conf.orientation, "D4keepf12": "keep"}   # the field of D1 + D2 (the paper's)
-    one = paper.PaperConfig(field_runs="D1")                                     # one mapping run: the earlier names
-    assert one.d4_keys() == {"D4": one.orientation, "D4keep": "keep"} and one.d4_default() == "D4"
-    conf = paper.PaperConfig(d4_policies="keep,aim", degrade=False)
+    assert by["+D4 keep:0.5,aim:0.5"].parts == ("D1", "D2", "D4keep05aim05f12")
+    assert by["+D4+degrade"].parts == ("D1", "D2", "D4degf12") and by["+D4"].parts == ("D1", "D2", "D4f12")
+    # the field of D1 + D2 (the paper's protocol); the default policy keeps the source rotation
+    assert conf.d4_keys() == {"D4f12": "keep", "D4keep05aim05f12": "keep:0.5,aim:0.5"}
+    one = paper.PaperConfig(field_runs="D1", d4_policies="keep")                 # one mapping run: the earlier names
+    assert one.d4_keys() == {"D4": "keep", "D4keep": "keep"} and one.d4_default() == "D4"
+    conf = paper.PaperConfig(d4_policies="keep;aim", orientation="keep:0.5,aim:0.5", degrade=False)
     labels = [r.label for r in paper.general_rows(conf)]
     assert labels == ["D1", "D1+D2", "D1+D2+EKF", "+D4 keep", "+D4 aim", "+D4", "+D4+EKF"]
     steps = paper.general_steps(paper.general_rows(conf))
@@ -79,7 +81,7 @@ def test_general_rows_follow_the_config():
 
 
 def test_table_aggregates_seeds_steps_and_detects_missing_cells():
-    L = {"D1": [2.0, 2.2, 1.8], "D1+D2": [1.0, 1.2, 0.8], "+D4 keep": [1.1, 1.3, 0.9], "+D4": [0.7, 0.8, 0.9],
+    L = {"D1": [2.0, 2.2, 1.8], "D1+D2": [1.0, 1.2, 0.8], "+D4 keep:0.5,aim:0.5": [1.1, 1.3, 0.9], "+D4": [0.7, 0.8, 0.9],
          "+D4+degrade": [0.3, 0.3, 0.3]}
     fused = {"D1+D2": [0.9, 1.0, 1.1], "+D4+degrade": [0.2, 0.1, 0.15]}
     recs, where = fake_recs(L, fused)
@@ -94,13 +96,13 @@ def test_table_aggregates_seeds_steps_and_detects_missing_cells():
     d4 = steps[("D1+D2", "+D4")]
     assert d4["change"] == pytest.approx((0.8 - 1.0) / 1.0) and d4["paper"] == -0.30
     assert d4["paired"]["mean"] == pytest.approx(np.mean([-0.3, 0.8 / 1.2 - 1, 0.9 / 0.8 - 1]))
-    assert steps[("D1+D2", "+D4 keep")]["change"] == pytest.approx(0.1)
+    assert steps[("D1+D2", "+D4 keep:0.5,aim:0.5")]["change"] == pytest.approx(0.1)
     assert steps[("+D4", "+D4+degrade")]["change"] == pytest.approx(0.3 / 0.8 - 1)
     assert steps[("+D4+degrade", "+D4+degrade+EKF")]["change"] == pytest.approx(-0.5)
     res = {"config": {"seeds": 3, "scale": 0.05, "paper_configs": False, "image_size": 96}, "tables": {"general": tab}}
     assert paper.missing_cells(res) == []
     h = paper.headline(res)
-    assert "+D4 keep +10.0 % (higher on every seed)" in h and "+D4 -20.0 %" in h and "−30 %" in h
+    assert "+D4 keep:0.5,aim:0.5 +10.0 % (higher on every seed)" in h and "+D4 -20.0 %" in h and "−30 %" in h
     del tab["rows"][4]["seeds"]["2"]  # a seed that did not finish is named
     assert paper.missing_cells(res) == ["general/+D4/seed 2"]
     # the printed tables render from this structure

@@ -18,6 +18,8 @@ The rotation applied is recorded as the rotation vector of ``R_wcᵀ·R'`` in th
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 
 from nvsaug.errors import ConfigError
@@ -25,9 +27,14 @@ from nvsaug.geometry import look_at
 from scipy.spatial.transform import Rotation
 
 POLICIES = ("keep", "aim", "perturb")
-#: the default of posegen and render-views: half the moved views keep the mapping run's attitude, half re-aim at
-#: what it looked at, since the next run may fly either way (benchmarks/paper.py measures both kinds of run)
-DEFAULT_ORIENTATION = "keep:0.5,aim:0.5"
+#: the default of posegen and render-views: the source rotation (the paper's rule). Measured on both kinds of run with
+#: D4's field trained on two runs (benchmarks/paper.py, docs/results.md), keep beat keep:0.5,aim:0.5 on both
+DEFAULT_ORIENTATION = "keep"
+
+
+def policy_tag(spec: str) -> str:
+    """A file-name-safe tag of a policy spec: ``keep`` → ``keep``, ``keep:0.5,aim:0.5`` → ``keep05aim05``."""
+    return re.sub(r"[^a-z0-9]", "", str(spec).lower())
 
 
 def parse_mixture(spec: str) -> dict[str, float]:
