@@ -1402,7 +1402,7 @@ def main(argv: list[str] | None = None) -> dict:
     conf, a = parse_args(argv)
     out_dir = ROOT / "benchmarks" / "out"
     name = a.name or ("paper_quick" if a.quick else "paper")
-    cache = a.cache or out_dir / f"{name}_cache"
+    cache = (a.cache or out_dir / f"{name}_cache").resolve()  # the step markers hold absolute paths
     if a.fresh and cache.exists():
         shutil.rmtree(cache)
     cache.mkdir(parents=True, exist_ok=True)
