@@ -266,18 +266,12 @@ def fmt_pct(x: float | None) -> str:
 # ----------------------------------------------------------------------------------------------------------
 
 def image_stats_row(img: np.ndarray) -> dict[str, float]:
-    """QA's brightness, contrast, colour cast (a*, b*), sharpness (:func:`nvsaug.qa.metrics.image_stats`) plus
-    mean chroma ``mean √(a*² + b*²)`` (what ColorJitter's saturation scales) and :func:`nvsaug.qa.metrics.noise_sigma` of 255·Y."""
-    import cv2
+    """:data:`STATS` of one image as the network sees it (:func:`nvsaug.augment.degrade.image_stats`: QA's
+    brightness, contrast, cast, sharpness, plus mean chroma, what ColorJitter's saturation scales, and noise)."""
+    from nvsaug.augment.degrade import image_stats
 
-    from nvsaug.qa import metrics as M
-
-    s = M.image_stats(img)
-    f = M.to_float(img)
-    lab = cv2.cvtColor(np.ascontiguousarray(f), cv2.COLOR_RGB2LAB)
-    return {"brightness": s["brightness"], "contrast": s["contrast"], "cast_a": s["cast_a"], "cast_b": s["cast_b"],
-            "chroma": float(np.hypot(lab[..., 1], lab[..., 2]).mean()), "sharpness": s["sharpness"],
-            "noise": M.noise_sigma(255.0 * (f @ M.LUMA))}
+    s = image_stats(img, img)
+    return {k: s[k] for k in STATS}
 
 
 def set_stats(ds_dir: Path, size: int, max_images: int = 200) -> dict[str, list[float]]:
@@ -769,6 +763,13 @@ def plan_models(conf: PaperConfig, data: dict, gaps: dict, tables: dict[str, tup
     return models, where
 
 
+def _ekf_record(fdir: Path) -> dict:
+    """The raw and fused metrics of a finished ``fuse`` step."""
+    f = json.loads((fdir / "metrics.json").read_text())
+    return {"raw": pick_metrics(f["raw"]), "fused": pick_metrics(f["fused"]), "gate": f.get("gate"),
+            "fused_dir": str(fdir)}
+
+
 def run_model(r: Runner, conf: PaperConfig, data: dict, m: Model, cache: Path) -> dict:
     """train-pose → eval-pose (→ fuse) of one model; returns its record (module doc, "Training")."""
     sets = data["sets"]
@@ -793,9 +794,7 @@ def run_model(r: Runner, conf: PaperConfig, data: dict, m: Model, cache: Path) -
     if m.fuse:
         r.run(f"fuse_{m.name}", ["fuse", mdir, m.test, "--out", fdir, "--mc-samples", conf.mc_samples, "--gate-prob",
                                  conf.gate_prob, "--device", conf.device], [fdir], key=key)
-        f = json.loads((fdir / "metrics.json").read_text())
-        rec["ekf"] = {"raw": pick_metrics(f["raw"]), "fused": pick_metrics(f["fused"]), "gate": f.get("gate"),
-                      "fused_dir": str(fdir)}
+        rec["ekf"] = _ekf_record(fdir)
     return rec
 
 
@@ -825,9 +824,7 @@ def cached_record(m: Model, cache: Path) -> dict | None:
         return None
     rec = model_record(mdir, edir)
     if m.fuse and (fdir / "metrics.json").is_file():
-        f = json.loads((fdir / "metrics.json").read_text())
-        rec["ekf"] = {"raw": pick_metrics(f["raw"]), "fused": pick_metrics(f["fused"]), "gate": f.get("gate"),
-                      "fused_dir": str(fdir)}
+        rec["ekf"] = _ekf_record(fdir)
     return rec
 
 

@@ -97,18 +97,19 @@ def _sharp_noise(imgs: list[np.ndarray]) -> tuple[float, float]:
 
 
 def image_stats(img_small: np.ndarray, img_native: np.ndarray) -> dict[str, float]:
-    """The compared statistics of one image (module doc): colour and detail at the input size, blockiness native."""
+    """The compared statistics of one image (module doc): QA's brightness, contrast, cast and sharpness
+    (:func:`nvsaug.qa.metrics.image_stats`), mean chroma ``√(a*² + b*²)`` and noise at the input size; blockiness at
+    the file's own size."""
     import cv2
 
     from nvsaug.qa import metrics as M
 
+    s = M.image_stats(img_small)
     f = M.to_float(img_small)
-    y = 255.0 * (f @ M.LUMA).astype(np.float64)
     lab = cv2.cvtColor(np.ascontiguousarray(f), cv2.COLOR_RGB2LAB)
-    return {"brightness": float(y.mean() / 255.0), "contrast": float(y.std() / 255.0),
-            "chroma": float(np.hypot(lab[..., 1], lab[..., 2]).mean()),
-            "sharpness": float(cv2.Laplacian(y, cv2.CV_64F, ksize=1).var()), "noise": M.noise_sigma(y),
-            "blockiness": M.blockiness(img_native)}
+    return {"brightness": s["brightness"], "contrast": s["contrast"], "cast_a": s["cast_a"], "cast_b": s["cast_b"],
+            "chroma": float(np.hypot(lab[..., 1], lab[..., 2]).mean()), "sharpness": s["sharpness"],
+            "noise": M.noise_sigma(255.0 * (f @ M.LUMA)), "blockiness": M.blockiness(img_native)}
 
 
 def set_stats(natives: list[np.ndarray], size: int) -> dict[str, float]:

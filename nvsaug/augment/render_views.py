@@ -418,7 +418,7 @@ def main(conf: RenderViewsConfig, out: Path, renderer: RendererSpec | Renderer, 
         run.render([(i, plan.images[i], T[i].tolist()) for i in order if plan.images[i] not in records])
     else:  # rounds sized by the pass rate so far, until `keep` views pass or the plan is spent
         while True:
-            upto, passed = _cutoff(order, plan.images, records, conf.keep)
+            _, passed = _cutoff(order, plan.images, records, conf.keep)
             todo = [i for i in order if plan.images[i] not in records]
             if passed >= conf.keep or not todo:
                 break

@@ -168,7 +168,7 @@ def generate_poses(conf: PosegenConfig, poses: Poses, camera: Camera, structure:
     cs = np.asarray(cand_src, int)
     cc = np.asarray(cand_c, float).reshape(-1, 3)
     reason = np.full(n, "", dtype=object)
-    targets = C + np.where(np.isfinite(d_src), d_src, np.nan)[:, None] * axis  # the point each source centred on
+    targets = C + d_src[:, None] * axis  # the point each source centred on (NaN where its standoff is unknown)
     rng_o = np.random.default_rng([conf.seed, 1])  # its own stream: the keep policy draws as before
     asked = assign(parse_mixture(conf.orientation), n, rng_o)
     Rc, policy = orient(asked, R[cs], cc, targets[cs], conf.rotation_deg, rng_o)

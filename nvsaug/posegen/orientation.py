@@ -23,7 +23,7 @@ import re
 import numpy as np
 
 from nvsaug.errors import ConfigError
-from nvsaug.geometry import look_at
+from nvsaug.geometry import look_at, matrix_to_quat, quat_to_rotvec
 from scipy.spatial.transform import Rotation
 
 POLICIES = ("keep", "aim", "perturb")
@@ -92,7 +92,7 @@ def perturbation(sigma_deg: float, n: int, rng: np.random.Generator) -> np.ndarr
 def applied_rotvec_deg(R_src: np.ndarray, R_new: np.ndarray) -> np.ndarray:
     """Rotation vector (degrees, source camera frame) of ``R_srcᵀ·R_new``; (n, 3)."""
     D = np.einsum("nji,njk->nik", R_src, R_new)
-    return np.rad2deg(Rotation.from_matrix(D).as_rotvec()).reshape(-1, 3)
+    return np.rad2deg(quat_to_rotvec(matrix_to_quat(D))).reshape(-1, 3)
 
 
 def orient(policies: np.ndarray, R_src: np.ndarray, centres: np.ndarray, targets: np.ndarray,

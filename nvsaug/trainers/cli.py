@@ -13,11 +13,8 @@ def train_pose(
     val: Optional[list[str]] = typer.Option(None, "--val", help="validation dataset PATH or PATH:SPLIT (early "
                                             "stopping; repeatable: the rows of all are pooled)"),
     out: Path = typer.Option(..., "--out", help="model folder to write"),
-    config: str = typer.Option("C6", "--config", help="named configuration or 'custom'. The paper's table "
-                               "(arch/backbone/loss/colour/optimizer): C1 cnn/googlenet/beta/rgb/sgd, C2 cnn/googlenet/"
-                               "d/gray/sgd, C3 cnn/googlenet/d/rgb/sgd, C4 cnn/resnet50/d/rgb/adam, C5 lstm/googlenet/"
-                               "d/rgb/adam, C6 lstm/resnet50/d/rgb/adam. Changed 2026-12: C2-C6 meant another "
-                               "ladder before (C6 was grayscale); models saved then load as legacy-Ck"),
+    config: str = typer.Option("C6", "--config", help="C1..C6 (the paper's table, above; changed 2026-12-22) or "
+                               "'custom'"),
     arch: Optional[str] = typer.Option(None, "--arch", help="cnn | lstm"),
     backbone: Optional[str] = typer.Option(None, "--backbone", help="googlenet | resnet18 | resnet34 | resnet50"),
     colour: Optional[str] = typer.Option(None, "--colour", help="rgb | gray"),
