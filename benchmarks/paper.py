@@ -11,10 +11,10 @@ the next run will be flown, so the D4 policy is judged on both.
 each run ``N_k/rate`` seconds long for ``N_k = round(s·P_k)`` frames with the paper's sizes
 ``P = {D1 2165, D2 2956, D3 933, D4 4193}`` (the sizes are run lengths: every run starts on the same lawnmower
 path, 12 s per lane, so the shorter D3 flies the start of what D1 and D2 flew, at its own depth); training labels
-are ingest's (USBL x/y, altimeter z, compass), as for a real run. D4: ``recon D1`` → ``train-field`` →
+are ingest's (USBL x/y, altimeter z, compass), as for a real run. D4: ``recon`` of ``--field-runs`` (default D1 + D2, merged: the paper's protocol) → ``train-field`` →
 ``render-views`` at posegen depth offsets (positive = deeper, toward D2/D3) and standoff offsets, rendered at the
 pose regressor's input size, with the orientation policy ``--orientation`` (default: posegen's, ``keep``, the
-paper's rule); ``--d4-policies`` (default ``keep:0.5,aim:0.5``) renders one more set per policy (``D4keep05aim05``,
+paper's rule); ``--d4-policies`` (default none; e.g. ``keep:0.5,aim:0.5``) renders one more set per policy (``D4keep05aim05``,
 …) from the same field. ``⌈o·N_4⌉`` poses are rendered (oversampling ``o``) and each set keeps ``N_4``
 of the views whose ``trust`` column is ``≥ --min-trust``; a shortfall is reported. ``D4deg`` is D4 through
 ``nvsaug degrade --match D1`` (blur, noise, JPEG and colour of the mapping run's frames at the input size). The
@@ -30,7 +30,7 @@ run's true camera poses (``gt_camera_poses.csv``), so every error is against the
 **Training.** ``nvsaug train-pose`` (batch 16, random init, no pretrained weights) with each config's optimizer
 (the paper's protocol: SGD for C1–C3 at ``lr_sgd`` 1e-2, Adam for C4–C6 at ``lr`` 1e-3; no grid search here, a
 stated deviation), the lr times 0.3 after 2 epochs without a new best pooled val loss (``--lr-drop``), early
-stopping after ``patience`` (5) such epochs, at most ``epochs`` (40); the model kept is the best-val epoch.
+stopping after ``patience`` (5) such epochs, at most ``epochs`` (60); the model kept is the best-val epoch.
 Every row reports the epochs run, the best epoch, whether it stopped early and the final training loss. CPU
 configs (default) keep each config's architecture, loss and colour and change only the backbone and the input
 size: GoogLeNet stays (C1, C2, C3, C5), ResNet50 becomes ``--backbone`` (ResNet18; C4, C6), at ``image_size``² (96);
@@ -127,7 +127,7 @@ class PaperConfig:
     depth_offsets: str = "1,2"       # D4 at D1's depth +1 / +2 m deeper (−2.5 / −3.5 m, toward D2/D3)
     standoff_offsets: str = "-0.5,0,0.5"
     orientation: str = DEFAULT_ORIENTATION  # posegen policy of D4 / D7 (the "+D4" row)
-    d4_policies: str = "keep:0.5,aim:0.5"  # one more D4 row per policy, ";"-separated (beside the default, keep)
+    d4_policies: str = ""            # more D4 rows, one per policy, ";"-separated (e.g. "keep:0.5,aim:0.5;aim")
     # the runs D4's field (recon → train-field) and its source poses come from: the paper trains its NVS model on
     # images of D1 and D2, so D4's poses 1–2 m deeper than D2's reach D3's depth; "D1": one mapping run alone
     field_runs: str = "D1,D2"
@@ -139,7 +139,7 @@ class PaperConfig:
     paper_configs: bool = False      # C1–C6 exactly (GoogLeNet / ResNet50, LSTM) at 224²
     general_config: str = "C6"       # config of the generalization / sea tables, or "best"
     batch_size: int = 16
-    epochs: int = 40                 # cap; early stopping ends most rows before (30 left 6 of 21 models at the cap)
+    epochs: int = 60                 # cap; early stopping ends most rows before (a cap of 40 stopped 2 models with their best among the last 3)
     patience: int = 5                # early stopping: epochs without a new best pooled val loss
     lr: float = 1e-3                 # Adam configs (C4–C6)
     lr_sgd: float = 1e-2             # SGD configs (C1–C3, the paper's protocol)

@@ -30,7 +30,7 @@ def test_relative_and_paired_change():
 
 
 def general():
-    conf = paper.PaperConfig()
+    conf = paper.PaperConfig(d4_policies="keep:0.5,aim:0.5")  # one extra policy row beside the default
     return paper.general_rows(conf), conf
 
 
