@@ -145,7 +145,8 @@ def linked_dataset(ds_dir: Path, out: Path, images: list[str] | None = None, pos
     ``splits/{train,val,test}.txt``. ``sensors.csv`` is copied when present. Returns ``out`` (kept as is
     when its ``dataset.json`` exists).
     """
-    from nvsaug.dataset import read_dataset, read_poses_csv, staging_dir, write_dataset_files, write_splits
+    from nvsaug.dataset import read_dataset, read_poses_csv, write_dataset_files, write_splits
+    from nvsaug.files import staging_dir
 
     if (out / "dataset.json").is_file():
         return out

@@ -169,7 +169,9 @@ def _ssim(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def _psnr(a: np.ndarray, b: np.ndarray) -> float:
-    return float(-10 * np.log10(max(float(np.mean((a - b) ** 2)), 1e-12)))
+    from nvsaug.metrics import psnr
+
+    return psnr(a, b)
 
 
 def _train_stats(field_dir: Path, rays_per_batch: int) -> dict:
@@ -341,7 +343,7 @@ def basin_recon(threads: int, fresh: bool, seconds: float = 20.0) -> tuple[Path,
           run_dir, progress=False)
     times["synth_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    ingest(IngestConfig(), run_dir, ds_dir, quiet=True)
+    ingest(IngestConfig(), run_dir, ds_dir, quiet=True, overwrite=True)
     times["ingest_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     if not ((rec_dir / "points3D.ply").is_file() and (rec_dir / "dataset" / "dataset.json").is_file()):
@@ -571,7 +573,7 @@ def scene_recon(name: str, threads: int, fresh: bool, seconds: float = 20.0) -> 
     synth(SynthConfig(scene=sc["scene"], seconds=seconds, turbidity=sc["turbidity"], seed=0, width=320, height=240,
                       format="ros1", transients=sc.get("transients", False), lamp=sc.get("lamp")), run_dir,
           progress=False)
-    ingest(IngestConfig(), run_dir, ds_dir, quiet=True)
+    ingest(IngestConfig(), run_dir, ds_dir, quiet=True, overwrite=True)
     if not done:
         shutil.rmtree(rec_dir, ignore_errors=True)
         recon(ReconConfig(matcher="sequential", num_threads=threads, enhance=sc["enhance"]), ds_dir, rec_dir)
@@ -1018,7 +1020,7 @@ def main() -> None:
         res["quality"].append(row)
         if not c.startswith("moved-"):
             print(f"   {json.dumps({k: v for k, v in row.items() if k in ('status', 'at', 'error')})}", flush=True)
-    from nvsaug.dataset import atomic_write_json
+    from nvsaug.files import atomic_write_json
 
     out_json = OUT / "field.json"
     if out_json.is_file():   # a run of some cases keeps the other cases' earlier results

@@ -305,7 +305,7 @@ def write_ns_data(case: dict, dst: Path) -> Path:
     """nerfstudio ``transforms.json`` of the training frames only, images (PNG) at the train size."""
     import cv2
 
-    from nvsaug.dataset import atomic_write_json
+    from nvsaug.files import atomic_write_json
 
     if dst.exists():
         shutil.rmtree(dst)
@@ -562,7 +562,7 @@ def main() -> None:
         row["case_wall_s"] = time.perf_counter() - t0
         res["cases"].append(row)
     res["loadavg_end"] = os.getloadavg()
-    from nvsaug.dataset import atomic_write_json
+    from nvsaug.files import atomic_write_json
 
     a.out.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_json(a.out, res)

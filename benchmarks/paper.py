@@ -49,7 +49,7 @@ change of a step a → b is ``Δ = (L̄_b − L̄_a)/L̄_a`` (of the seed means)
 "+EKF" rows: ``nvsaug fuse`` of the row's model on the test run with compass + altimeter (MC dropout).
 
 **Render-vs-real gap.** Measured on the images as the network sees them (``image_size``², area resampling) with
-:func:`nvsaug.qa.metrics.image_stats` plus mean chroma and noise (:func:`nvsaug.qa.metrics.noise_sigma`), each
+:func:`nvsaug.metrics.image_stats` plus mean chroma and noise (:func:`nvsaug.metrics.noise_sigma`), each
 D4 set against D1 and D2 (D7 against D5). ``--jitter-levels`` (default none) adds a table of D1+D2+D4 with
 torchvision ColorJitter ranges from the gap (:func:`jitter_from_gap`): ``none`` / ``measured`` / ``2x`` /
 ``default`` (0.4, 0.4, 0.4, 0.1).
@@ -122,8 +122,8 @@ class PaperConfig:
     width: int = 320
     height: int = 240
     recon_max_image_size: int = 1600
-    field_minutes: float | None = 4.0
-    field_iters: int | None = None
+    field_minutes: float | None = None  # a wall-time budget (--field-minutes) gives fewer steps on a loaded machine
+    field_iters: int | None = 720    # steps of train-field (≈ 4 min on 2 idle cores): the same field under any load
     depth_offsets: str = "1,2"       # D4 at D1's depth +1 / +2 m deeper (−2.5 / −3.5 m, toward D2/D3)
     standoff_offsets: str = "-0.5,0,0.5"
     orientation: str = DEFAULT_ORIENTATION  # posegen policy of D4 / D7 (the "+D4" row)
@@ -543,7 +543,7 @@ def prepare_data(r: Runner, conf: PaperConfig, cache: Path, tables: list[str]) -
                                                 f"{info['source']}")
         if not names:
             raise StepFailed(f"{key}: no rendered view has trust ≥ {conf.min_trust} ({sel['rendered']} rendered); "
-                             "lower --min-trust or train the field longer (--field-minutes)")
+                             "lower --min-trust or train the field longer (--field-iters)")
         if sel["kept"] < sel["wanted"]:
             r.say(f"  note: {key} keeps {sel['kept']} of {sel['wanted']} wanted views (trust ≥ {conf.min_trust}: "
                   f"{sel['trusted']} of {sel['rendered']} rendered)")
@@ -589,8 +589,8 @@ def rendered_psnr(src: Path, width: int, height: int, turbidity: str) -> tuple[n
     (``width × height``, the runs' camera, area-resampled to the render size: the render's intrinsics are that
     camera scaled), and the dataset's extra ``poses.csv`` columns (trust, depth_offset, …)."""
     from nvsaug.dataset import read_dataset, read_poses_csv
-    from nvsaug.qa.metrics import psnr as image_psnr
-    from nvsaug.qa.metrics import resize
+    from nvsaug.metrics import psnr as image_psnr
+    from nvsaug.metrics import resize
     from nvsaug.synth import render_true_views
 
     ds = read_dataset(src)
@@ -607,7 +607,7 @@ def measure_fidelity(conf: PaperConfig, data: dict, cache: Path, tables: list[st
     70° hfov), area-resampled to the render size, as the render's intrinsics are that camera scaled."""
     from scipy.stats import spearmanr
 
-    from nvsaug.dataset import atomic_write_text
+    from nvsaug.files import atomic_write_text
 
     out = {}
     keys = ([k for k in conf.d4_keys()] if "general" in tables else []) + (["D7"] if "sea" in tables else [])
@@ -1203,7 +1203,7 @@ def plot_cdfs(res: dict, recs: dict, out_dir: Path) -> list[str]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from nvsaug.dataset import atomic_write_figure
+    from nvsaug.files import atomic_write_figure
 
     paths = []
     for t, tab in res["tables"].items():
@@ -1252,7 +1252,8 @@ def plot_trajectory(res: dict, recs: dict, out_dir: Path) -> str | None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from nvsaug.dataset import atomic_write_figure, read_dataset, read_poses_csv
+    from nvsaug.dataset import read_dataset, read_poses_csv
+    from nvsaug.files import atomic_write_figure
 
     fd = Path(rec["ekf"]["fused_dir"])
     gt = read_dataset(res["data"]["sets"]["D3_truth"]).poses
@@ -1403,7 +1404,7 @@ def main(argv: list[str] | None = None) -> dict:
     if a.fresh and cache.exists():
         shutil.rmtree(cache)
     cache.mkdir(parents=True, exist_ok=True)
-    from nvsaug.dataset import atomic_write_json
+    from nvsaug.files import atomic_write_json
 
     kinds = conf.run_kinds()
     out: dict = {"config": asdict(conf), "kinds": {}}

@@ -235,7 +235,7 @@ def main(argv: list[str] | None = None) -> dict:
     res["wall_s_all_steps"] = sum(v["seconds"] for v in res["steps"].values())
     res["machine"] = f"{os.cpu_count()} CPU cores (shared), device cpu"
     res["code_state"] = code_state()
-    from nvsaug.dataset import atomic_write_json
+    from nvsaug.files import atomic_write_json
 
     path = atomic_write_json(out_dir / ("pose_quick.json" if a.quick else "pose.json"), res)
     print_tables(conf, res)

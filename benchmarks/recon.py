@@ -87,7 +87,7 @@ def synth_dataset(turbidity: str, seconds: float = 20.0, overlay: bool = False,
             intr = "auto"
         tag += f"_{intrinsics}"
     ds = ingest(IngestConfig(mask=mask, intrinsics=intr), run,
-                cache / (f"{tag}_ds" + ("" if mask == "auto" else f"_mask_{mask}")), quiet=True)
+                cache / (f"{tag}_ds" + ("" if mask == "auto" else f"_mask_{mask}")), quiet=True, overwrite=True)
     return Path(ds), Path(run) / "gt_camera_poses.csv"
 
 
@@ -253,7 +253,7 @@ def main() -> None:
         if rows[-1]["status"] != "ok":
             print(f"   failed: {rows[-1]['error']}")
     OUT.mkdir(parents=True, exist_ok=True)
-    from nvsaug.dataset import atomic_write_json
+    from nvsaug.files import atomic_write_json
 
     prev = json.loads((OUT / "recon.json").read_text()).get("cases", []) if (OUT / "recon.json").is_file() else []
     ran = {r["case"] for r in rows}

@@ -34,7 +34,7 @@ TARGET_MIN = 45.0
 
 def build_field(root: Path, iters: int) -> tuple[Path, Path]:
     from nvsaug.render.api import preset, train_field
-    from nvsaug.render.toyscene import write_toy_dataset
+    from tests.toys.toyscene import write_toy_dataset
 
     ds = write_toy_dataset(root / "toy", n=24, width=64, height=48)
     train_field(preset("cpu-fast", max_iters=iters, checkpoint_every=10**6, eval_every=10**6), ds,

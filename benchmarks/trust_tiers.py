@@ -112,7 +112,7 @@ def main() -> None:
     ap.add_argument("--field", nargs="*", default=[])
     ap.add_argument("--paper", nargs="*", default=[])
     args = ap.parse_args()
-    from nvsaug.dataset import atomic_write_text
+    from nvsaug.files import atomic_write_text
     from nvsaug.qa.config import FlagConfig
 
     fc = FlagConfig()

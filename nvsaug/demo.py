@@ -1,8 +1,8 @@
 """``make demo``: the whole pipeline on the built-in synthetic basin, as a user would type it.
 
 synth → ingest → recon → train-field → render-views (new depths and standoffs) → merge → qa.
-Every step calls a stage function hloc-style, ``main(conf, inputs…, out) -> out`` (``nvsaug.stages``
-and the synth / ingest / recon mains); each skips work it has already finished with the same inputs
+Every step calls a stage function hloc-style, ``run(conf, inputs…, out) -> out`` (each package's own: the
+trainer's, render-views', merge's and qa's ``run``, and the synth / ingest / recon mains); each skips work it has already finished with the same inputs
 (``nvsaug.stage``), so a rerun (or a run that was interrupted) resumes where it stopped. Defaults are sized for 2 CPU cores (≈10 minutes).
 """
 
@@ -35,15 +35,18 @@ class DemoConfig:
 
 def steps(conf: DemoConfig, out: Path) -> list[tuple[str, Callable[[], Path]]]:
     """(title, thunk) per stage; each thunk calls the stage function ``main(conf, inputs…, out) -> out``."""
-    from nvsaug import stages
+    from nvsaug.augment import merge
+    from nvsaug.augment import render_views as views
     from nvsaug.augment.merge import MergeConfig
     from nvsaug.augment.render_views import RendererSpec, RenderViewsConfig
     from nvsaug.ingest import IngestConfig
     from nvsaug.ingest import main as ingest
     from nvsaug.posegen.cli import config_from_options
+    from nvsaug.qa import report
     from nvsaug.qa.config import QAConfig
     from nvsaug.recon.pipeline import ReconConfig
     from nvsaug.recon.pipeline import main as recon_main
+    from nvsaug.render import trainer
     from nvsaug.render.config import preset
     from nvsaug.synth import SynthConfig
     from nvsaug.synth import main as synth
@@ -56,16 +59,16 @@ def steps(conf: DemoConfig, out: Path) -> list[tuple[str, Callable[[], Path]]]:
     # the demo owns its folder: a changed input replaces what depends on it (overwrite)
     return [
         ("synthetic mapping run", lambda: synth(SynthConfig(scene=conf.scene, seconds=conf.seconds,
-                                                            turbidity=conf.turbidity, seed=conf.seed), run)),
-        ("ingest", lambda: ingest(IngestConfig(), run, d1)),
-        ("recon (SfM + USBL alignment)", lambda: recon_main(ReconConfig(), d1, recon)),
-        ("train the field", lambda: stages.train_field(field_conf, recon, field, overwrite=True, progress=False)),
-        ("render new views (D4)", lambda: stages.render_views(
+                                                            turbidity=conf.turbidity, seed=conf.seed), run, overwrite=True)),
+        ("ingest", lambda: ingest(IngestConfig(), run, d1, overwrite=True)),
+        ("recon (SfM + USBL alignment)", lambda: recon_main(ReconConfig(), d1, recon, overwrite=True)),
+        ("train the field", lambda: trainer.run(field_conf, recon, field, overwrite=True, progress=False)),
+        ("render new views (D4)", lambda: views.run(
             RenderViewsConfig(width=conf.size, height=conf.size, min_trust=conf.min_trust, keep=conf.views,
                               order_seed=conf.seed, overwrite=True), d4, RendererSpec("field", str(field)),
             source=recon / "dataset", posegen=posegen, points=recon / "points3D.ply", progress=False)),
-        ("merge real + generated", lambda: stages.merge(MergeConfig(overwrite=True), [d1, d4], train)),
-        ("QA report", lambda: stages.qa(QAConfig(fidelity_max_frames=conf.fidelity_frames,
+        ("merge real + generated", lambda: merge.run(MergeConfig(overwrite=True), [d1, d4], train)),
+        ("QA report", lambda: report.run(QAConfig(fidelity_max_frames=conf.fidelity_frames,
                                                  fidelity_width=conf.fidelity_width), [d1, d4], qa,
                                         recon=recon, field=field, overwrite=True)),
     ]

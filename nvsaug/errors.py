@@ -7,6 +7,8 @@ it and exits with code 2; anything else is a bug and is reported as one line plu
 
 from __future__ import annotations
 
+from pathlib import Path
+
 
 class NvsaugError(ValueError):
     """A known failure whose message is fit for the user (what, where, the fix)."""
@@ -14,3 +16,16 @@ class NvsaugError(ValueError):
 
 class ConfigError(NvsaugError):
     """An option or configuration value that cannot be used; the message names it and what is allowed."""
+
+
+class DatasetError(NvsaugError):
+    """Bad dataset input: says which file, row and column, what was found and what was expected."""
+
+    def __init__(self, path: Path | str, message: str, row: int | None = None, column: str | None = None):
+        self.path, self.row, self.column = str(path), row, column
+        where = str(path)
+        if row is not None:
+            where += f", row {row}"
+        if column is not None:
+            where += f", column '{column}'"
+        super().__init__(f"{where}: {message}")

@@ -18,21 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from nvsaug.dataset import (
-    Camera,
-    Dataset,
-    DatasetError,
-    check_name,
-    confined_path,
-    DatasetMeta,
-    Poses,
-    atomic_write_json,
-    atomic_write_text,
-    read_dataset,
-    read_split,
-    staging_dir,
-    write_dataset_files,
-)
+from nvsaug.dataset import Camera, Dataset, DatasetError, DatasetMeta, Poses, read_dataset, read_split, write_dataset_files
+from nvsaug.files import check_name, confined_path, atomic_write_json, atomic_write_text, staging_dir
 from nvsaug.geometry import T_to_pose, opencv_to_opengl, opengl_to_opencv, quat_conjugate
 
 CAMBRIDGE_HEADER = "Visual Landmark Dataset V1\nImageFile, Camera Position [X Y Z W P Q R]\n\n"

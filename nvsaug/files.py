@@ -11,15 +11,20 @@
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
 import io
+import json
 import os
+import shutil
+import tempfile
 import warnings
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from nvsaug.dataset import DatasetError
-from nvsaug.errors import NvsaugError
+from nvsaug.errors import DatasetError, NvsaugError
 
 #: default decoded-size limit (pixels); ``NVSAUG_MAX_IMAGE_PIXELS`` overrides it
 MAX_PIXELS = 100_000_000
@@ -67,7 +72,6 @@ def torch_save_atomic(obj, path: Path | str) -> Path:
     """``torch.save`` of :func:`plain` ``obj`` (tensors and plain containers) to a temporary name, then rename."""
     import torch
 
-    from nvsaug.dataset import atomic_write_bytes
 
     buf = io.BytesIO()
     torch.save(plain(obj), buf)
@@ -176,3 +180,158 @@ def decode_image(src: Path | str | bytes, flags: int | None = None, where: Path 
     if img is None:
         raise ImageError(where, "cannot decode image (corrupt or not an image); re-export or remove the file")
     return img
+
+
+# --------------------------------------------------------------------------------------------
+# Confined names: an image name is a relative path inside images/, an output path lies inside --out
+# --------------------------------------------------------------------------------------------
+
+
+def name_problem(name: str) -> str | None:
+    """Why ``name`` is not a confined relative path (``None`` if it is): absolute, ``..``/``.``/empty
+    components, backslash, NUL or another control character."""
+    if not name:
+        return "empty name"
+    if any(ord(ch) < 32 for ch in name):
+        return "contains a NUL or control character"
+    if "\\" in name:
+        return "contains a backslash (use '/' between folders)"
+    if name.startswith("/") or (len(name) > 1 and name[1] == ":"):
+        return "is an absolute path"
+    parts = name.split("/")
+    if ".." in parts:
+        return "has a '..' component"
+    if any(p in ("", ".") for p in parts):
+        return "has an empty or '.' component"
+    return None
+
+
+def _escapes(root: Path, name: str) -> bool:
+    """True when ``root/name``'s parent folder resolves (symlinks followed) outside ``root``.
+
+    The file itself may be a link (recon and merge link images), its folders may not."""
+    if "/" not in name:
+        return False
+    base = root.resolve()
+    parent = (root / name).parent.resolve()
+    return parent != base and base not in parent.parents
+
+
+def check_name(name: str, path: Path | str, row: int | None = None, column: str = "image",
+               root: Path | str | None = None) -> str:
+    """The one validator of image names read from a file (``poses.csv``, ``splits/*.txt``, exports).
+
+    Raises :class:`DatasetError` naming ``path``, ``row`` and ``column`` when ``name`` is not a relative
+    path inside the images folder (``root`` if given, which also rejects symlinked parents leaving it)."""
+    why = name_problem(name)
+    if why is None and root is not None and _escapes(Path(root), name):
+        why = f"resolves outside {root} (a symlinked folder)"
+    if why is not None:
+        raise DatasetError(path, f"image name {name!r} {why}; an image name must be a relative path "
+                           "inside images/", row=row, column=column)
+    return name
+
+
+def confined_path(root: Path | str, name: str | Path) -> Path:
+    """``root / name``, refusing any ``name`` that would leave ``root`` (the check every writer makes)."""
+    root = Path(root)
+    name = str(name)
+    why = name_problem(name)
+    if why is None and _escapes(root, name):
+        why = "resolves outside it through a symlinked folder"
+    if why is not None:
+        raise DatasetError(root, f"refusing to write {name!r}: the name {why}; names must stay inside the "
+                           "output folder")
+    return root / name
+
+
+# --------------------------------------------------------------------------------------------
+# Atomic writes
+# --------------------------------------------------------------------------------------------
+
+
+def file_digest(path: Path | str) -> str:
+    """sha256 of a file's bytes (hex): the digest that provenance records name inputs by."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def atomic_write_bytes(path: Path | str, data: bytes) -> Path:
+    """Write ``data`` to a temporary file beside ``path`` and rename it over ``path``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def atomic_write_text(path: Path | str, text: str) -> Path:
+    return atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def atomic_write_figure(fig, path: Path | str, **savefig_kw) -> Path:
+    """Save a matplotlib figure as PNG atomically (``savefig_kw`` e.g. ``dpi``, ``bbox_inches``) and close it."""
+    import matplotlib.pyplot as plt
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", **savefig_kw)
+    plt.close(fig)
+    return atomic_write_bytes(path, buf.getvalue())
+
+
+def atomic_write_json(path: Path | str, obj: Any) -> Path:
+    return atomic_write_text(path, json.dumps(obj, indent=2, default=_json_default) + "\n")
+
+
+@contextlib.contextmanager
+def staging_dir(out: Path | str, overwrite: bool = False):
+    """Build a folder under a temporary name beside ``out`` and rename it to ``out`` on success.
+
+    On an exception the temporary folder is removed and an existing ``out`` is left untouched.
+    """
+    out = Path(out)
+    if out.exists() and not overwrite:
+        raise FileExistsError(f"{out} already exists; use a new --out or pass --overwrite")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent))
+    try:
+        yield tmp
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    swap_in(tmp, out)
+
+
+def _json_default(o):
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, (np.floating,)):
+        return float(o)
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"not JSON serialisable: {type(o)}")
+
+def swap_in(staged: Path | str, final: Path | str) -> Path:
+    """Replace ``final`` by the folder ``staged`` (rename; the previous ``final`` is removed)."""
+    staged, final = Path(staged), Path(final)
+    old = final.with_name(f".{final.name}.old")
+    shutil.rmtree(old, ignore_errors=True)
+    if final.exists() or final.is_symlink():
+        os.replace(final, old)
+    os.replace(staged, final)
+    shutil.rmtree(old, ignore_errors=True)
+    return final

@@ -76,55 +76,68 @@ def _grey(img: np.ndarray, width: int) -> np.ndarray:
     return g
 
 
-def detect_static_mask(frames: list[np.ndarray], conf: MaskConfig = MaskConfig()) -> tuple[np.ndarray, dict]:
-    """``(keep, info)``: bool (H, W) at the frames' size, True = use, False = static overlay; ``info`` for reports.
+def _still(F: np.ndarray, shifts: list[int], conf: MaskConfig) -> np.ndarray:
+    """Step 1 test: the ``static_percentile`` change over frame pairs ``(k, k + d)``, d in ``shifts``, is below
+    ``max(static_abs, static_rel · median_t F)``."""
+    diff = np.concatenate([np.abs(F[t:] - F[:-t]) for t in shifts], 0)
+    change = np.percentile(diff, conf.static_percentile, axis=0)
+    return change < np.maximum(conf.static_abs, conf.static_rel * np.median(F, axis=0))
 
-    ``frames``: RGB or grey uint8, all the same size (an evenly spaced subset of the run, see the module doc)."""
-    import cv2
-    from scipy import ndimage
 
-    if len(frames) < 3:
-        H, W = frames[0].shape[:2] if frames else (0, 0)
-        return np.ones((H, W), bool), {"method": "detected", "frames_used": len(frames), "masked_share": 0.0,
-                                       "note": "fewer than 3 frames: nothing detected"}
-    H, W = frames[0].shape[:2]
-    G = np.stack([cv2.blur(_grey(f, conf.work_width), (3, 3)) for f in frames]).astype(np.float32)
-    K, h, w = G.shape
+def _static_pixels(G: np.ndarray, conf: MaskConfig) -> np.ndarray:
+    """Step 1: static pixels ``S`` (bool (h, w)) of the blurred grey frames ``G``, raw or gain-normalised."""
+    K = G.shape[0]
     s = max(1, K // 3)
     shifts = sorted({1, s, min(2 * s, K - 1)})
-
-    def still(F):
-        diff = np.concatenate([np.abs(F[t:] - F[:-t]) for t in shifts], 0)
-        change = np.percentile(diff, conf.static_percentile, axis=0)
-        return change < np.maximum(conf.static_abs, conf.static_rel * np.median(F, axis=0))
-
-    static = still(G)
+    static = _still(G, shifts, conf)
     # a lit vehicle part follows the exposure / lamp drift: estimate the per-frame gain on the static, lit,
     # unsaturated pixels and test once more on gain-normalised frames (burned-in text is static in the raw ones)
     med = np.median(G, axis=0)
     lit = static & (med > 30) & (med < 240)
     if lit.sum() >= 50:
         gain = np.median(G[:, lit] / med[lit], axis=1)
-        static |= still(G / np.clip(gain, 0.5, 2.0)[:, None, None])
-    k3 = np.ones((3, 3), np.uint8)
+        static |= _still(G / np.clip(gain, 0.5, 2.0)[:, None, None], shifts, conf)
+    return static
+
+
+def _stable_edges(G: np.ndarray, conf: MaskConfig, k3: np.ndarray) -> np.ndarray:
+    """Step 2: stable edges ``E``, Canny edges found at the pixel (±1 px) in at least ``edge_share`` of the frames."""
+    import cv2
+
+    K, h, w = G.shape
     edges = np.zeros((h, w), np.float32)
     for g in G.astype(np.uint8):
         edges += cv2.dilate(cv2.Canny(g, *conf.canny), k3) > 0
-    stable_edge = edges / K >= conf.edge_share
+    return edges / K >= conf.edge_share
+
+
+def _seeds(static: np.ndarray, stable_edge: np.ndarray, conf: MaskConfig) -> np.ndarray:
+    """Step 3: seeds ``S ∧ E`` without components under ``min_seed_px``, closed with a (2c+1)×(c+1) box."""
+    import cv2
+    from scipy import ndimage
 
     seed = static & stable_edge
     lab, n = ndimage.label(seed, np.ones((3, 3)))
     if n:
         sizes = ndimage.sum(seed, lab, np.arange(1, n + 1))
         seed = np.isin(lab, 1 + np.flatnonzero(sizes >= conf.min_seed_px))
-    c = max(1, int(round(conf.close_frac * w)))
-    seed = cv2.morphologyEx(seed.astype(np.uint8), cv2.MORPH_CLOSE,
+    c = max(1, int(round(conf.close_frac * seed.shape[1])))
+    return cv2.morphologyEx(seed.astype(np.uint8), cv2.MORPH_CLOSE,
                             cv2.getStructuringElement(cv2.MORPH_RECT, (2 * c + 1, c + 1))) > 0
 
+
+def _add_flat_interiors(G: np.ndarray, static: np.ndarray, stable_edge: np.ndarray, seed: np.ndarray,
+                        conf: MaskConfig, k3: np.ndarray) -> np.ndarray:
+    """Step 4: the seeds plus the components of ``S ∧ ¬E`` whose outer boundary is at least ``enclosed_share``
+    seed, stable edge or image border."""
+    import cv2
+    from scipy import ndimage
+
+    h, w = static.shape
     # flat static regions enclosed by seeds and the image border
     # low-contrast outlines: edges of the (noise-free) temporal median image, where static, split flat regions too
     med_u8 = np.clip(np.round(np.median(G, axis=0)), 0, 255).astype(np.uint8)
-    stable_edge |= static & (cv2.dilate(cv2.Canny(med_u8, *conf.median_canny), k3) > 0)
+    stable_edge = stable_edge | (static & (cv2.dilate(cv2.Canny(med_u8, *conf.median_canny), k3) > 0))
     flat = static & ~stable_edge & ~seed
     rim = np.zeros((h, w), bool)  # Canny finds no edge in the outermost pixels: a corridor there would join regions
     rim[:2], rim[-2:], rim[:, :2], rim[:, -2:] = True, True, True, True
@@ -153,6 +166,16 @@ def detect_static_mask(frames: list[np.ndarray], conf: MaskConfig = MaskConfig()
         good = np.bincount(rl[ok_px], minlength=n + 1)
         share = good[1:] / np.maximum(tot[1:], 1)
         region |= np.isin(lab, 1 + np.flatnonzero(share >= conf.enclosed_share))
+    return region
+
+
+def _finish_region(region: np.ndarray, conf: MaskConfig, H: int, W: int) -> np.ndarray:
+    """Step 5: holes filled, components under ``min_region_px`` dropped, resized to (H, W) and dilated by
+    ``dilate_px``; uint8, 1 = masked."""
+    import cv2
+    from scipy import ndimage
+
+    h, w = region.shape
     region = ndimage.binary_fill_holes(region)
     lab, n = ndimage.label(region)
     if n:
@@ -164,6 +187,28 @@ def detect_static_mask(frames: list[np.ndarray], conf: MaskConfig = MaskConfig()
     if conf.dilate_px > 0 and masked.any():
         d = 2 * conf.dilate_px + 1
         masked = cv2.dilate(masked, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (d, d)))
+    return masked
+
+
+def detect_static_mask(frames: list[np.ndarray], conf: MaskConfig = MaskConfig()) -> tuple[np.ndarray, dict]:
+    """``(keep, info)``: bool (H, W) at the frames' size, True = use, False = static overlay; ``info`` for reports.
+
+    ``frames``: RGB or grey uint8, all the same size (an evenly spaced subset of the run, see the module doc)."""
+    import cv2
+
+    if len(frames) < 3:
+        H, W = frames[0].shape[:2] if frames else (0, 0)
+        return np.ones((H, W), bool), {"method": "detected", "frames_used": len(frames), "masked_share": 0.0,
+                                       "note": "fewer than 3 frames: nothing detected"}
+    H, W = frames[0].shape[:2]
+    G = np.stack([cv2.blur(_grey(f, conf.work_width), (3, 3)) for f in frames]).astype(np.float32)
+    K = G.shape[0]
+    static = _static_pixels(G, conf)
+    k3 = np.ones((3, 3), np.uint8)
+    stable_edge = _stable_edges(G, conf, k3)
+    seed = _seeds(static, stable_edge, conf)
+    region = _add_flat_interiors(G, static, stable_edge, seed, conf, k3)
+    masked = _finish_region(region, conf, H, W)
     keep = masked == 0
     info = {"method": "detected", "frames_used": int(K), "masked_share": float(1.0 - keep.mean()),
             "config": asdict(conf)}
@@ -184,7 +229,7 @@ def sample_frames(paths: list[Path], n: int) -> list[Path]:
 
 def write_mask(path: Path | str, keep: np.ndarray) -> Path:
     """Write ``keep`` (True = use) as an 8-bit PNG: 255 = use, 0 = masked (atomic)."""
-    from nvsaug.dataset import atomic_write_bytes
+    from nvsaug.files import atomic_write_bytes
     import cv2
 
     ok, buf = cv2.imencode(".png", np.where(keep, 255, 0).astype(np.uint8))

@@ -11,7 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from nvsaug.dataset import DatasetError, atomic_write_bytes
+from nvsaug.dataset import DatasetError
+from nvsaug.files import atomic_write_bytes
 
 _TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2",
           "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",

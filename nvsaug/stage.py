@@ -6,9 +6,13 @@ relative names, sizes and sha256 (names starting with ``.`` — markers, interna
 
 :func:`run` then applies one rule for every stage:
 
-- ``OUT/`` holds a finished run (marker :data:`MARKER`) with the same fingerprint → return at once;
+- ``OUT/`` holds a finished run (marker :data:`MARKER`) with the same fingerprint → return at once (a stage
+  may give a ``check`` of its files: a finished run whose files were damaged by hand is rebuilt);
 - ``OUT/`` is absent or empty → build;
 - ``OUT/`` holds anything else → refuse, unless ``overwrite``, which rebuilds and replaces it.
+
+A stage that builds in place (its own step cache or checkpoints are its resume: recon, train-pose) applies the
+same rule through :func:`claim` and writes the same marker with :func:`mark` when it has finished.
 
 The build goes to a staging folder beside ``OUT`` (``.OUT.stage/OUT``), the marker is written into it last,
 and the folder is swapped in (:func:`swap_in`). A resumable stage keeps its staging folder across an
@@ -26,7 +30,8 @@ import time
 from pathlib import Path
 from typing import Callable, Iterable
 
-from nvsaug.dataset import DatasetError, atomic_write_json
+from nvsaug.errors import DatasetError
+from nvsaug.files import atomic_write_json, swap_in  # noqa: F401 (swap_in: part of the runtime)
 
 MARKER = ".nvsaug-stage.json"
 _digests: dict[tuple[str, int, int], str] = {}  # (path, size, mtime_ns) → sha256, within one process
@@ -102,16 +107,6 @@ def is_finished(out: Path | str, fp: str) -> bool:
     return m is not None and m.get("fingerprint") == fp
 
 
-def swap_in(staged: Path | str, final: Path | str) -> Path:
-    """Replace ``final`` by the folder ``staged`` (rename; the previous ``final`` is removed)."""
-    staged, final = Path(staged), Path(final)
-    old = final.with_name(f".{final.name}.old")
-    shutil.rmtree(old, ignore_errors=True)
-    if final.exists() or final.is_symlink():
-        os.replace(final, old)
-    os.replace(staged, final)
-    shutil.rmtree(old, ignore_errors=True)
-    return final
 
 
 def staging_path(out: Path | str) -> Path:
@@ -132,18 +127,20 @@ def mark(out: Path | str, name: str, fp: str, config: dict, inputs: dict, second
 
 
 def run(name: str, out: Path | str, config: dict, inputs: dict, build: Callable[[Path], object],
-        overwrite: bool = False, resumable: bool = False, force: bool = False) -> Path:
+        overwrite: bool = False, resumable: bool = False, check: Callable[[Path], bool] | None = None) -> Path:
     """Run stage ``name`` into ``out`` under the one rule (module docstring); → ``out``.
 
     ``build(dst)`` writes the stage's results into ``dst`` (absent, or for a ``resumable`` stage the
-    partial folder of an interrupted run with the same fingerprint). ``force`` rebuilds a finished run."""
+    partial folder of an interrupted run with the same fingerprint). ``check(out)``, when given, says whether a
+    finished run's files are intact; one that is not (a file deleted by hand) is rebuilt."""
     out = Path(out)
     fp = fingerprint(config, inputs)
-    if is_finished(out, fp) and not force:
+    finished = is_finished(out, fp)
+    if finished and (check is None or check(out)):
         return out
-    if out.exists() and not (overwrite or force) and (not out.is_dir() or any(out.iterdir())):
+    if out.exists() and not (overwrite or finished) and (not out.is_dir() or any(out.iterdir())):
         prev = read_marker(out)
-        what = (f"a {prev.get('stage')} run with other inputs or options" if prev else
+        what = (f"an earlier {prev.get('stage')} run with other inputs or options" if prev else
                 "files that are not a finished nvsaug stage output")
         raise StageError(out, f"holds {what}; use a new --out or pass --overwrite to replace it")
     stage_dir = staging_path(out)
@@ -173,3 +170,21 @@ def run(name: str, out: Path | str, config: dict, inputs: dict, build: Callable[
     swap_in(stage_dir, out)
     shutil.rmtree(stage_dir.parent, ignore_errors=True)
     return out
+
+
+def claim(out: Path | str, fp: str, overwrite: bool, partial: Callable[[Path], bool]) -> None:
+    """The rule for a stage that builds in place (recon, train-pose: long jobs whose own cache or checkpoints
+    are their resume): ``OUT`` may be used when it is absent or empty, holds this run (same ``fp``; its files
+    are redone), holds an unfinished run of the stage (``partial(OUT)`` and no marker), or with ``overwrite``;
+    anything else is refused. Call :func:`mark` when the run has finished."""
+    out = Path(out)
+    if overwrite or not out.exists() or (out.is_dir() and not any(out.iterdir())):
+        return
+    marker = read_marker(out)
+    if marker is not None and marker.get("fingerprint") == fp:
+        return
+    if marker is None and partial(out):
+        return
+    what = (f"an earlier {marker.get('stage')} run with other inputs or options" if marker else
+            "files that are not a finished nvsaug stage output")
+    raise StageError(out, f"holds {what}; use a new --out or pass --overwrite to replace it")

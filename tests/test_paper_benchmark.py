@@ -113,7 +113,7 @@ def test_table_aggregates_seeds_steps_and_detects_missing_cells():
 def test_noise_estimate_and_gap_to_jitter(tmp_path):
     rng = np.random.default_rng(0)
     flat = np.full((96, 96), 120.0) + rng.normal(0, 5.0, (96, 96))
-    from nvsaug.qa.metrics import noise_sigma
+    from nvsaug.metrics import noise_sigma
 
     assert noise_sigma(flat) == pytest.approx(5.0, rel=0.1)
     ramp = np.tile(np.linspace(0, 200, 96), (96, 1))  # smooth structure is not noise
@@ -135,7 +135,7 @@ def test_noise_estimate_and_gap_to_jitter(tmp_path):
 
 def test_model_chain_through_cached_runner_feeds_config_table(tmp_path):
     """A config-table cell from a real train-pose → eval-pose chain on a toy set with a 60/20/20 split."""
-    from nvsaug.trainers.toydata import make_toy_dataset
+    from tests.toys.toydata import make_toy_dataset
 
     torch.set_num_threads(1)
     ds = make_toy_dataset(tmp_path / "D1_cfg", n=20, depth=1.5, width=48, height=36, seed=3)

@@ -51,11 +51,10 @@ def render_views(
 ) -> None:
     """Render world poses through a field into a D4/D7-style dataset (kind nvs) with depth, accumulation
     and per-image confidence. Resumable; local workers or Ray."""
-    import json
 
     from nvsaug.augment.render_views import RendererSpec, RenderViewsConfig
     from nvsaug.posegen.cli import config_from_options
-    from nvsaug.stages import render_views as run
+    from nvsaug.augment.render_views import run
 
     if (field is None) == (mesh is None):
         raise typer.BadParameter("give exactly one renderer: --field FIELD or --mesh MESH")
@@ -115,7 +114,7 @@ def merge_cmd(
 ) -> None:
     """Merge datasets into one (images renamed <tag>__<name>, per-image provenance columns)."""
     from nvsaug.augment.merge import MergeConfig
-    from nvsaug.stages import merge
+    from nvsaug.augment.merge import run as merge
 
     path = merge(MergeConfig(link=link, allow_mixed_cameras=allow_mixed_cameras, overwrite=overwrite), datasets, out)
     typer.echo(str(path))

@@ -11,7 +11,7 @@ The model, applied in this order to an RGB image ``x`` (0–255) at its own size
 the colour gains and offsets match each channel's mean and standard deviation; blur and noise are found by a
 coarse-then-fine grid search that applies candidate ``(σ_b, σ_n)`` to the generated images and minimises
 ``ln²(S/S_r) + ln²(N/N_r)`` with sharpness ``S`` (variance of the Laplacian) and noise ``N`` (Immerkær's
-estimate, :func:`nvsaug.qa.metrics.noise_sigma`) averaged over the images; the JPEG quality is read from the
+estimate, :func:`nvsaug.metrics.noise_sigma`) averaged over the images; the JPEG quality is read from the
 real files' luminance quantisation table (IJG scaling; PNG frames: none). If the renders are sharper than the
 frames the fit blurs them (anti-aliasing); if they are cleaner it adds noise.
 
@@ -86,7 +86,7 @@ def _small(img: np.ndarray, size: int) -> np.ndarray:
 def _sharp_noise(imgs: list[np.ndarray]) -> tuple[float, float]:
     import cv2
 
-    from nvsaug.qa import metrics as M
+    from nvsaug import metrics as M
 
     s, n = [], []
     for im in imgs:
@@ -98,11 +98,11 @@ def _sharp_noise(imgs: list[np.ndarray]) -> tuple[float, float]:
 
 def image_stats(img_small: np.ndarray, img_native: np.ndarray) -> dict[str, float]:
     """The compared statistics of one image (module doc): QA's brightness, contrast, cast and sharpness
-    (:func:`nvsaug.qa.metrics.image_stats`), mean chroma ``√(a*² + b*²)`` and noise at the input size; blockiness at
+    (:func:`nvsaug.metrics.image_stats`), mean chroma ``√(a*² + b*²)`` and noise at the input size; blockiness at
     the file's own size."""
     import cv2
 
-    from nvsaug.qa import metrics as M
+    from nvsaug import metrics as M
 
     s = M.image_stats(img_small)
     f = M.to_float(img_small)
@@ -201,8 +201,8 @@ def build(conf: DegradeConfig, gen_dir: Path, real_dir: Path, out: Path, progres
     """Fit on ``real_dir`` vs ``gen_dir`` and write the degraded copy of ``gen_dir`` into ``out`` (a new folder)."""
     from tqdm import tqdm
 
-    from nvsaug.dataset import (atomic_write_bytes, atomic_write_json, confined_path, encode_image, read_dataset,
-                                read_poses_csv, write_dataset_files)
+    from nvsaug.dataset import encode_image, read_dataset, read_poses_csv, write_dataset_files
+    from nvsaug.files import atomic_write_bytes, atomic_write_json, confined_path
 
     gen_ds, real_ds = read_dataset(gen_dir), read_dataset(real_dir)
     real_names = _sample(real_ds, conf.max_images)

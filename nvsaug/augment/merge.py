@@ -23,14 +23,13 @@ import re
 import shutil
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 
 from nvsaug.errors import ConfigError
-from nvsaug.dataset import (
-    DatasetError, DatasetMeta, Poses, atomic_write_json, confined_path, random_splits, read_dataset, read_poses_csv,
-    staging_dir, write_dataset_files, write_splits,
-)
+from nvsaug.dataset import DatasetError, DatasetMeta, Poses, random_splits, read_dataset, read_poses_csv, write_dataset_files, write_splits
+from nvsaug.files import atomic_write_json, confined_path, staging_dir
 
 BASE_COLUMNS = ("dataset", "dataset_image", "dataset_kind")
 
@@ -191,3 +190,15 @@ def split(dataset: Path, mode: str = "random", fractions: tuple[float, float, fl
         raise ConfigError(f"split mode must be 'random' or 'by-dataset', got {mode!r}")
     write_splits(dataset, sp)
     return sp
+
+
+def run(conf, datasets: Sequence[Path | str], out: Path | str) -> Path:
+    """Merge ``datasets`` into ``out``; → ``out``."""
+    from dataclasses import replace
+
+    from nvsaug import stage
+
+    config = {k: v for k, v in asdict(conf).items() if k != "overwrite"}
+    return stage.run("merge", out, config, {"datasets": [Path(d) for d in datasets]},
+                     lambda dst: merge(list(datasets), dst, replace(conf, overwrite=False, name=conf.name or Path(out).name)),
+                     overwrite=conf.overwrite)

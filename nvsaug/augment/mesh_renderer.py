@@ -15,7 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from nvsaug.dataset import Camera, file_digest
+from nvsaug.dataset import Camera
+from nvsaug.files import file_digest
 from nvsaug.geometry import opencv_to_opengl
 from nvsaug.gl import load_pyrender
 from nvsaug.render.api import RenderOutput

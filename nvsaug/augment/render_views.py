@@ -47,10 +47,8 @@ from typing import Any, Iterator, Protocol
 import numpy as np
 
 from nvsaug.errors import ConfigError, NvsaugError
-from nvsaug.dataset import (
-    Camera, DatasetError, DatasetMeta, atomic_write_bytes, confined_path, encode_image, file_digest, atomic_write_json, atomic_write_text,
-    poses_to_csv, read_dataset, read_poses_csv, write_dataset_files,
-)
+from nvsaug.dataset import Camera, DatasetError, DatasetMeta, encode_image, poses_to_csv, read_dataset, read_poses_csv, write_dataset_files
+from nvsaug.files import atomic_write_bytes, confined_path, file_digest, atomic_write_json, atomic_write_text
 from nvsaug.geometry import DEFAULT_T_BODY_CAMERA
 from nvsaug.render.trust import TRUST_COLUMNS, image_confidence
 from nvsaug.stage import digest as stage_digest
@@ -338,6 +336,50 @@ def main(conf: RenderViewsConfig, out: Path, renderer: RendererSpec | Renderer, 
     state = out / STATE_DIR
 
     # ---- the plan: which poses, under which arguments -----------------------------------------
+    args, args_hash = _plan_args(conf, local, spec, poses_csv, source, posegen, structure)
+    prev = _previous_plan(conf, out, state, args_hash)
+    if prev is not None:
+        plan, plan_extra = read_poses_csv(state / "plan.csv", keep_extra=True)
+        posegen_info = prev.get("posegen")
+    else:
+        plan, plan_extra, posegen_info = _make_plan(poses_csv, source, posegen, structure, spec, local, src_ds)
+        if len(plan) == 0:
+            raise DatasetError(poses_csv or source, "no poses to render")
+        for c in STAT_COLUMNS + ("low_confidence",):
+            plan_extra.pop(c, None)  # re-rendering a rendered set recomputes these
+        state.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(state / "plan.csv", poses_to_csv(plan, plan_extra))
+        atomic_write_json(state / "plan.json", {"args_hash": args_hash, "args": args, "posegen": posegen_info,
+                                                "poses_file": str(poses_csv) if poses_csv else None})
+
+    # ---- render what is not done ----------------------------------------------------------------
+    removed = _clean_partials(out)
+    records = _done_records(state / "done", plan.images, args_hash)
+    T = plan.matrices()
+    params = conf.result_params()
+    run = _Run(conf, out, spec or local, local, cam_out, params, args_hash, records, progress, len(plan))
+    order = _render_order(len(plan), conf)
+    _render_missing(conf, run, order, plan, T, records)
+    run.close()
+    t_render, t_done, jobs = run.t0, time.time(), run.rendered
+    workers_seen, loads = run.workers_seen, run.loads
+
+    # ---- assemble the dataset -------------------------------------------------------------------
+    considered, poses, extra, counts = _kept_views(conf, out, order, plan, plan_extra, records)
+    prov = _provenance(source, poses_csv, posegen_info, args, spec, local, params, cam_out, counts)
+    T_bc = src_ds.meta.T_body_camera if src_ds is not None else DEFAULT_T_BODY_CAMERA
+    meta = DatasetMeta(out.name, "nvs", cam_out, T_body_camera=T_bc, provenance=prov)
+    write_dataset_files(out, meta, poses, extra)
+    atomic_write_json(state / "report.json", {
+        "seconds_total": time.time() - t0, "seconds_render": t_done - t_render, "rendered_now": jobs,
+        "resumed_from": len(considered) - jobs, "images_per_s": jobs / max(t_done - t_render, 1e-9),
+        "workers": workers_seen, "loads_per_worker": loads, "partials_removed": removed, "counts": counts})
+    return out
+
+
+def _plan_args(conf: RenderViewsConfig, local: Renderer, spec: RendererSpec | None, poses_csv: Path | None,
+               source: Path | None, posegen, structure) -> tuple[dict, str]:
+    """The arguments that define the plan and their hash (``args_hash``: a different hash is a different run)."""
     args = {"render": conf.result_params(), "renderer_digest": local.digest,
             "renderer_kind": spec.kind if spec else type(local).__name__}
     if poses_csv is not None:
@@ -346,8 +388,12 @@ def main(conf: RenderViewsConfig, out: Path, renderer: RendererSpec | Renderer, 
         args["source_poses_sha256"] = file_digest(Path(source) / "poses.csv")
         args["posegen"] = posegen.to_dict()
         args["structure"] = getattr(structure, "digest", None) or "renderer"
-    args_hash = stage_digest(args)[:16]
+    return args, stage_digest(args)[:16]
 
+
+def _previous_plan(conf: RenderViewsConfig, out: Path, state: Path, args_hash: str) -> dict | None:
+    """plan.json of an earlier run with the same arguments (to resume), else None after clearing ``out`` for a new
+    run; raises when ``out`` holds another run or other files and ``overwrite`` is not set."""
     plan_json = state / "plan.json"
     prev = json.loads(plan_json.read_text()) if plan_json.is_file() else None
     if prev is not None and prev.get("args_hash") != args_hash:
@@ -361,47 +407,42 @@ def main(conf: RenderViewsConfig, out: Path, renderer: RendererSpec | Renderer, 
         for sub in ("images", "depth", "accumulation", STATE_DIR, "poses.csv", "dataset.json", "splits"):
             p = out / sub
             shutil.rmtree(p) if p.is_dir() else p.unlink(missing_ok=True)
+    return prev
 
+
+def _make_plan(poses_csv: Path | None, source: Path | None, posegen, structure, spec: RendererSpec | None,
+               local: Renderer, src_ds) -> tuple[Any, dict, dict | None]:
+    """(poses, extra columns, posegen info) of a new plan: read from ``poses_csv`` (with posegen's report beside it),
+    or generated by posegen from the source dataset."""
     posegen_info = None
-    if prev is not None:
-        plan, plan_extra = read_poses_csv(state / "plan.csv", keep_extra=True)
-        posegen_info = prev.get("posegen")
+    if poses_csv is not None:
+        plan, plan_extra = read_poses_csv(poses_csv, require=("x", "y", "z", "qw", "qx", "qy", "qz"),
+                                          keep_extra=True)
+        side = Path(poses_csv).with_suffix(".json")  # posegen's report beside its CSV
+        if side.is_file():
+            try:
+                posegen_info = json.loads(side.read_text())
+            except json.JSONDecodeError:
+                posegen_info = None
     else:
-        if poses_csv is not None:
-            plan, plan_extra = read_poses_csv(poses_csv, require=("x", "y", "z", "qw", "qx", "qy", "qz"),
-                                              keep_extra=True)
-            side = Path(poses_csv).with_suffix(".json")  # posegen's report beside its CSV
-            if side.is_file():
-                try:
-                    posegen_info = json.loads(side.read_text())
-                except json.JSONDecodeError:
-                    posegen_info = None
-        else:
-            from nvsaug.posegen.core import generate_poses, load_structure
+        from nvsaug.posegen.core import generate_poses, load_structure
 
-            st = structure
-            if st is None and spec is not None and spec.kind == "mesh":
-                st = load_structure(mesh=Path(spec.path))  # the exact geometry being rendered
-            elif st is None:
-                st = load_structure(src_ds.poses, field=local)
-            res = generate_poses(posegen, src_ds.poses, src_ds.meta.camera, st)
-            plan, plan_extra = res.poses, res.extra
-            posegen_info = {"config": posegen.to_dict(), "counts": res.counts, "structure": st.describe(),
-                            **res.info}
-        if len(plan) == 0:
-            raise DatasetError(poses_csv or source, "no poses to render")
-        for c in STAT_COLUMNS + ("low_confidence",):
-            plan_extra.pop(c, None)  # re-rendering a rendered set recomputes these
-        state.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(state / "plan.csv", poses_to_csv(plan, plan_extra))
-        atomic_write_json(plan_json, {"args_hash": args_hash, "args": args, "posegen": posegen_info,
-                                      "poses_file": str(poses_csv) if poses_csv else None})
+        st = structure
+        if st is None and spec is not None and spec.kind == "mesh":
+            st = load_structure(mesh=Path(spec.path))  # the exact geometry being rendered
+        elif st is None:
+            st = load_structure(src_ds.poses, field=local)
+        res = generate_poses(posegen, src_ds.poses, src_ds.meta.camera, st)
+        plan, plan_extra = res.poses, res.extra
+        posegen_info = {"config": posegen.to_dict(), "counts": res.counts, "structure": st.describe(),
+                        **res.info}
+    return plan, plan_extra, posegen_info
 
-    # ---- render what is not done ----------------------------------------------------------------
-    removed = _clean_partials(out)
-    done_dir = state / "done"
+
+def _done_records(done_dir: Path, names: list[str], args_hash: str) -> dict[str, dict]:
+    """The commit records of the images already rendered under these arguments (unreadable ones count as not done)."""
     records: dict[str, dict] = {}
-    for name in plan.images:
+    for name in names:
         rp = done_dir / f"{name}.json"
         if rp.is_file():
             try:
@@ -410,10 +451,12 @@ def main(conf: RenderViewsConfig, out: Path, renderer: RendererSpec | Renderer, 
                     records[name] = rec
             except json.JSONDecodeError:
                 pass
-    T = plan.matrices()
-    params = conf.result_params()
-    run = _Run(conf, out, spec or local, local, cam_out, params, args_hash, records, progress, len(plan))
-    order = _render_order(len(plan), conf)
+    return records
+
+
+def _render_missing(conf: RenderViewsConfig, run: _Run, order: list[int], plan, T: np.ndarray, records: dict) -> None:
+    """Render the views of ``order`` that have no record (``T``: their world poses): all of them, or with ``keep``
+    until enough pass."""
     if conf.keep is None:
         run.render([(i, plan.images[i], T[i].tolist()) for i in order if plan.images[i] not in records])
     else:  # rounds sized by the pass rate so far, until `keep` views pass or the plan is spent
@@ -426,11 +469,12 @@ def main(conf: RenderViewsConfig, out: Path, renderer: RendererSpec | Renderer, 
             rate = max(passed / done, 0.2) if done else 1.0
             n = int(np.ceil((conf.keep - passed) / rate))
             run.render([(i, plan.images[i], T[i].tolist()) for i in todo[:max(n, conf.batch)]])
-    run.close()
-    t_render, t_done, jobs = run.t0, time.time(), run.rendered
-    workers_seen, loads = run.workers_seen, run.loads
 
-    # ---- assemble the dataset -------------------------------------------------------------------
+
+def _kept_views(conf: RenderViewsConfig, out: Path, order: list[int], plan, plan_extra: dict,
+                records: dict) -> tuple[list[int], Any, dict, dict]:
+    """(views that count, poses and extra columns of the kept ones, counts); raises when renders are missing or
+    none was kept."""
     upto, passed = _cutoff(order, plan.images, records, conf.keep) if conf.keep else (len(order), None)
     considered = sorted(order[:upto])  # the views that count: all, or the rendered prefix up to the keep-th pass
     missing = [plan.images[i] for i in considered if plan.images[i] not in records]
@@ -452,7 +496,13 @@ def main(conf: RenderViewsConfig, out: Path, renderer: RendererSpec | Renderer, 
     if not kept:
         raise DatasetError(out, f"every render was below --min-confidence {conf.min_confidence} ({counts}); "
                            "lower it or check the field and poses")
-    prov = {
+    return considered, poses, extra, counts
+
+
+def _provenance(source: Path | None, poses_csv: Path | None, posegen_info: dict | None, args: dict,
+                spec: RendererSpec | None, local: Renderer, params: dict, cam_out: Camera, counts: dict) -> dict:
+    """The output dataset's provenance: inputs, renderer, render settings, counts and what the products hold."""
+    return {
         "source_dataset": str(source) if source is not None else (posegen_info or {}).get("source_dataset"),
         "renderer": {"kind": args["renderer_kind"], "path": spec.path if spec else None, "digest": local.digest},
         "field_digest": local.digest,
@@ -470,14 +520,6 @@ def main(conf: RenderViewsConfig, out: Path, renderer: RendererSpec | Renderer, 
                               "of the image that is unconfirmed surface), observed (share confirmed by the "
                               "training views), floater (share of unsupported near pixels)"},
     }
-    T_bc = src_ds.meta.T_body_camera if src_ds is not None else DEFAULT_T_BODY_CAMERA
-    meta = DatasetMeta(out.name, "nvs", cam_out, T_body_camera=T_bc, provenance=prov)
-    write_dataset_files(out, meta, poses, extra)
-    atomic_write_json(state / "report.json", {
-        "seconds_total": time.time() - t0, "seconds_render": t_done - t_render, "rendered_now": jobs,
-        "resumed_from": len(considered) - jobs, "images_per_s": jobs / max(t_done - t_render, 1e-9),
-        "workers": workers_seen, "loads_per_worker": loads, "partials_removed": removed, "counts": counts})
-    return out
 
 
 def _fmt(v: float) -> str:
@@ -565,3 +607,32 @@ class _Run:
 
     def close(self) -> None:
         self.bar.close()
+
+
+def run(conf, out: Path | str, renderer, poses_csv: Path | None = None, source: Path | None = None,
+                 posegen=None, points: Path | None = None, structure_mesh: Path | None = None,
+                 voxel: float | None = None, progress: bool = True) -> Path:
+    """Render ``poses_csv`` (or posegen's poses of ``source``) through ``renderer`` (a RendererSpec) into ``out``.
+
+    Resumable: an interrupted run continues from its staging folder (per-image records)."""
+    from dataclasses import replace
+
+    from nvsaug import stage
+
+    source = Path(source) if source is not None else None
+    config = {"render": conf.result_params(), "renderer": renderer.kind,
+              "posegen": posegen.to_dict() if posegen is not None else None, "voxel": voxel}
+    inputs = {"renderer": renderer.path, "poses": poses_csv,
+              "source": [source / "dataset.json", source / "poses.csv"] if source is not None else None,
+              "points": points, "structure_mesh": structure_mesh}
+
+    def build(dst: Path) -> None:
+        structure = None
+        if points is not None or structure_mesh is not None:
+            from nvsaug.posegen.core import load_structure
+
+            structure = load_structure(points=points, mesh=structure_mesh, voxel=voxel)
+        main(replace(conf, overwrite=False), dst, renderer, poses_csv=poses_csv, source=source, posegen=posegen,
+             structure=structure, progress=progress)
+
+    return stage.run("render-views", out, config, inputs, build, overwrite=conf.overwrite, resumable=True)

@@ -11,6 +11,7 @@ the frames that sampling asks for, so a long run is never held in memory.
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator
 
@@ -20,7 +21,7 @@ from nvsaug.dataset import Camera
 
 from .calib import lens_model
 from .config import IngestConfig, IngestError
-from .streams import FramePayload, FrameSource, RunInput, make_stream, order_stamps
+from .streams import FramePayload, FrameSource, RunInput, Stream, make_stream, order_stamps
 from .navmsgs import depth_value, geodetic_to_enu, navsat_alt, position_row
 from .tf import TfTree, transform_to_T
 from .topics import SENSOR_TYPES, find_topics
@@ -206,94 +207,110 @@ def _geo_origin(conf: IngestConfig, run_meta: dict, rows: list, alts: list, ok: 
                       "topic")
 
 
-def read_bag(path: Path, conf: IngestConfig, run_meta: dict) -> RunInput:
-    kind = bag_kind(path)
-    explicit = {"image": conf.image_topic, "camera_info": conf.camera_info_topic, "usbl": conf.usbl_topic,
-                "altimeter": conf.altimeter_topic, "compass": conf.compass_topic, "depth": conf.depth_topic}
-    warnings: list[str] = []
-    pos_frames: list[str] = []
-    geo: dict = {}
-    with _Bag(path, kind) as reader:
-        topic_types = {name: info.msgtype for name, info in reader.topics.items() if info.msgtype}
-        z_kind = _z_kind(conf, topic_types)
-        need = tuple(["image"] + ([] if conf.intrinsics else ["camera_info"]) + ["usbl", z_kind, "compass"])
-        topics = find_topics(str(path), topic_types, explicit, need)
-        tree = _read_tf(reader, path, kind, topic_types)
+_EMPTY_COLS = {"usbl": 4, "altimeter": 1, "depth": 1, "compass": 4}
 
-        def collect(sensor: str):
-            t, bag_t, rows, extra, alts = [], [], [], [], []
-            topic = topics[sensor]
-            mt = topic_types[topic]
-            for i, bt, msg in _messages(reader, path, topic, kind):
-                try:
-                    t.append(_stamp_ns(msg) if hasattr(msg, "header") else 0)
-                    bag_t.append(bt)
-                    if sensor == "usbl":
-                        row, frame, ok = position_row(msg, mt)
-                        rows.append(row)
-                        extra.append(not ok)
-                        if frame and not pos_frames:
-                            pos_frames.append(frame)
-                        if mt.endswith("NavSatFix"):
-                            alts.append(navsat_alt(msg))
-                    elif sensor == "depth":
-                        rows.append((depth_value(msg, mt, conf.surface_pressure_pa, conf.water_density),))
-                    elif sensor == "altimeter":
-                        rows.append((msg.range,))
-                        lo, hi = float(msg.min_range), float(msg.max_range)
-                        r = float(msg.range)
-                        extra.append(hi > lo and np.isfinite(r) and not (lo <= r <= hi))
-                    elif sensor == "compass":
-                        o = msg.orientation
-                        rows.append((o.w, o.x, o.y, o.z))
-                        extra.append(float(msg.orientation_covariance[0]) == -1.0)
-                except AttributeError as e:
-                    raise IngestError(f"{path}: topic {topic}, message #{i}: missing field {e}; "
-                                      f"expected {', '.join(SENSOR_TYPES[sensor])}") from None
-            t = np.asarray(t, dtype=np.int64)
-            zero = t == 0
-            t[zero] = np.asarray(bag_t, dtype=np.int64)[zero] if len(t) else t[zero]
-            vals = np.asarray(rows, dtype=np.float64).reshape(len(t), -1 if rows else {"usbl": 4, "altimeter": 1,
-                                                                                      "depth": 1, "compass": 4}[sensor])
-            invalid = {}
+
+@dataclass
+class _SensorRows:
+    """Per-message fields of one sensor topic as read: stamps, bag times, value rows, flags, NavSatFix altitudes."""
+
+    t: list = field(default_factory=list)
+    bag_t: list = field(default_factory=list)
+    rows: list = field(default_factory=list)
+    extra: list = field(default_factory=list)
+    alts: list = field(default_factory=list)
+    frame: str | None = None  # first position frame_id (usbl)
+
+
+def _read_sensor_rows(reader, path: Path, kind: str, sensor: str, topic: str, mt: str,
+                      conf: IngestConfig) -> _SensorRows:
+    """Read the fields of ``sensor`` from every message of ``topic`` (message type ``mt``)."""
+    out = _SensorRows()
+    t, bag_t, rows, extra, alts = out.t, out.bag_t, out.rows, out.extra, out.alts
+    for i, bt, msg in _messages(reader, path, topic, kind):
+        try:
+            t.append(_stamp_ns(msg) if hasattr(msg, "header") else 0)
+            bag_t.append(bt)
             if sensor == "usbl":
-                invalid["no_fix"] = np.asarray(extra, dtype=bool)
-                if mt.endswith("NavSatFix") and len(vals):
-                    origin, src = _geo_origin(conf, run_meta, rows, alts, [not e for e in extra], f"{path}:{topic}")
-                    geo.update(origin=origin, source=src)
-                    vals[:, :2] = geodetic_to_enu(vals[:, 0], vals[:, 1], alts, origin)[:, :2]
-            if sensor == "altimeter":
-                invalid["out_of_range"] = np.asarray(extra, dtype=bool)
-            if sensor == "compass":
-                invalid["no_orientation"] = np.asarray(extra, dtype=bool)
-            st = make_stream(sensor, f"{path}:{topic}", t, vals, strict=False, invalid=invalid,
-                             quat_tol=conf.max_quat_norm_error)
-            if zero.any():
-                st.notes["stamp_from_bag_time"] = int(zero.sum())
-            if len(st.t_ns) == 0:
-                raise IngestError(f"{path}: topic {topic} has no usable {sensor} samples "
-                                  f"({st.read} read, skipped {st.skipped or 'none'})")
-            return st
+                row, frame, ok = position_row(msg, mt)
+                rows.append(row)
+                extra.append(not ok)
+                if frame and out.frame is None:
+                    out.frame = frame
+                if mt.endswith("NavSatFix"):
+                    alts.append(navsat_alt(msg))
+            elif sensor == "depth":
+                rows.append((depth_value(msg, mt, conf.surface_pressure_pa, conf.water_density),))
+            elif sensor == "altimeter":
+                rows.append((msg.range,))
+                lo, hi = float(msg.min_range), float(msg.max_range)
+                r = float(msg.range)
+                extra.append(hi > lo and np.isfinite(r) and not (lo <= r <= hi))
+            elif sensor == "compass":
+                o = msg.orientation
+                rows.append((o.w, o.x, o.y, o.z))
+                extra.append(float(msg.orientation_covariance[0]) == -1.0)
+        except AttributeError as e:
+            raise IngestError(f"{path}: topic {topic}, message #{i}: missing field {e}; "
+                              f"expected {', '.join(SENSOR_TYPES[sensor])}") from None
+    return out
 
-        usbl, alt, comp = collect("usbl"), collect(z_kind), collect("compass")
 
-        camera = None
-        if "camera_info" in topics:
-            for i, _bt, msg in _messages(reader, path, topics["camera_info"], kind):
-                camera = _camera_from_info(msg, f"{path}: topic {topics['camera_info']}, message #{i}", warnings)
-                break
-            if camera is None:
-                raise IngestError(f"{path}: topic {topics['camera_info']} has no messages; pass --intrinsics "
-                                  "camera.json")
+def _collect(reader, path: Path, kind: str, sensor: str, topic: str, mt: str, conf: IngestConfig,
+             run_meta: dict) -> tuple[Stream, str | None, dict]:
+    """The stream of one sensor topic, its first position frame_id (usbl) and the geodetic origin used (NavSatFix)."""
+    raw = _read_sensor_rows(reader, path, kind, sensor, topic, mt, conf)
+    rows, extra, alts = raw.rows, raw.extra, raw.alts
+    geo: dict = {}
+    t = np.asarray(raw.t, dtype=np.int64)
+    zero = t == 0
+    t[zero] = np.asarray(raw.bag_t, dtype=np.int64)[zero] if len(t) else t[zero]
+    vals = np.asarray(rows, dtype=np.float64).reshape(len(t), -1 if rows else _EMPTY_COLS[sensor])
+    invalid = {}
+    if sensor == "usbl":
+        invalid["no_fix"] = np.asarray(extra, dtype=bool)
+        if mt.endswith("NavSatFix") and len(vals):
+            origin, src = _geo_origin(conf, run_meta, rows, alts, [not e for e in extra], f"{path}:{topic}")
+            geo.update(origin=origin, source=src)
+            vals[:, :2] = geodetic_to_enu(vals[:, 0], vals[:, 1], alts, origin)[:, :2]
+    if sensor == "altimeter":
+        invalid["out_of_range"] = np.asarray(extra, dtype=bool)
+    if sensor == "compass":
+        invalid["no_orientation"] = np.asarray(extra, dtype=bool)
+    st = make_stream(sensor, f"{path}:{topic}", t, vals, strict=False, invalid=invalid,
+                     quat_tol=conf.max_quat_norm_error)
+    if zero.any():
+        st.notes["stamp_from_bag_time"] = int(zero.sum())
+    if len(st.t_ns) == 0:
+        raise IngestError(f"{path}: topic {topic} has no usable {sensor} samples "
+                          f"({st.read} read, skipped {st.skipped or 'none'})")
+    return st, raw.frame, geo
 
-        img_topic = topics["image"]
-        img_type = topic_types[img_topic]
-        stamps, bag_ts, cam_frames = [], [], []
-        for _i, bt, msg in _messages(reader, path, img_topic, kind):
-            stamps.append(_stamp_ns(msg))
-            bag_ts.append(bt)
-            if not cam_frames and msg.header.frame_id:
-                cam_frames.append(str(msg.header.frame_id))
+
+def _read_camera(reader, path: Path, kind: str, topic: str, warnings: list[str]) -> Camera:
+    """The camera of the first CameraInfo message of ``topic``."""
+    camera = None
+    for i, _bt, msg in _messages(reader, path, topic, kind):
+        camera = _camera_from_info(msg, f"{path}: topic {topic}, message #{i}", warnings)
+        break
+    if camera is None:
+        raise IngestError(f"{path}: topic {topic} has no messages; pass --intrinsics camera.json")
+    return camera
+
+
+def _image_stamps(reader, path: Path, kind: str, img_topic: str) -> tuple[list, list, str | None]:
+    """First pass over the image topic: header stamps, bag times and the first camera frame_id."""
+    stamps, bag_ts, cam_frames = [], [], []
+    for _i, bt, msg in _messages(reader, path, img_topic, kind):
+        stamps.append(_stamp_ns(msg))
+        bag_ts.append(bt)
+        if not cam_frames and msg.header.frame_id:
+            cam_frames.append(str(msg.header.frame_id))
+    return stamps, bag_ts, cam_frames[0] if cam_frames else None
+
+
+def _frame_source(path: Path, kind: str, img_topic: str, img_type: str, stamps: list, bag_ts: list) -> FrameSource:
+    """Frames in time order; :meth:`FrameSource.fetch` re-opens the bag and decodes only the requested frames."""
     t = np.asarray(stamps, dtype=np.int64)
     zero = t == 0
     if zero.any():
@@ -320,7 +337,35 @@ def read_bag(path: Path, conf: IngestConfig, run_meta: dict) -> RunInput:
     frames = FrameSource(f"{path}:{img_topic}", t[order], fetch, read=len(t), notes=notes)
     if len(frames.t_ns) == 0:
         raise IngestError(f"{path}: image topic {img_topic} has no messages")
+    return frames
+
+
+def read_bag(path: Path, conf: IngestConfig, run_meta: dict) -> RunInput:
+    kind = bag_kind(path)
+    explicit = {"image": conf.image_topic, "camera_info": conf.camera_info_topic, "usbl": conf.usbl_topic,
+                "altimeter": conf.altimeter_topic, "compass": conf.compass_topic, "depth": conf.depth_topic}
+    warnings: list[str] = []
+    with _Bag(path, kind) as reader:
+        topic_types = {name: info.msgtype for name, info in reader.topics.items() if info.msgtype}
+        z_kind = _z_kind(conf, topic_types)
+        need = tuple(["image"] + ([] if conf.intrinsics else ["camera_info"]) + ["usbl", z_kind, "compass"])
+        topics = find_topics(str(path), topic_types, explicit, need)
+        tree = _read_tf(reader, path, kind, topic_types)
+
+        def collect(sensor: str):
+            return _collect(reader, path, kind, sensor, topics[sensor], topic_types[topics[sensor]], conf, run_meta)
+
+        (usbl, pos_frame, geo), (alt, _, _), (comp, _, _) = collect("usbl"), collect(z_kind), collect("compass")
+
+        camera = None
+        if "camera_info" in topics:
+            camera = _read_camera(reader, path, kind, topics["camera_info"], warnings)
+
+        img_topic = topics["image"]
+        img_type = topic_types[img_topic]
+        stamps, bag_ts, cam_frame = _image_stamps(reader, path, kind, img_topic)
+    frames = _frame_source(path, kind, img_topic, img_type, stamps, bag_ts)
     return RunInput(kind, str(path), frames, camera, usbl, alt, comp, run_meta, topics, warnings, z_kind=z_kind,
-                    position_type=topic_types[topics["usbl"]], position_frame=pos_frames[0] if pos_frames else None,
-                    camera_frame=cam_frames[0] if cam_frames else None, tf=tree, geo_origin=geo.get("origin"),
+                    position_type=topic_types[topics["usbl"]], position_frame=pos_frame,
+                    camera_frame=cam_frame, tf=tree, geo_origin=geo.get("origin"),
                     geo_origin_source=geo.get("source"))

@@ -18,11 +18,12 @@ Terms beyond the first four (k1, k2, p1, p2; a fisheye's k1..k4) are dropped wit
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
 
-from nvsaug.dataset import Camera
+from nvsaug.dataset import Camera, DatasetError
 
 from .config import IngestError
 
@@ -113,6 +114,25 @@ def _read_ros(path: Path, d: dict, warnings: list[str], frame_size) -> Camera:
     except (TypeError, ValueError) as e:
         raise IngestError(f"{path}: non-numeric calibration value ({e})") from None
 
+def read_camera_json(path: Path) -> Camera:
+    """The camera of a ``camera.json`` (``{"width","height","fx","fy","cx","cy","distortion":[k1,k2,p1,p2]}``)."""
+    if not path.is_file():
+        raise IngestError(f"{path}: intrinsics file not found; write camera.json "
+                          '{"width","height","fx","fy","cx","cy","distortion":[k1,k2,p1,p2]}')
+    try:
+        d = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise IngestError(f"{path}: invalid JSON at line {e.lineno} column {e.colno}: {e.msg}") from None
+    try:
+        cam = Camera.from_dict(d.get("camera", d), path)
+    except DatasetError as e:
+        raise IngestError(str(e)) from None
+    if len(cam.distortion) != 4:
+        raise IngestError(f"{path}: distortion must be [k1, k2, p1, p2], got {cam.distortion}")
+    if any(cam.distortion) and cam.model == "PINHOLE":
+        cam.model = "OPENCV"
+    return cam
+
 
 def read_calibration(path: Path, frame_size: tuple[int, int] | None = None) -> tuple[Camera, list[str]]:
     """``(camera, warnings)`` of a calibration file (format from its content; see the module docstring)."""
@@ -122,8 +142,6 @@ def read_calibration(path: Path, frame_size: tuple[int, int] | None = None) -> t
                           "a ROS camera_info YAML")
     warnings: list[str] = []
     if path.suffix.lower() == ".json":
-        from .csvrun import read_camera_json
-
         return read_camera_json(path), warnings
     text = path.read_text(errors="replace")
     if text.lstrip().startswith("%YAML:1.") or "!!opencv-matrix" in text:

@@ -41,6 +41,7 @@ def ingest(
     mask: str = typer.Option("auto", "--mask", help="static-overlay mask (burned-in text, tether, vehicle parts) "
                              "kept out of SfM features and field training: auto (detected on the frames) | none | "
                              "FILE (PNG at the frames' size, 0 = masked, 255 = use); written as images_mask.png"),
+    overwrite: bool = typer.Option(False, "--overwrite", help="replace an --out made from other inputs/options"),
 ) -> None:
     """Turn a mapping run into a dataset (poses.csv, images/, sensors.csv, ingest_report.json)."""
     from . import IngestConfig, IngestError, main
@@ -59,7 +60,7 @@ def ingest(
                         body_frame=body_frame, position_frame=position_frame, nav_frame=nav_frame,
                         geo_origin=origin, z_source=z_from, depth_topic=depth_topic, water_density=water_density,
                         mask=mask)
-    main(conf, run, out)  # errors: the one boundary in nvsaug.cli (one line, exit 2)
+    main(conf, run, out, overwrite=overwrite)  # errors: the one boundary in nvsaug.cli (one line, exit 2)
 
 
 def register(app: typer.Typer) -> None:

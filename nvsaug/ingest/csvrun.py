@@ -11,14 +11,13 @@ an empty or ``nan`` field is a counted skip of that sample.
 from __future__ import annotations
 
 import csv
-import json
 from pathlib import Path
 from typing import Iterator
 
 import numpy as np
 
-from nvsaug.dataset import Camera, DatasetError
 
+from .calib import find_calibration, read_calibration, read_camera_json
 from .config import IngestConfig, IngestError
 from .streams import FramePayload, FrameSource, RunInput, make_stream
 
@@ -65,23 +64,6 @@ def read_log(path: Path, columns: list[str]) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(ts, dtype=np.int64), np.asarray(vals, dtype=np.float64).reshape(-1, len(columns) - 1)
 
 
-def read_camera_json(path: Path) -> Camera:
-    if not path.is_file():
-        raise IngestError(f"{path}: intrinsics file not found; write camera.json "
-                          '{"width","height","fx","fy","cx","cy","distortion":[k1,k2,p1,p2]}')
-    try:
-        d = json.loads(path.read_text())
-    except json.JSONDecodeError as e:
-        raise IngestError(f"{path}: invalid JSON at line {e.lineno} column {e.colno}: {e.msg}") from None
-    try:
-        cam = Camera.from_dict(d.get("camera", d), path)
-    except DatasetError as e:
-        raise IngestError(str(e)) from None
-    if len(cam.distortion) != 4:
-        raise IngestError(f"{path}: distortion must be [k1, k2, p1, p2], got {cam.distortion}")
-    if any(cam.distortion) and cam.model == "PINHOLE":
-        cam.model = "OPENCV"
-    return cam
 
 
 def read_csv_run(path: Path, conf: IngestConfig, run_meta: dict) -> RunInput:
@@ -133,7 +115,6 @@ def read_csv_run(path: Path, conf: IngestConfig, run_meta: dict) -> RunInput:
         streams["altimeter" if sensor == "depth" else sensor] = st
     camera = None
     if not conf.intrinsics:
-        from .calib import find_calibration, read_calibration
         from .images import first_frame_size
 
         calib = find_calibration(path)

@@ -15,55 +15,79 @@ The intrinsics are checked for plausibility (:mod:`nvsaug.camcheck`) before any 
 
 from __future__ import annotations
 
-import shutil
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from nvsaug import __version__
-from nvsaug.dataset import DatasetMeta, Poses, write_dataset_files, write_sensors_csv, atomic_write_json
+from nvsaug.dataset import Camera, DatasetMeta, Poses, write_dataset_files, write_sensors_csv
+from nvsaug.files import atomic_write_json
 from nvsaug.geometry import T_to_pose, body_to_camera_pose, interp_positions, pose_to_T
 
 from nvsaug.camcheck import prior_camera, problems
 from nvsaug.geometry import quat_to_matrix
 
 from .config import IngestConfig, IngestError
-from .extrinsics import body_positions, resolve
+from .extrinsics import Extrinsics, body_positions, resolve
 from .images import check_frame, first_frame_size
 from .navmsgs import ned_positions_to_enu, ned_quats_to_enu
 from .outliers import usbl_outliers
 from .source import T_body_camera_from, open_run, resolve_run, find_run_json
+from .streams import FrameSource, RunInput
 from .sync import bracket_flag, enforce_spacing, gate, interpolate, rate_windows, target_distance
-from .writer import REPORT, finalize, fingerprint, is_complete, temp_dir_for, to_jsonable, write_frame, check_out
+from .writer import REPORT, to_jsonable, write_frame
 
 
-def _fingerprint_inputs(run: Path, conf: IngestConfig) -> str:
+def _inputs(run: Path, conf: IngestConfig) -> dict[str, Path | None]:
+    """The files ingest reads: the run (bag / folder), its run.json when outside it, and the optional
+    intrinsics, mounting and mask files; the stage fingerprints their content (:mod:`nvsaug.stage`)."""
     _, path = resolve_run(run)
     rj = find_run_json(run, path)
-    extra = [Path(f) for f in (conf.intrinsics, conf.body_camera, conf.mask) if f and Path(f).is_file()]
-    return fingerprint([path] + ([rj] if rj and not str(rj).startswith(str(path)) else []) + extra)
+    if conf.intrinsics not in (None, "auto") and not Path(conf.intrinsics).is_file():  # named before --out is
+        raise IngestError(f"{conf.intrinsics}: --intrinsics file not found; pass camera.json, an OpenCV "
+                          "calibration YAML or a ROS camera_info YAML, or auto")
+    extra = {k: Path(f) if f and Path(f).is_file() else None
+             for k, f in (("intrinsics", conf.intrinsics), ("body_camera", conf.body_camera), ("mask", conf.mask))}
+    return {"run": path, "run_json": rj if rj and not str(rj).startswith(str(path)) else None, **extra}
 
 
-def main(conf: IngestConfig, run: Path, out: Path, console=None, quiet: bool = False) -> Path:
-    """Ingest ``run`` into the dataset folder ``out``; skip when ``out`` is complete for the same input+config."""
+def _intact(out: Path) -> bool:
+    """A finished ingest whose dataset still reads (its report, poses and images in place)."""
+    from nvsaug.dataset import DatasetError, read_dataset
+
+    if not (out / REPORT).is_file():
+        return False
+    try:
+        read_dataset(out)
+    except DatasetError:
+        return False
+    return True
+
+
+def main(conf: IngestConfig, run: Path, out: Path, console=None, quiet: bool = False, overwrite: bool = False) -> Path:
+    """The ingest stage (:mod:`nvsaug.stage`): ``run`` into the dataset folder ``out``; → ``out``. A finished run
+    with the same input content and config returns at once; an ``out`` made from others is replaced only with
+    ``overwrite``."""
+    from nvsaug import stage
+
     run, out = Path(run), Path(out)
     cfg = conf.to_json()
-    fp = _fingerprint_inputs(run, conf)
-    if is_complete(out, cfg, fp):
+    inputs = _inputs(run, conf)
+    fp = stage.fingerprint(cfg, inputs)
+    if stage.is_finished(out, fp) and _intact(out):
         if not quiet:
             from rich.console import Console
 
             (console or Console()).print(f"ingest: {out} is complete for this run and config; skipping")
         return out
-    check_out(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = temp_dir_for(out)
-    try:
-        rep = _ingest(conf, run, out, tmp, cfg, fp, console, quiet)
-        finalize(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+    rep: dict = {}
+
+    def build(dst: Path) -> None:
+        (dst / "images").mkdir(parents=True)
+        rep.update(_ingest(conf, run, out, dst, cfg, fp[:16], console, quiet))
+
+    stage.run("ingest", out, cfg, inputs, build, overwrite=overwrite, check=_intact)
     if not quiet:
         from .report import print_report
 
@@ -71,11 +95,33 @@ def main(conf: IngestConfig, run: Path, out: Path, console=None, quiet: bool = F
     return out
 
 
-def _ingest(conf: IngestConfig, run: Path, out: Path, tmp: Path, cfg: dict, fp: str, console, quiet: bool) -> dict:
-    from rich.progress import Progress
+@dataclass
+class _Prepared:
+    """The opened run with its z reference, extrinsics and checked intrinsics."""
 
-    rin, rj = open_run(run, conf)
-    where_rj = str(rj) if rj else "run.json"
+    rin: RunInput
+    rj: Path | None
+    seabed_z: float | None
+    ex: Extrinsics
+    camera: Camera
+    cam_src: str
+
+
+@dataclass
+class _Selection:
+    """The frames kept (indices into the frame source, stamps, image names) and what happened to the others."""
+
+    idx: np.ndarray
+    t: np.ndarray
+    names: list[str]
+    dropped: dict[str, int]
+    corrupt: list[dict]
+    gaps: dict[str, np.ndarray]
+    n_windows_total: int
+
+
+def _seabed_z(conf: IngestConfig, rin: RunInput, run: Path, where_rj: str) -> float | None:
+    """World z of the seabed for an altimeter run (``--seabed-z`` or run.json); None for a depth run."""
     seabed_z = None
     if rin.z_kind == "altimeter":
         seabed_z = conf.seabed_z if conf.seabed_z is not None else rin.run_meta.get("seabed_z")
@@ -86,16 +132,11 @@ def _ingest(conf: IngestConfig, run: Path, out: Path, tmp: Path, cfg: dict, fp: 
             seabed_z = float(seabed_z)
         except (TypeError, ValueError):
             raise IngestError(f"{where_rj}, field 'seabed_z': expected a number, got {seabed_z!r}") from None
-    if conf.nav_frame == "ned":
-        rin.compass.values = ned_quats_to_enu(rin.compass.values)
-        if not rin.position_type.endswith("NavSatFix"):
-            rin.usbl.values = ned_positions_to_enu(rin.usbl.values)
-    if rin.usbl.values.shape[1] < 4:  # CSV logs: no covariance
-        rin.usbl.values = np.column_stack([rin.usbl.values[:, :2], -np.ones((len(rin.usbl.t_ns), 2))])
-    ex = resolve(conf.body_camera, conf.body_frame, rin.tf, rin.camera_frame, T_body_camera_from(rin.run_meta, where_rj),
-                 where_rj, conf.position_frame or rin.position_frame, conf.position_frame is not None)
-    T_bc = ex.T_body_camera
-    rin.warnings.extend(ex.warnings)
+    return seabed_z
+
+
+def _intrinsics(conf: IngestConfig, rin: RunInput) -> tuple[Camera, str]:
+    """The camera (``--intrinsics`` auto / FILE, else the run's) and where it came from, checked for plausibility."""
     size = first_frame_size(rin.frames)
     if conf.intrinsics == "auto":
         if size is None:
@@ -118,28 +159,32 @@ def _ingest(conf: IngestConfig, run: Path, out: Path, tmp: Path, cfg: dict, fp: 
         raise IngestError(f"{cam_src}: implausible intrinsics: {'; '.join(bad)}. Fix the calibration, pass "
                           "--intrinsics FILE calibrated for these frames, or --intrinsics auto (then "
                           "nvsaug recon --intrinsics auto estimates them)")
+    return camera, cam_src
 
-    # USBL outlier gate, then remove rejected fixes.
-    streams = {"usbl": rin.usbl, "altimeter": rin.altimeter, "compass": rin.compass}  # "altimeter": the z sensor
-    mask, gate_info = usbl_outliers(rin.usbl.t_ns, rin.usbl.values[:, :2], conf.usbl_gate_window,
-                                    conf.usbl_gate_sigma, conf.usbl_gate_min_m)
-    rejected_t = rin.usbl.t_ns[mask]
-    gate_info["t_ns"] = rejected_t.tolist()
-    rin.usbl.subset(~mask)
-    if len(rin.usbl.t_ns) == 0:
-        raise IngestError(f"{rin.usbl.source}: every USBL fix was rejected as an outlier")
 
-    fr = rin.frames
-    reasons, gaps = gate(fr.t_ns, streams, int(round(conf.max_gap_s * 1e9)))
-    usable = np.array([r is None for r in reasons], dtype=bool)
-    dropped: dict[str, int] = {}
-    for r in reasons:
-        if r is not None:
-            dropped[r] = dropped.get(r, 0) + 1
-    windows = rate_windows(fr.t_ns, usable, conf.rate)
-    n_windows_total = int(np.ceil((fr.t_ns[-1] - fr.t_ns[0]) * conf.rate / 1e9 - 0.5 - 1e-9)) + 1
+def _prepare(conf: IngestConfig, run: Path) -> _Prepared:
+    """Open the run, convert NED logs to ENU, resolve the extrinsics and check the intrinsics."""
+    rin, rj = open_run(run, conf)
+    where_rj = str(rj) if rj else "run.json"
+    seabed_z = _seabed_z(conf, rin, run, where_rj)
+    if conf.nav_frame == "ned":
+        rin.compass.values = ned_quats_to_enu(rin.compass.values)
+        if not rin.position_type.endswith("NavSatFix"):
+            rin.usbl.values = ned_positions_to_enu(rin.usbl.values)
+    if rin.usbl.values.shape[1] < 4:  # CSV logs: no covariance
+        rin.usbl.values = np.column_stack([rin.usbl.values[:, :2], -np.ones((len(rin.usbl.t_ns), 2))])
+    ex = resolve(conf.body_camera, conf.body_frame, rin.tf, rin.camera_frame, T_body_camera_from(rin.run_meta, where_rj),
+                 where_rj, conf.position_frame or rin.position_frame, conf.position_frame is not None)
+    rin.warnings.extend(ex.warnings)
+    camera, cam_src = _intrinsics(conf, rin)
+    return _Prepared(rin, rj, seabed_z, ex, camera, cam_src)
 
-    # Fetch the best candidate of each window; fall back to the next one when a frame is corrupt.
+
+def _fetch_frames(fr: FrameSource, windows: list, camera: Camera, tmp: Path, console,
+                  quiet: bool) -> tuple[dict[int, str], list[dict]]:
+    """Write the best candidate of each rate window; fall back to the next one when a frame is corrupt."""
+    from rich.progress import Progress
+
     kept: dict[int, str] = {}
     corrupt: list[dict] = []
     pos = [0] * len(windows)
@@ -167,6 +212,22 @@ def _ingest(conf: IngestConfig, run: Path, out: Path, tmp: Path, cfg: dict, fp: 
             if lost:  # the source did not return a requested frame
                 raise IngestError(f"{fr.source}: frame t_ns={int(fr.t_ns[lost[0]])} could not be read back; "
                                   "the input changed during ingest or is damaged")
+    return kept, corrupt
+
+
+def _select_frames(conf: IngestConfig, run: Path, fr: FrameSource, streams: dict, camera: Camera, tmp: Path,
+                   console, quiet: bool) -> _Selection:
+    """Sync the frames to the sensors, sample them at ``conf.rate``, write them and enforce the spacing."""
+    reasons, gaps = gate(fr.t_ns, streams, int(round(conf.max_gap_s * 1e9)))
+    usable = np.array([r is None for r in reasons], dtype=bool)
+    dropped: dict[str, int] = {}
+    for r in reasons:
+        if r is not None:
+            dropped[r] = dropped.get(r, 0) + 1
+    windows = rate_windows(fr.t_ns, usable, conf.rate)
+    n_windows_total = int(np.ceil((fr.t_ns[-1] - fr.t_ns[0]) * conf.rate / 1e9 - 0.5 - 1e-9)) + 1
+
+    kept, corrupt = _fetch_frames(fr, windows, camera, tmp, console, quiet)
     if corrupt:
         dropped["corrupt_image"] = len(corrupt)
     idx = np.array(sorted(kept), dtype=np.int64)
@@ -179,14 +240,12 @@ def _ingest(conf: IngestConfig, run: Path, out: Path, tmp: Path, cfg: dict, fp: 
                           f"topics/logs overlap in time, or raise --max-gap (now {conf.max_gap_s} s)")
     t = fr.t_ns[idx]
     names = [kept[int(i)] for i in idx]
+    return _Selection(idx, t, names, dropped, corrupt, gaps, n_windows_total)
 
-    vals = interpolate(t, streams)
-    z = vals["altimeter"] + seabed_z if rin.z_kind == "altimeter" else -vals["altimeter"]
-    p_body = np.column_stack([body_positions(vals["usbl"], quat_to_matrix(vals["compass"]), ex.t_body_position), z])
-    T_wc = body_to_camera_pose(pose_to_T(p_body, vals["compass"]), T_bc)
-    pos_c, q_c = T_to_pose(T_wc)
-    poses = Poses(names, t, pos_c, q_c)
 
+def _sensor_columns(rin: RunInput, sel: _Selection, vals: dict, rejected_t: np.ndarray) -> dict:
+    """``sensors.csv`` columns: the sensor values at each kept frame, their age (``*_dt_ns``) and flags."""
+    t, idx, gaps = sel.t, sel.idx, sel.gaps
     flags = []
     f_out = bracket_flag(t, rin.usbl.t_ns, rejected_t)
     c_norm = rin.compass.flags.get("normalised", np.zeros(len(rin.compass.t_ns), bool))
@@ -196,7 +255,7 @@ def _ingest(conf: IngestConfig, run: Path, out: Path, tmp: Path, cfg: dict, fp: 
     q = vals["compass"]
     zcol = "altimeter_range" if rin.z_kind == "altimeter" else "depth_m"
     cols = {
-        "image": names, "t_ns": t.tolist(),
+        "image": sel.names, "t_ns": t.tolist(),
         "usbl_x": vals["usbl"][:, 0].tolist(), "usbl_y": vals["usbl"][:, 1].tolist(),
         zcol: vals["altimeter"].tolist(),
         "compass_qw": q[:, 0].tolist(), "compass_qx": q[:, 1].tolist(), "compass_qy": q[:, 2].tolist(),
@@ -208,17 +267,53 @@ def _ingest(conf: IngestConfig, run: Path, out: Path, tmp: Path, cfg: dict, fp: 
     if len(std) and np.all(std > 0):  # per-fix position sigma (covariance): recon's alignment weight
         s_xy = interp_positions(t, rin.usbl.t_ns, std)
         cols["usbl_std_x"], cols["usbl_std_y"] = s_xy[:, 0].tolist(), s_xy[:, 1].tolist()
-    write_sensors_csv(tmp / "sensors.csv", cols)
-    mask_info = _write_mask(conf, tmp, names, camera)
+    return cols
+
+
+def _write_dataset(conf: IngestConfig, run: Path, out: Path, tmp: Path, p: _Prepared, sel: _Selection,
+                   streams: dict, rejected_t: np.ndarray) -> dict | None:
+    """Poses at the kept frames, ``sensors.csv``, the mask and ``dataset.json`` into ``tmp``; returns the mask info."""
+    rin, ex, t, names = p.rin, p.ex, sel.t, sel.names
+    vals = interpolate(t, streams)
+    z = vals["altimeter"] + p.seabed_z if rin.z_kind == "altimeter" else -vals["altimeter"]
+    p_body = np.column_stack([body_positions(vals["usbl"], quat_to_matrix(vals["compass"]), ex.t_body_position), z])
+    T_wc = body_to_camera_pose(pose_to_T(p_body, vals["compass"]), ex.T_body_camera)
+    pos_c, q_c = T_to_pose(T_wc)
+    poses = Poses(names, t, pos_c, q_c)
+
+    write_sensors_csv(tmp / "sensors.csv", _sensor_columns(rin, sel, vals, rejected_t))
+    mask_info = _write_mask(conf, tmp, names, p.camera)
     meta = DatasetMeta(
-        name=out.name, kind="camera", camera=camera, T_body_camera=T_bc,
+        name=out.name, kind="camera", camera=p.camera, T_body_camera=ex.T_body_camera,
         provenance={"source_run": str(Path(run).resolve()), "input": rin.path, "input_kind": rin.kind,
-                    "stage": "ingest", "seabed_z": seabed_z, "intrinsics_from": cam_src,
+                    "stage": "ingest", "seabed_z": p.seabed_z, "intrinsics_from": p.cam_src,
                     "extrinsics_from": ex.source, "lever_arm_m": ex.lever_arm().tolist(), "z_from": rin.z_kind,
                     "nav_frame": conf.nav_frame, **({"geo_origin": list(rin.geo_origin)} if rin.geo_origin else {}),
                     **({"mask": {k: v for k, v in mask_info.items() if k != "config"}} if mask_info else {})},
     )
     write_dataset_files(tmp, meta, poses)
+    return mask_info
+
+
+def _ingest(conf: IngestConfig, run: Path, out: Path, tmp: Path, cfg: dict, fp: str, console, quiet: bool) -> dict:
+    """Read and check the run, select and write the frames, poses and sensors into ``tmp``; returns the report."""
+    p = _prepare(conf, run)
+    rin, rj, ex, seabed_z, cam_src = p.rin, p.rj, p.ex, p.seabed_z, p.cam_src
+
+    # USBL outlier gate, then remove rejected fixes.
+    streams = {"usbl": rin.usbl, "altimeter": rin.altimeter, "compass": rin.compass}  # "altimeter": the z sensor
+    mask, gate_info = usbl_outliers(rin.usbl.t_ns, rin.usbl.values[:, :2], conf.usbl_gate_window,
+                                    conf.usbl_gate_sigma, conf.usbl_gate_min_m)
+    rejected_t = rin.usbl.t_ns[mask]
+    gate_info["t_ns"] = rejected_t.tolist()
+    rin.usbl.subset(~mask)
+    if len(rin.usbl.t_ns) == 0:
+        raise IngestError(f"{rin.usbl.source}: every USBL fix was rejected as an outlier")
+
+    fr = rin.frames
+    sel = _select_frames(conf, run, fr, streams, p.camera, tmp, console, quiet)
+    idx, t, dropped = sel.idx, sel.t, sel.dropped
+    mask_info = _write_dataset(conf, run, out, tmp, p, sel, streams, rejected_t)
 
     all_t = np.concatenate([fr.t_ns] + [s.t_ns for s in streams.values()])
     rep = {
@@ -235,8 +330,8 @@ def _ingest(conf: IngestConfig, run: Path, out: Path, tmp: Path, cfg: dict, fp: 
                                       "camera_frame": rin.camera_frame, "body_frame": conf.body_frame},
         "frames": {"read": fr.read, "kept": len(idx), "dropped": dropped,
                    "not_selected_by_rate": int(fr.read - len(idx) - sum(dropped.values())),
-                   "rate_windows_without_frame": int(n_windows_total - len(idx)),
-                   "notes": fr.notes, "corrupt": corrupt},
+                   "rate_windows_without_frame": int(sel.n_windows_total - len(idx)),
+                   "notes": fr.notes, "corrupt": sel.corrupt},
         "camera_stream": {"source": fr.source, "read": fr.read, "rate_hz": fr.rate_hz()},
         "sensors": {s.name: {"source": s.source, "read": s.read, "used": int(len(s.t_ns)), "rate_hz": s.rate_hz(),
                         "skipped": s.skipped, "notes": s.notes} for n, s in streams.items()},

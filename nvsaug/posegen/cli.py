@@ -72,7 +72,7 @@ def posegen(
     clearance: float = OPT["clearance"], max_unmapped: float = OPT["max_unmapped"],
     max_range: float = OPT["max_range"], seabed_z: float = OPT["seabed_z"], surface_z: float = OPT["surface_z"],
     voxel: float = OPT["voxel"], orientation: str = OPT["orientation"], rotation_deg: float = OPT["rotation_deg"],
-    overwrite: bool = typer.Option(False, "--overwrite", help="recompute even when OUT matches the arguments"),
+    overwrite: bool = typer.Option(False, "--overwrite", help="replace an OUT made from other inputs/options"),
 ) -> None:
     """New poses from DATASET's poses (orientation by --orientation), rejected and counted by reason; writes the
     poses with their source frame (column source_image) and the orientation applied (orientation, rot_*_deg)."""

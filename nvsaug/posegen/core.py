@@ -30,7 +30,8 @@ from pathlib import Path
 import numpy as np
 
 from nvsaug.errors import ConfigError, NvsaugError
-from nvsaug.dataset import Camera, DatasetError, Poses, atomic_write_json, read_dataset, write_poses_csv
+from nvsaug.dataset import Camera, DatasetError, Poses, read_dataset, write_poses_csv
+from nvsaug.files import atomic_write_json
 from nvsaug.geometry import matrix_to_quat
 from nvsaug.posegen.orientation import DEFAULT_ORIENTATION, applied_rotvec_deg, assign, orient, parse_mixture
 from nvsaug.posegen.structure import PointStructure, Structure, pixel_rays, points_from_field
@@ -148,8 +149,48 @@ def generate_poses(conf: PosegenConfig, poses: Poses, camera: Camera, structure:
 
     _, d_src, _ = _probe(structure, C, R, rays_c, max_range)
 
+    cand = _candidates(conf, rng, C, axis, d_src)
+    n = len(cand.src)
+    cs, cc = cand.src, cand.centres
+    targets = C + d_src[:, None] * axis  # the point each source centred on (NaN where its standoff is unknown)
+    rng_o = np.random.default_rng([conf.seed, 1])  # its own stream: the keep policy draws as before
+    asked = assign(parse_mixture(conf.orientation), n, rng_o)
+    Rc, policy = orient(asked, R[cs], cc, targets[cs], conf.rotation_deg, rng_o)
+
+    reason, d_new = _reject_candidates(conf, structure, cand, Rc, C, lo, hi, seabed, rays_c, max_range)
+    ok = np.flatnonzero(reason == "") if n else np.zeros(0, int)
+    counts = {"candidates": int(n), **{r: int(np.sum(reason == r)) for r in REASONS}, "accepted": int(len(ok))}
+    if conf.count is not None and len(ok) > conf.count:
+        ok = np.sort(rng.choice(ok, size=conf.count, replace=False))
+    counts["capped"] = counts["accepted"] - int(len(ok))
+    counts["written"] = int(len(ok))
+
+    out, extra = _accepted_table(src, R, cand, Rc, policy, d_new, ok)
+    counts["aim_fallback"] = int(np.sum((asked == "aim") & (policy != "aim")))
+    info = {"orientation_asked": {k: int(np.sum(asked == k)) for k in ("keep", "aim", "perturb")},
+            "seabed_z": float(seabed), "surface_z": conf.surface_z, "max_range": max_range,
+            "volume_lo": lo.tolist(), "volume_hi": hi.tolist(), "source_poses": len(src),
+            "source_standoff_median": float(np.nanmedian(d_src)) if np.isfinite(d_src).any() else None}
+    return PosegenResult(out, extra, counts, info)
+
+
+@dataclass
+class _Candidates:
+    """The candidate poses before orientation, one entry per (source pose, variation)."""
+
+    src: np.ndarray            #: index of the source pose
+    var: list[int]             #: index of the variation within its source pose
+    depth_offset: list[float]
+    shift: list[float]         #: standoff shift along the optical axis (metres, positive = farther)
+    unknown: list[bool]        #: a standoff scale of a source whose standoff is unknown
+    centres: np.ndarray        #: (N, 3) camera centres
+
+
+def _candidates(conf: PosegenConfig, rng: np.random.Generator, C: np.ndarray, axis: np.ndarray,
+                d_src: np.ndarray) -> _Candidates:
+    """Each source pose's variations (drawn from ``rng`` in source order) as moved camera centres."""
     cand_src, cand_var, cand_dd, cand_shift, cand_c, cand_unknown = [], [], [], [], [], []
-    for i in range(len(src)):
+    for i in range(len(C)):
         for k, (dd, kind, val) in enumerate(_variations(conf, rng)):
             if kind == "offset":
                 shift, unknown = val, False
@@ -164,14 +205,19 @@ def generate_poses(conf: PosegenConfig, poses: Poses, camera: Camera, structure:
             cand_shift.append(shift)
             cand_unknown.append(unknown)
             cand_c.append(C[i] - dd * np.array([0.0, 0.0, 1.0]) - shift * axis[i])
-    n = len(cand_src)
-    cs = np.asarray(cand_src, int)
-    cc = np.asarray(cand_c, float).reshape(-1, 3)
+    return _Candidates(np.asarray(cand_src, int), cand_var, cand_dd, cand_shift, cand_unknown,
+                       np.asarray(cand_c, float).reshape(-1, 3))
+
+
+def _reject_candidates(conf: PosegenConfig, structure: Structure, cand: _Candidates, Rc: np.ndarray, C: np.ndarray,
+                       lo: np.ndarray, hi: np.ndarray, seabed: float, rays_c: np.ndarray,
+                       max_range: float) -> tuple[np.ndarray, np.ndarray]:
+    """(first failing test per candidate, "" when it passes all; measured standoff of those that reach the probe
+    tests, NaN for the others)."""
+    cs, cc = cand.src, cand.centres
+    n = len(cs)
     reason = np.full(n, "", dtype=object)
-    targets = C + d_src[:, None] * axis  # the point each source centred on (NaN where its standoff is unknown)
-    rng_o = np.random.default_rng([conf.seed, 1])  # its own stream: the keep policy draws as before
-    asked = assign(parse_mixture(conf.orientation), n, rng_o)
-    Rc, policy = orient(asked, R[cs], cc, targets[cs], conf.rotation_deg, rng_o)
+    d_new = np.full(n, np.nan)
 
     def reject(mask: np.ndarray, why: str):
         m = mask & (reason == "")
@@ -196,40 +242,34 @@ def generate_poses(conf: PosegenConfig, poses: Poses, camera: Camera, structure:
             t_seg[moved] = structure.cast(C[cs[live]][moved], seg[moved] / L[moved, None])
         inside[live] |= t_seg < L
         reject((near < conf.clearance) | inside, "too_close")
-        reject(np.asarray(cand_unknown, bool), "standoff_unknown")
-        d_new = np.full(n, np.nan)
+        reject(np.asarray(cand.unknown, bool), "standoff_unknown")
         d_new[live] = med
         miss_frac = np.zeros(n)
         miss_frac[live] = 1.0 - hit.mean(axis=1)
         reject(miss_frac > conf.max_unmapped, "unmapped_view")
-    ok = np.flatnonzero(reason == "") if n else np.zeros(0, int)
-    counts = {"candidates": int(n), **{r: int(np.sum(reason == r)) for r in REASONS}, "accepted": int(len(ok))}
-    if conf.count is not None and len(ok) > conf.count:
-        ok = np.sort(rng.choice(ok, size=conf.count, replace=False))
-    counts["capped"] = counts["accepted"] - int(len(ok))
-    counts["written"] = int(len(ok))
+    return reason, d_new
 
+
+def _accepted_table(src: Poses, R: np.ndarray, cand: _Candidates, Rc: np.ndarray, policy: np.ndarray,
+                    d_new: np.ndarray, ok: np.ndarray) -> tuple[Poses, dict[str, list]]:
+    """The accepted candidates ``ok`` as poses (named ``<source stem>_vNN.png``) and their extra columns."""
+    cs, cc = cand.src, cand.centres
     names = []
     for j in ok:
         stem = Path(src.images[cs[j]]).stem
-        names.append(f"{stem}_v{cand_var[j]:02d}.png")
+        names.append(f"{stem}_v{cand.var[j]:02d}.png")
     out = Poses(names, src.t_ns[cs[ok]], cc[ok], matrix_to_quat(Rc[ok]) if len(ok) else np.zeros((0, 4)))
     rv = applied_rotvec_deg(R[cs[ok]], Rc[ok]) if len(ok) else np.zeros((0, 3))
     extra = {
         "source_image": [src.images[cs[j]] for j in ok],
-        "depth_offset": [_fmt(cand_dd[j]) for j in ok],
-        "standoff_shift": [_fmt(cand_shift[j]) for j in ok],
+        "depth_offset": [_fmt(cand.depth_offset[j]) for j in ok],
+        "standoff_shift": [_fmt(cand.shift[j]) for j in ok],
         "standoff_m": [_fmt(d_new[j]) for j in ok],
         "orientation": [str(policy[j]) for j in ok],
         "rotation_deg": [_fmt(v) for v in np.linalg.norm(rv, axis=1)],
         **{f"rot_{a}_deg": [_fmt(v) for v in rv[:, k]] for k, a in enumerate("xyz")},
     }
-    counts["aim_fallback"] = int(np.sum((asked == "aim") & (policy != "aim")))
-    info = {"orientation_asked": {k: int(np.sum(asked == k)) for k in ("keep", "aim", "perturb")},
-            "seabed_z": float(seabed), "surface_z": conf.surface_z, "max_range": max_range,
-            "volume_lo": lo.tolist(), "volume_hi": hi.tolist(), "source_poses": len(src),
-            "source_standoff_median": float(np.nanmedian(d_src)) if np.isfinite(d_src).any() else None}
-    return PosegenResult(out, extra, counts, info)
+    return out, extra
 
 
 def _fmt(v: float) -> str:
@@ -261,10 +301,32 @@ def load_structure(poses: Poses | None = None, mesh: Path | None = None, points:
                           digest=getattr(renderer, "digest", ""))
 
 
+def _finished(out: Path, report_path: Path, key: str, overwrite: bool) -> bool:
+    """True when ``out`` is this run; raises when it is another and ``overwrite`` is not given."""
+    if not out.exists() and not report_path.exists():
+        return False
+    try:
+        same = json.loads(report_path.read_text()).get("params_hash") == key if report_path.is_file() else False
+    except (json.JSONDecodeError, OSError):
+        same = False
+    if same and out.is_file():
+        return True
+    if not overwrite:
+        from nvsaug.stage import StageError
+
+        raise StageError(out, "holds poses made from other inputs or options; use a new --out or pass "
+                         "--overwrite to replace them")
+    return False
+
+
 def main(conf: PosegenConfig, dataset: Path, out: Path, mesh: Path | None = None, points: Path | None = None,
          field: Path | None = None, voxel: float | None = None, overwrite: bool = False) -> Path:
     """Write ``out`` (poses CSV + columns source_image, depth_offset, standoff_shift, standoff_m) and
-    ``out.with_suffix('.json')`` (parameters, structure, counts by reason). Skips when already done."""
+    ``out.with_suffix('.json')`` (parameters, structure, counts by reason).
+
+    The stage rule of :mod:`nvsaug.stage` for a file output: a finished run with the same fingerprint (config +
+    input content, ``params_hash``) returns at once; an ``out`` made from other inputs is replaced only with
+    ``overwrite``."""
     dataset, out = Path(dataset), Path(out)
     ds = read_dataset(dataset, check_images=False)
     struct_src = mesh or points or field
@@ -275,12 +337,8 @@ def main(conf: PosegenConfig, dataset: Path, out: Path, mesh: Path | None = None
                        "points" if points else "field"},
                       {"dataset": [dataset / "dataset.json", dataset / "poses.csv"], "structure": struct_src})
     report_path = out.with_suffix(".json")
-    if not overwrite and out.is_file() and report_path.is_file():
-        try:
-            if json.loads(report_path.read_text()).get("params_hash") == key:
-                return out
-        except json.JSONDecodeError:
-            pass
+    if _finished(out, report_path, key, overwrite):
+        return out
     structure = load_structure(ds.poses, mesh=mesh, points=points, field=field, voxel=voxel)
     res = generate_poses(conf, ds.poses, ds.meta.camera, structure)
     if res.counts["written"] == 0:

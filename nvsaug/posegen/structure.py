@@ -19,7 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from nvsaug.errors import NvsaugError
-from nvsaug.dataset import Camera, DatasetError, file_digest  # noqa: F401  (re-exported)
+from nvsaug.dataset import Camera, DatasetError  # noqa: F401  (re-exported)
+from nvsaug.files import file_digest
 
 
 class Structure:

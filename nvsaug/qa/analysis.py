@@ -11,8 +11,8 @@ import numpy as np
 
 from nvsaug.dataset import Camera
 from nvsaug.geometry import quat_angle_deg, quat_to_matrix
-from nvsaug.qa import metrics as M
-from nvsaug.qa.config import QAConfig
+from nvsaug import metrics as M
+from nvsaug.qa.config import FlagConfig, QAConfig
 from nvsaug.qa.inputs import QADataset, Recon, find_number, find_value, flatten, render
 
 
@@ -451,136 +451,23 @@ def image_statistics(dsets: list[QADataset], conf: QAConfig, n_gallery: int = 6)
 def flags(dsets: list[QADataset], stats: dict, fid: dict, renderer, conf: QAConfig) -> dict:
     fc = conf.flags
     items: list[dict] = []
-
-    def add(ds, image, kind, reason, value=None, threshold=None):
-        items.append({"dataset": ds, "image": image, "flag": kind, "reason": reason,
-                      "value": None if value is None else float(value),
-                      "threshold": None if threshold is None else float(threshold)})
-
+    add = _flag_adder(items)
     field_checked: dict[str, int] = {}
     unconfirmed: dict[str, int] = {}     # per dataset: min_trust ≤ trust < unconfirmed_trust (counted, not flagged)
     for q in dsets:
         st = stats["datasets"][q.label]
         per = st["_per"]
-        names = q.names
         if q.kind == "nvs":
-            trust = q.stat("trust")
-            if trust is not None:
-                for i in np.flatnonzero(trust < fc.min_trust):
-                    add(q.label, names[i], "low_trust",
-                        f"trust {trust[i]:.3f} < {fc.min_trust} ({q.stats_source['trust']}): likely below 20 dB; "
-                        "most of the rendered surface was not seen by ≥ 2 training views from as near and a "
-                        "comparable angle", trust[i], fc.min_trust)
-                unconfirmed[q.label] = int(((trust >= fc.min_trust) & (trust < fc.unconfirmed_trust)).sum())
-            conf_col = q.stat("confidence") if trust is None or not np.isfinite(trust).any() else None
-            if conf_col is not None:
-                for i in np.flatnonzero(conf_col < fc.min_confidence):
-                    add(q.label, names[i], "low_confidence",
-                        f"confidence {conf_col[i]:.3f} < {fc.min_confidence} ({q.stats_source['confidence']})",
-                        conf_col[i], fc.min_confidence)
-            # the generator's own low-confidence marks (render-views --low-confidence flag: its --min-trust cut) only
-            # where there is no trust column: with one, the two trust tiers above decide
-            marks = trust is None or not np.isfinite(trust).any()
-            if marks:
-                for n in sorted(q.low_confidence_listed & set(names)):  # low_confidence.txt / flagged.txt
-                    add(q.label, n, "low_confidence", "listed by the generator (low_confidence.txt/flagged.txt)")
-            acc = q.stat("accumulation")
-            if acc is not None:
-                for i in np.flatnonzero(acc < fc.min_accumulation):
-                    add(q.label, names[i], "near_empty",
-                        f"mean accumulation {acc[i]:.3f} < {fc.min_accumulation}", acc[i], fc.min_accumulation)
-            lowc = q.stat("low_confidence")
-            if lowc is not None and marks:
-                for i in np.flatnonzero(lowc >= 0.5):
-                    add(q.label, names[i], "low_confidence",
-                        f"marked low-confidence by the generator (column '{q.stats_source['low_confidence']}')")
-            rel = q.stat("depth_spread")
-            rel_src = q.stats_source.get("depth_spread")
-            if rel is None and q.stat("depth_std") is not None:
-                ref = q.stat("depth") if q.stat("depth") is not None else q.stat("standoff")
-                if ref is not None:
-                    rel = q.stat("depth_std") / np.where(ref > 0, ref, np.nan)
-                    rel_src = f"{q.stats_source['depth_std']} / depth"
-            if rel is not None:
-                for i in np.flatnonzero(rel > fc.max_depth_spread):
-                    add(q.label, names[i], "floaters", f"relative depth spread {rel[i]:.2f} > "
-                        f"{fc.max_depth_spread} ({rel_src})", rel[i], fc.max_depth_spread)
-            fmap = per.get("floater_map")
-            flo = q.stat("floater")
-            if fmap is not None:
-                # the depth-only test flags real near structure too (a pillar before the seabed); where the
-                # generator wrote a per-image floater share (render-views: near AND unsupported by the training
-                # views, nvsaug.render.trust) that column decides instead
-                depth_only = np.ones(len(fmap), bool) if flo is None else ~np.isfinite(flo)
-                for i in np.flatnonzero((fmap > fc.floater_near_fraction) & depth_only):
-                    add(q.label, names[i], "floaters", f"depth map: {fmap[i]:.1%} of pixels nearer than "
-                        f"{fc.floater_depth_ratio}× the median depth", fmap[i], fc.floater_near_fraction)
-            if flo is not None:
-                for i in np.flatnonzero(flo > fc.max_floater_share):
-                    add(q.label, names[i], "floaters",
-                        f"floater share {flo[i]:.3f} > {fc.max_floater_share} (column {q.stats_source['floater']}: "
-                        "near pixels that no training view saw as a surface)",
-                        flo[i], fc.max_floater_share)
+            n_unconfirmed = _generated_column_flags(q, per, fc, add)
+            if n_unconfirmed is not None:
+                unconfirmed[q.label] = n_unconfirmed
             if renderer is not None and q.stat("accumulation") is None and q.stat("confidence") is None:
-                idx = even_subsample(len(names), conf.field_check_max_frames)
-                cam = _scaled_camera(q.ds.meta.camera, conf.field_check_width)
-                T = q.ds.poses.matrices()
-                for i in idx:
-                    r = render(renderer, T[i], cam)
-                    if r["accumulation"] is not None and r["accumulation"].mean() < fc.min_accumulation:
-                        add(q.label, names[i], "near_empty", f"field re-render: mean accumulation "
-                            f"{r['accumulation'].mean():.3f} < {fc.min_accumulation}",
-                            r["accumulation"].mean(), fc.min_accumulation)
-                    ff = floater_fraction(r, conf)
-                    if ff is not None and ff > fc.floater_near_fraction:
-                        add(q.label, names[i], "floaters", f"field re-render: {ff:.1%} of pixels nearer than "
-                            f"{fc.floater_depth_ratio}× median depth", ff, fc.floater_near_fraction)
-                field_checked[q.label] = len(idx)
-        flat = per["contrast"] < fc.min_contrast
-        for i in np.flatnonzero(flat):
-            add(q.label, names[i], "near_empty", f"flat image: luma std {per['contrast'][i]:.4f} < {fc.min_contrast}",
-                per["contrast"][i], fc.min_contrast)
-        if q.kind == "camera":
-            sh = per["sharpness"]
-            med = np.nanmedian(sh) if np.isfinite(sh).any() else np.nan
-            if np.isfinite(med) and med > 0:
-                thr = fc.blur_ratio * med
-                for i in np.flatnonzero(sh < thr):
-                    if flat[i]:
-                        continue
-                    add(q.label, names[i], "blurred",
-                        f"sharpness {sh[i]:.1f} < {fc.blur_ratio}× dataset median {med:.1f}", sh[i], thr)
-        hk = sorted(st["_hashes"])
-        pairs = M.near_duplicates([st["_hashes"][k] for k in hk], fc.duplicate_max_hamming)
-        dup_of: dict[int, tuple[int, int]] = {}
-        th = st["_thumbs"]
-        for a, b, d in pairs:
-            ia, ib = hk[a], hk[b]
-            mad = float(np.abs(th[ia].astype(np.float32) - th[ib]).mean())
-            if ib not in dup_of and mad <= fc.duplicate_max_mad:
-                dup_of[ib] = (ia, d, mad)
-        for ib, (ia, d, mad) in sorted(dup_of.items()):
-            add(q.label, names[ib], "duplicate", f"near-duplicate of {names[ia]} (pHash distance {d} ≤ "
-                f"{fc.duplicate_max_hamming}, mean |Δ| {mad:.2f} ≤ {fc.duplicate_max_mad} grey levels)", mad,
-                fc.duplicate_max_mad)
+                field_checked[q.label] = _field_rerender_flags(q, renderer, conf, add)
+        _image_flags(q, per, fc, add)
+        _duplicate_flags(q, st, fc, add)
     if fid.get("available"):
-        for r in fid["frames"]:
-            lab = f"field@{r['dataset']}"
-            if r["accumulation"] is not None and r["accumulation"] < fc.min_accumulation:
-                add(lab, r["image"], "near_empty", f"render at this real frame: mean accumulation "
-                    f"{r['accumulation']:.3f} < {fc.min_accumulation}", r["accumulation"], fc.min_accumulation)
-            if r["floater_fraction"] is not None and r["floater_fraction"] > fc.floater_near_fraction:
-                add(lab, r["image"], "floaters", f"render at this real frame: {r['floater_fraction']:.1%} of pixels "
-                    f"nearer than {fc.floater_depth_ratio}× median depth", r["floater_fraction"],
-                    fc.floater_near_fraction)
-    merged: dict[tuple, dict] = {}
-    for f in items:
-        key = (f["dataset"], f["image"], f["flag"])
-        if key in merged:
-            merged[key]["reason"] += "; " + f["reason"]
-        else:
-            merged[key] = f
-    items = list(merged.values())
+        _fidelity_frame_flags(fid, fc, add)
+    items = _merge_flags(items)
     per_ds = {}
     for q in dsets:
         mine = [f for f in items if f["dataset"] == q.label]
@@ -592,6 +479,171 @@ def flags(dsets: list[QADataset], stats: dict, fid: dict, renderer, conf: QAConf
                            "unconfirmed_images": unconfirmed.get(q.label),
                            "stats_columns": dict(q.stats_source)}
     return {"items": items, "count": len(items), "datasets": per_ds, "field_checked": field_checked}
+
+
+def _flag_adder(items: list[dict]) -> Callable:
+    """``add(ds, image, kind, reason, value=None, threshold=None)``: append one flag record to ``items``."""
+
+    def add(ds, image, kind, reason, value=None, threshold=None):
+        items.append({"dataset": ds, "image": image, "flag": kind, "reason": reason,
+                      "value": None if value is None else float(value),
+                      "threshold": None if threshold is None else float(threshold)})
+
+    return add
+
+
+def _generated_column_flags(q: QADataset, per: dict, fc: FlagConfig, add: Callable) -> int | None:
+    """Flag a generated set from its per-image columns (trust, confidence, accumulation, generator marks, depth
+    spread, floaters); return how many images are unconfirmed but not flagged (None without a trust column)."""
+    names = q.names
+    n_unconfirmed = None
+    trust = q.stat("trust")
+    if trust is not None:
+        for i in np.flatnonzero(trust < fc.min_trust):
+            add(q.label, names[i], "low_trust",
+                f"trust {trust[i]:.3f} < {fc.min_trust} ({q.stats_source['trust']}): likely below 20 dB; "
+                "most of the rendered surface was not seen by ≥ 2 training views from as near and a "
+                "comparable angle", trust[i], fc.min_trust)
+        n_unconfirmed = int(((trust >= fc.min_trust) & (trust < fc.unconfirmed_trust)).sum())
+    conf_col = q.stat("confidence") if trust is None or not np.isfinite(trust).any() else None
+    if conf_col is not None:
+        for i in np.flatnonzero(conf_col < fc.min_confidence):
+            add(q.label, names[i], "low_confidence",
+                f"confidence {conf_col[i]:.3f} < {fc.min_confidence} ({q.stats_source['confidence']})",
+                conf_col[i], fc.min_confidence)
+    # the generator's own low-confidence marks (render-views --low-confidence flag: its --min-trust cut) only
+    # where there is no trust column: with one, the two trust tiers above decide
+    marks = trust is None or not np.isfinite(trust).any()
+    if marks:
+        for n in sorted(q.low_confidence_listed & set(names)):  # low_confidence.txt / flagged.txt
+            add(q.label, n, "low_confidence", "listed by the generator (low_confidence.txt/flagged.txt)")
+    acc = q.stat("accumulation")
+    if acc is not None:
+        for i in np.flatnonzero(acc < fc.min_accumulation):
+            add(q.label, names[i], "near_empty",
+                f"mean accumulation {acc[i]:.3f} < {fc.min_accumulation}", acc[i], fc.min_accumulation)
+    lowc = q.stat("low_confidence")
+    if lowc is not None and marks:
+        for i in np.flatnonzero(lowc >= 0.5):
+            add(q.label, names[i], "low_confidence",
+                f"marked low-confidence by the generator (column '{q.stats_source['low_confidence']}')")
+    _floater_column_flags(q, per, fc, add)
+    return n_unconfirmed
+
+
+def _floater_column_flags(q: QADataset, per: dict, fc: FlagConfig, add: Callable) -> None:
+    """Flag floaters in a generated set: relative depth spread, the depth-map test and the generator's floater share."""
+    names = q.names
+    rel = q.stat("depth_spread")
+    rel_src = q.stats_source.get("depth_spread")
+    if rel is None and q.stat("depth_std") is not None:
+        ref = q.stat("depth") if q.stat("depth") is not None else q.stat("standoff")
+        if ref is not None:
+            rel = q.stat("depth_std") / np.where(ref > 0, ref, np.nan)
+            rel_src = f"{q.stats_source['depth_std']} / depth"
+    if rel is not None:
+        for i in np.flatnonzero(rel > fc.max_depth_spread):
+            add(q.label, names[i], "floaters", f"relative depth spread {rel[i]:.2f} > "
+                f"{fc.max_depth_spread} ({rel_src})", rel[i], fc.max_depth_spread)
+    fmap = per.get("floater_map")
+    flo = q.stat("floater")
+    if fmap is not None:
+        # the depth-only test flags real near structure too (a pillar before the seabed); where the
+        # generator wrote a per-image floater share (render-views: near AND unsupported by the training
+        # views, nvsaug.render.trust) that column decides instead
+        depth_only = np.ones(len(fmap), bool) if flo is None else ~np.isfinite(flo)
+        for i in np.flatnonzero((fmap > fc.floater_near_fraction) & depth_only):
+            add(q.label, names[i], "floaters", f"depth map: {fmap[i]:.1%} of pixels nearer than "
+                f"{fc.floater_depth_ratio}× the median depth", fmap[i], fc.floater_near_fraction)
+    if flo is not None:
+        for i in np.flatnonzero(flo > fc.max_floater_share):
+            add(q.label, names[i], "floaters",
+                f"floater share {flo[i]:.3f} > {fc.max_floater_share} (column {q.stats_source['floater']}: "
+                "near pixels that no training view saw as a surface)",
+                flo[i], fc.max_floater_share)
+
+
+def _field_rerender_flags(q: QADataset, renderer, conf: QAConfig, add: Callable) -> int:
+    """Re-render a generated set without per-image columns through the field and flag near-empty and floater views;
+    return how many frames were checked."""
+    fc = conf.flags
+    names = q.names
+    idx = even_subsample(len(names), conf.field_check_max_frames)
+    cam = _scaled_camera(q.ds.meta.camera, conf.field_check_width)
+    T = q.ds.poses.matrices()
+    for i in idx:
+        r = render(renderer, T[i], cam)
+        if r["accumulation"] is not None and r["accumulation"].mean() < fc.min_accumulation:
+            add(q.label, names[i], "near_empty", f"field re-render: mean accumulation "
+                f"{r['accumulation'].mean():.3f} < {fc.min_accumulation}",
+                r["accumulation"].mean(), fc.min_accumulation)
+        ff = floater_fraction(r, conf)
+        if ff is not None and ff > fc.floater_near_fraction:
+            add(q.label, names[i], "floaters", f"field re-render: {ff:.1%} of pixels nearer than "
+                f"{fc.floater_depth_ratio}× median depth", ff, fc.floater_near_fraction)
+    return len(idx)
+
+
+def _image_flags(q: QADataset, per: dict, fc: FlagConfig, add: Callable) -> None:
+    """Flag flat images (any set) and blurred ones (camera sets: sharpness against the dataset median)."""
+    names = q.names
+    flat = per["contrast"] < fc.min_contrast
+    for i in np.flatnonzero(flat):
+        add(q.label, names[i], "near_empty", f"flat image: luma std {per['contrast'][i]:.4f} < {fc.min_contrast}",
+            per["contrast"][i], fc.min_contrast)
+    if q.kind == "camera":
+        sh = per["sharpness"]
+        med = np.nanmedian(sh) if np.isfinite(sh).any() else np.nan
+        if np.isfinite(med) and med > 0:
+            thr = fc.blur_ratio * med
+            for i in np.flatnonzero(sh < thr):
+                if flat[i]:
+                    continue
+                add(q.label, names[i], "blurred",
+                    f"sharpness {sh[i]:.1f} < {fc.blur_ratio}× dataset median {med:.1f}", sh[i], thr)
+
+
+def _duplicate_flags(q: QADataset, st: dict, fc: FlagConfig, add: Callable) -> None:
+    """Flag near-duplicates: close perceptual hashes and a small mean thumbnail difference (first of a pair kept)."""
+    names = q.names
+    hk = sorted(st["_hashes"])
+    pairs = M.near_duplicates([st["_hashes"][k] for k in hk], fc.duplicate_max_hamming)
+    dup_of: dict[int, tuple[int, int]] = {}
+    th = st["_thumbs"]
+    for a, b, d in pairs:
+        ia, ib = hk[a], hk[b]
+        mad = float(np.abs(th[ia].astype(np.float32) - th[ib]).mean())
+        if ib not in dup_of and mad <= fc.duplicate_max_mad:
+            dup_of[ib] = (ia, d, mad)
+    for ib, (ia, d, mad) in sorted(dup_of.items()):
+        add(q.label, names[ib], "duplicate", f"near-duplicate of {names[ia]} (pHash distance {d} ≤ "
+            f"{fc.duplicate_max_hamming}, mean |Δ| {mad:.2f} ≤ {fc.duplicate_max_mad} grey levels)", mad,
+            fc.duplicate_max_mad)
+
+
+def _fidelity_frame_flags(fid: dict, fc: FlagConfig, add: Callable) -> None:
+    """Flag the field's renders at the real frames (fidelity section) that are near-empty or hold floaters."""
+    for r in fid["frames"]:
+        lab = f"field@{r['dataset']}"
+        if r["accumulation"] is not None and r["accumulation"] < fc.min_accumulation:
+            add(lab, r["image"], "near_empty", f"render at this real frame: mean accumulation "
+                f"{r['accumulation']:.3f} < {fc.min_accumulation}", r["accumulation"], fc.min_accumulation)
+        if r["floater_fraction"] is not None and r["floater_fraction"] > fc.floater_near_fraction:
+            add(lab, r["image"], "floaters", f"render at this real frame: {r['floater_fraction']:.1%} of pixels "
+                f"nearer than {fc.floater_depth_ratio}× median depth", r["floater_fraction"],
+                fc.floater_near_fraction)
+
+
+def _merge_flags(items: list[dict]) -> list[dict]:
+    """One record per (dataset, image, flag), reasons joined with "; ", in first-seen order."""
+    merged: dict[tuple, dict] = {}
+    for f in items:
+        key = (f["dataset"], f["image"], f["flag"])
+        if key in merged:
+            merged[key]["reason"] += "; " + f["reason"]
+        else:
+            merged[key] = f
+    return list(merged.values())
 
 
 # --------------------------------------------------------------------------------------------

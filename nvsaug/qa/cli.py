@@ -19,14 +19,13 @@ def qa(
     fidelity_width: int = typer.Option(320, "--fidelity-width", help="render width for fidelity"),
     max_images: int = typer.Option(0, "--max-images", help="images per dataset for statistics (0 = all)"),
     embed: bool = typer.Option(False, "--embed/--no-embed", help="inline the PNGs in report.html (base64)"),
-    force: bool = typer.Option(False, "--force", help="recompute even if the report matches its inputs"),
     overwrite: bool = typer.Option(False, "--overwrite", help="replace an --out made from other inputs/options"),
 ) -> None:
     """Write a QA report of DATASET(s): coverage, registration, fidelity, image statistics, flags, verdict."""
     from rich.console import Console
 
     from nvsaug.qa.config import QAConfig
-    from nvsaug.stages import qa as main
+    from nvsaug.qa.report import run as main
 
     from nvsaug.dataset import DatasetError
 
@@ -37,7 +36,7 @@ def qa(
     if lpips_weights is not None and not lpips_weights.is_file():
         raise DatasetError(lpips_weights, "--lpips-weights file not found; give a LPIPS state dict (.pth)")
     conf = QAConfig(fidelity_max_frames=fidelity_frames, fidelity_width=fidelity_width,
-                    max_images_per_dataset=max_images, embed_images=embed, force=force,
+                    max_images_per_dataset=max_images, embed_images=embed,
                     lpips_weights=str(lpips_weights) if lpips_weights else None)
     html = main(conf, datasets, out, recon=recon, field=field, overwrite=overwrite) / "report.html"
     import json

@@ -79,7 +79,6 @@ class QAConfig:
     plot_dpi: int = 80
     embed_images: bool = False            # True: inline PNGs as base64 in report.html
     max_flags_listed: int = 300           # HTML lists at most this many (report.json has all)
-    force: bool = False                   # recompute even if the report matches its inputs
     flags: FlagConfig = field(default_factory=FlagConfig)
     thresholds: Thresholds = field(default_factory=Thresholds)
 

@@ -123,7 +123,7 @@ class LPIPS:
         return out
 
     def __call__(self, a: np.ndarray, b: np.ndarray) -> float:
-        from nvsaug.qa.metrics import to_float
+        from nvsaug.metrics import to_float
 
         torch = self._torch
         fa, fb = to_float(a), to_float(b)

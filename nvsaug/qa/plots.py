@@ -6,7 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
-from nvsaug.dataset import atomic_write_figure, write_image
+from nvsaug.dataset import write_image
+from nvsaug.files import atomic_write_figure
 
 KIND_MARKER = {"camera": "o", "nvs": "^"}
 ERROR_SCALE = 0.25  # |Δ| mapped to the top of the error colour map
@@ -221,7 +222,7 @@ def triptych(real: np.ndarray, rgb: np.ndarray, path: Path, width: int) -> Path:
     import cv2
     import matplotlib
 
-    from nvsaug.qa import metrics as M
+    from nvsaug import metrics as M
 
     h, w = real.shape[:2]
     tw = max(16, int(width))

@@ -17,7 +17,7 @@ import numpy as np
 
 from nvsaug.errors import ConfigError
 from nvsaug import __version__
-from nvsaug.dataset import atomic_write_json, atomic_write_text
+from nvsaug.files import atomic_write_json, atomic_write_text
 from nvsaug.qa import analysis as A
 from nvsaug.qa import plots as P
 from nvsaug.qa.config import QAConfig
@@ -44,22 +44,6 @@ def _strip_private(o: Any) -> Any:
     return o
 
 
-def fingerprint(conf: QAConfig, datasets: Sequence[Path | str], recon, field) -> str:
-    paths = []
-    for d in datasets:
-        d = Path(d)
-        paths += [d / "dataset.json", d / "poses.csv"] + sorted(d.glob("*.csv")) + sorted((d / "splits").glob("*.txt"))
-        paths += sorted(d.glob("images_mask.png"))
-    if recon is not None:
-        r = Path(recon)
-        paths += [r / "report.json", r / "alignment.json", r / "points3D.ply", r / "dataset" / "poses.csv"]
-    if field is not None and not hasattr(field, "render"):
-        paths.append(Path(field))
-    from nvsaug.stage import fingerprint as content_fingerprint
-
-    # content of the inputs (nvsaug.stage: names, sizes and sha256), not their modification times
-    return content_fingerprint({"conf": conf.to_dict(), "field_object": type(field).__name__ if hasattr(field, "render")
-                                else ""}, {"paths": paths})[:16]
 
 
 def main(conf: QAConfig, datasets: Sequence[Path | str], out: Path | str, recon: Path | str | None = None,
@@ -67,24 +51,54 @@ def main(conf: QAConfig, datasets: Sequence[Path | str], out: Path | str, recon:
     """Write ``out/report.html``, ``out/report.json`` and ``out/plots/*.png``; return the HTML path.
 
     ``field`` is a field path (loaded with ``nvsaug.render.api.load_field``) or an object with
-    ``.render(T_wc, camera)``. A rerun with unchanged inputs and settings is skipped (``conf.force`` redoes it).
+    ``.render(T_wc, camera)``. Always computes; :func:`run` is the stage (skip a finished run, staging, marker).
     """
     out = Path(out)
     if not datasets:
         raise ConfigError("nvsaug qa: give at least one DATASET folder")
-    fp = fingerprint(conf, datasets, recon, field)
     html_path, json_path = out / "report.html", out / "report.json"
-    if not conf.force and html_path.is_file() and json_path.is_file() and not hasattr(field, "render"):
-        try:
-            if json.loads(json_path.read_text()).get("fingerprint") == fp:
-                return html_path
-        except (json.JSONDecodeError, OSError):
-            pass
     plots_dir = out / "plots"
     plots_dir.mkdir(parents=True, exist_ok=True)
     for old in plots_dir.glob("*.png"):
         old.unlink()
 
+    dsets = _load_datasets(datasets)
+    rec = load_recon(recon) if recon is not None else None
+    renderer = load_renderer(field)
+    lpips_fn, lpips_note = _load_lpips(conf)
+
+    cov = A.coverage(dsets, rec, renderer, conf)
+    reg = A.registration(rec, dsets, conf)
+    fid = A.fidelity(renderer, dsets, conf, lpips_fn, lpips_note)
+    stats = A.image_statistics(dsets, conf)
+    fl = A.flags(dsets, stats, fid, renderer, conf)
+    ver = A.verdict(cov, reg, fid, stats, fl, conf)
+
+    # ---- plots (relative paths under out/)
+    def rel(p: Path) -> str:
+        return p.relative_to(out).as_posix()
+
+    plots = _section_plots(cov, reg, fid, stats, plots_dir, conf, rel)
+    ds_rows = _dataset_rows(dsets, stats, plots_dir, conf, rel)
+
+    inputs = {"datasets": [str(Path(d)) for d in datasets], "recon": str(recon) if recon is not None else None,
+              "field": (str(field) if not hasattr(field, "render") else f"<{type(field).__name__}>")
+              if field is not None else None, "lpips_weights": conf.lpips_weights}
+    report = {
+        "format": REPORT_FORMAT, "tool_version": __version__,
+        "generated": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "inputs": inputs, "verdict": ver, "datasets": ds_rows, "coverage": cov, "registration": reg,
+        "fidelity": fid, "image_statistics": stats, "flags": fl, "plots": plots, "config": conf.to_dict(),
+    }
+    clean = _strip_private(report)
+    html = render_html(clean, out, conf)
+    atomic_write_text(html_path, html)
+    atomic_write_json(json_path, clean)
+    return html_path
+
+
+def _load_datasets(datasets: Sequence[Path | str]) -> list:
+    """Load each dataset for QA; a repeated label gets a ``#2``, ``#3``… suffix so every label is unique."""
     dsets = []
     labels: set[str] = set()
     for d in datasets:
@@ -95,29 +109,25 @@ def main(conf: QAConfig, datasets: Sequence[Path | str], out: Path | str, recon:
             k += 1
         labels.add(q.label)
         dsets.append(q)
-    rec = load_recon(recon) if recon is not None else None
-    renderer = load_renderer(field)
+    return dsets
+
+
+def _load_lpips(conf: QAConfig) -> tuple[Any, str]:
+    """(LPIPS metric or None, the note the report shows about it): computed only with ``conf.lpips_weights``."""
     lpips_fn, lpips_note = None, "not computed: no weights (--lpips-weights FILE)"
     if conf.lpips_weights:
         from nvsaug.qa.lpips import LPIPS
 
         lpips_fn = LPIPS(conf.lpips_weights)
         lpips_note = f"computed ({lpips_fn.backbone}, weights {conf.lpips_weights})"
+    return lpips_fn, lpips_note
 
-    cov = A.coverage(dsets, rec, renderer, conf)
-    reg = A.registration(rec, dsets, conf)
-    fid = A.fidelity(renderer, dsets, conf, lpips_fn, lpips_note)
-    stats = A.image_statistics(dsets, conf)
-    fl = A.flags(dsets, stats, fid, renderer, conf)
-    ver = A.verdict(cov, reg, fid, stats, fl, conf)
 
-    # ---- plots (relative paths under out/)
+def _section_plots(cov: dict, reg: dict, fid: dict, stats: dict, plots_dir: Path, conf: QAConfig,
+                   rel) -> dict[str, str | None]:
+    """Draw the section plots into ``plots_dir``; return their paths (``rel``: relative to out/) by name."""
     dpi = conf.plot_dpi
     plots: dict[str, str | None] = {}
-
-    def rel(p: Path) -> str:
-        return p.relative_to(out).as_posix()
-
     plots["coverage"] = rel(P.coverage_views(cov, plots_dir / "coverage_positions.png", dpi))
     plots["view_dirs"] = rel(P.view_directions(cov, plots_dir / "view_directions.png", dpi))
     plots["depth_hist"] = rel(P.histograms({k: (v["_pos"][:, 2] * -1, v["kind"]) for k, v in cov["datasets"].items()},
@@ -139,6 +149,11 @@ def main(conf: QAConfig, datasets: Sequence[Path | str], out: Path | str, recon:
             plots[f"thumb_{k}"] = rel(P.triptych(e["real"], e["rgb"], plots_dir / f"fidelity_{k}.png",
                                                  conf.thumb_width))
     plots["stats"] = rel(P.image_stats_plot(stats, plots_dir / "image_stats.png", dpi))
+    return plots
+
+
+def _dataset_rows(dsets: list, stats: dict, plots_dir: Path, conf: QAConfig, rel) -> list[dict]:
+    """One report row per dataset (kind, count, camera, stats columns), drawing its gallery and mask plots."""
     ds_rows = []
     for q in dsets:
         gal = stats["datasets"][q.label]["_gallery"]
@@ -148,21 +163,7 @@ def main(conf: QAConfig, datasets: Sequence[Path | str], out: Path | str, recon:
         ds_rows.append({"label": q.label, "kind": q.kind, "count": len(q.names), "path": str(q.ds.root),
                         "camera": f"{c.width}×{c.height}, fx {c.fx:.1f}", "stats_columns": dict(q.stats_source),
                         "gallery": gpath, "mask": _mask_row(q, plots_dir / f"mask_{safe}.png", conf, rel)})
-
-    inputs = {"datasets": [str(Path(d)) for d in datasets], "recon": str(recon) if recon is not None else None,
-              "field": (str(field) if not hasattr(field, "render") else f"<{type(field).__name__}>")
-              if field is not None else None, "lpips_weights": conf.lpips_weights}
-    report = {
-        "format": REPORT_FORMAT, "tool_version": __version__, "fingerprint": fp,
-        "generated": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-        "inputs": inputs, "verdict": ver, "datasets": ds_rows, "coverage": cov, "registration": reg,
-        "fidelity": fid, "image_statistics": stats, "flags": fl, "plots": plots, "config": conf.to_dict(),
-    }
-    clean = _strip_private(report)
-    html = render_html(clean, out, conf)
-    atomic_write_text(html_path, html)
-    atomic_write_json(json_path, clean)
-    return html_path
+    return ds_rows
 
 
 def _mask_row(q, path: Path, conf: QAConfig, rel) -> dict | None:
@@ -226,3 +227,18 @@ def render_html(rep: dict, out: Path, conf: QAConfig) -> str:
         max_flags=conf.max_flags_listed, config_json=json.dumps(rep["config"], indent=2),
         fmt=_fmt, pct=_pct, cls=_cls, img=img,
     )
+
+
+def run(conf, datasets: Sequence[Path | str], out: Path | str, recon: Path | str | None = None,
+       field: Any = None, overwrite: bool = False) -> Path:
+    """The qa stage: report of ``datasets`` into ``out``; → ``out`` (``report.html`` inside). A finished run with the
+    same config and input content returns at once; ``overwrite`` replaces an ``out`` made from other inputs."""
+    from nvsaug import stage
+
+    config = conf.to_dict()
+    inputs = {"datasets": [Path(d) for d in datasets], "field": field,
+              "recon": None if recon is None else [Path(recon) / n for n in
+                                                   ("report.json", "alignment.json", "points3D.ply", "dataset")],
+              "lpips": conf.lpips_weights}
+    return stage.run("qa", out, config, inputs,
+                     lambda dst: main(conf, datasets, dst, recon=recon, field=field), overwrite=overwrite)

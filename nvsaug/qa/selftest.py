@@ -14,7 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from nvsaug.dataset import Camera, DatasetMeta, Poses, atomic_write_json, write_dataset_files, write_image, write_splits
+from nvsaug.dataset import Camera, DatasetMeta, Poses, write_dataset_files, write_image, write_splits
+from nvsaug.files import atomic_write_json
 from nvsaug.geometry import T_to_pose, look_at
 from nvsaug.qa.inputs import write_ply_points
 from nvsaug.render.api import RenderOutput
@@ -95,17 +96,27 @@ def make_selftest(root: Path | str, n_real: int = 30, n_gen: int = 24, width: in
     outlier, the last frame is unregistered. Generated views span x ∈ [−4.5, 4.5] and real ones x ∈ [−2, 2],
     so part of the wall is seen only by generated views.
     """
-    import cv2
-
     root = Path(root)
     rs = np.random.default_rng(seed)
     scene = AnalyticScene()
     cam = Camera(width, height, 0.75 * width, 0.75 * width, (width - 1) / 2, (height - 1) / 2)
-    # camera dataset
+    real = root / "real"
+    names, pos, q, t = _write_real_dataset(real, scene, cam, n_real, rs)
+    gen = root / "gen"
+    _write_generated_dataset(gen, scene, cam, n_gen, names, real)
+    recon = root / "recon"
+    _write_recon(recon, scene, cam, names, pos, q, t, rs)
+    (root / "selftest.json").write_text(json.dumps({"real": str(real), "gen": str(gen), "recon": str(recon)}))
+    return {"real": real, "gen": gen, "recon": recon, "scene": scene}
+
+
+def _write_real_dataset(real: Path, scene: AnalyticScene, cam: Camera, n_real: int, rs: np.random.Generator):
+    """The camera dataset (noisy exact renders, frame 7 blurred, every 5th frame a test frame); → names, pos, q, t."""
+    import cv2
+
     xs = np.linspace(-2, 2, n_real)
     T, pos, q, t = _poses_looking_north(xs, np.zeros(n_real) + 0.2 * np.sin(xs), np.full(n_real, -5.0), scene.wall_y)
     names = [f"{int(ti)}.jpg" for ti in t]
-    real = root / "real"
     for i, n in enumerate(names):
         img = scene.render(T[i], cam).rgb
         img = np.clip(img + rs.normal(0, 0.01, img.shape), 0, 1).astype(np.float32)
@@ -116,7 +127,15 @@ def make_selftest(root: Path | str, n_real: int = 30, n_gen: int = 24, width: in
     poses = Poses(names, t, pos, q)
     write_dataset_files(real, meta, poses)
     write_splits(real, {"train": [n for i, n in enumerate(names) if i % 5], "test": names[::5]})
-    # generated dataset
+    return names, pos, q, t
+
+
+def _write_generated_dataset(gen: Path, scene: AnalyticScene, cam: Camera, n_gen: int, names: list[str],
+                             real: Path) -> None:
+    """The nvs dataset in render-views' layout, rendered by a FakeRenderer, with the planted generated-set problems."""
+    import cv2
+
+    width, height, n_real = cam.width, cam.height, len(names)
     gx = np.linspace(-4.5, 4.5, n_gen)
     gy = np.where(np.arange(n_gen) % 2, -0.8, 0.8)
     gz = np.where(np.arange(n_gen) % 3 == 0, -4.0, -6.0)
@@ -125,7 +144,6 @@ def make_selftest(root: Path | str, n_real: int = 30, n_gen: int = 24, width: in
     Tg[5] = look_at(np.array([gx[5], gy[5], gz[5]]), np.array([gx[5], -10.0, gz[5]]))
     gpos[5], gq[5] = T_to_pose(Tg[5])
     gnames = [f"{i:06d}.png" for i in range(n_gen)]
-    gen = root / "gen"
     fake = FakeRenderer(scene, blur_sigma=0.8, brightness=0.04)
     confs, accs, spread, lowc = [], [], [], []
     for i, n in enumerate(gnames):
@@ -159,8 +177,13 @@ def make_selftest(root: Path | str, n_real: int = 30, n_gen: int = 24, width: in
                         extra_columns={"source_image": [names[min(i, n_real - 1)] for i in range(n_gen)],
                                        "confidence": confs, "accumulation": accs, "depth_spread": spread,
                                        "low_confidence": lowc})
-    # recon folder
-    recon = root / "recon"
+
+
+def _write_recon(recon: Path, scene: AnalyticScene, cam: Camera, names: list[str], pos: np.ndarray, q: np.ndarray,
+                 t: np.ndarray, rs: np.random.Generator) -> None:
+    """A recon folder: noisy aligned poses (frame 11 a 1.5 m outlier, the last frame unregistered), its report,
+    alignment and the wall's points."""
+    n_real = len(names)
     keep = np.arange(n_real - 1)                      # last frame unregistered
     rpos = pos[keep] + rs.normal(0, 0.03, (len(keep), 3))
     rpos[11] += np.array([1.5, 0.0, 0.0])
@@ -174,5 +197,3 @@ def make_selftest(root: Path | str, n_real: int = 30, n_gen: int = 24, width: in
         "residual_rmse_m": float(np.sqrt(np.mean(np.delete(d, 11) ** 2))),
         "residual_median_m": float(np.median(d)), "residual_max_m": float(d.max())})
     write_ply_points(recon / "points3D.ply", scene.points())
-    (root / "selftest.json").write_text(json.dumps({"real": str(real), "gen": str(gen), "recon": str(recon)}))
-    return {"real": real, "gen": gen, "recon": recon, "scene": scene}

@@ -46,6 +46,8 @@ def recon(
     threads: int = typer.Option(-1, "--threads", help="CPU threads (-1: all)"),
     seed: int = typer.Option(0, "--seed"),
     verbose: bool = typer.Option(False, "--verbose", help="show COLMAP's log"),
+    overwrite: bool = typer.Option(False, "--overwrite", help="use an --out made from other inputs/options (its "
+                                   "cached steps are reused where they still apply)"),
 ) -> None:
     """Register a run with pycolmap (SIFT, matching, incremental or global mapping) and align it to poses.csv."""
     from nvsaug.recon.pipeline import ReconConfig, load_report, main
@@ -58,7 +60,7 @@ def recon(
                        align_max_error=align_max_error, align_orientations=align_orientations,
                        drop_bad_frames=drop_bad_frames, image_link=image_link, num_threads=threads, seed=seed,
                        verbose=verbose)
-    main(conf, dataset, out)  # errors: the one boundary in nvsaug.cli (one line, exit 2)
+    main(conf, dataset, out, overwrite=overwrite)  # errors: the one boundary in nvsaug.cli (one line, exit 2)
     r = load_report(out)
     a = r["alignment"]["residual_inliers"]
     typer.echo(f"registered {r['registered']}/{r['images_used']}  points {r['points']}  "

@@ -42,9 +42,8 @@ from pathlib import Path
 import numpy as np
 
 from nvsaug.errors import ConfigError, NvsaugError
-from nvsaug.dataset import (Camera, Dataset, DatasetError, DatasetMeta, Poses, atomic_write_bytes,
-                            atomic_write_json, atomic_write_text, confined_path, file_digest, read_dataset,
-                            write_dataset_files)
+from nvsaug.dataset import Camera, Dataset, DatasetError, DatasetMeta, Poses, read_dataset, write_dataset_files
+from nvsaug.files import atomic_write_bytes, atomic_write_json, atomic_write_text, confined_path, file_digest
 from nvsaug.geometry import colmap_to_pose, matrix_to_quat, quat_angle_deg
 from nvsaug.camcheck import hfov_deg, problems
 from nvsaug.recon.align import AlignmentError, align_poses
@@ -761,55 +760,38 @@ def _replace_dir(staged: Path, final: Path) -> None:
 
 
 # --------------------------------------------------------------------------------------------
-# Entry point
+# Steps of main after the model: checks, alignment, export
 # --------------------------------------------------------------------------------------------
 
 
-def main(conf: ReconConfig, dataset: Path, out: Path) -> Path:
-    """Register ``dataset`` with SfM and write ``out/`` (see the module docstring); returns ``out``.
+@dataclass
+class _Alignment:
+    """The largest model aligned to ``poses.csv``: registered names, model poses before / world poses after."""
 
-    Raises :class:`ReconError` (a ValueError) with advice when the run cannot be registered or aligned,
-    and :class:`nvsaug.dataset.DatasetError` for bad input files. Final files are only replaced when
-    the whole run succeeded.
-    """
-    conf.validate()
-    dataset, out = Path(dataset), Path(out)
-    ds = read_dataset(dataset)
-    if len(ds.poses) == 0:
-        raise ReconError(f"{dataset / 'poses.csv'}: no images listed")
-    work = out / "work"
-    work.mkdir(parents=True, exist_ok=True)
-    state = _State(work / "state.json")
-    _LOG_PATH[0] = None if conf.verbose else work / "colmap.log"
-    times: dict[str, float] = {}
-    steps: dict[str, dict] = {}
+    reg: list[str]
+    idx: dict[str, int]
+    mpose: dict
+    wpose: dict
+    ali: object
+    ang: np.ndarray
+    weights_from: object
 
-    def timed(name, fn, *a):
-        t0 = time.perf_counter()
-        _say(conf, f"[bold]recon[/] {name} …")
-        r = fn(*a)
-        times[name] = round(time.perf_counter() - t0, 3)
-        return r
 
-    names_all = select_images(ds, conf.max_images)
-    _check_camera(conf, ds, names_all)
-    names, steps["prepare"] = timed("prepare", _step_prepare, conf, ds, names_all, state)
-    feat_fp, steps["features"] = timed("features", _step_features, conf, ds, names, work, state, ds.meta.camera)
-    match_fp, steps["matches"] = timed("matches", _step_matches, conf, ds, names, work, state, feat_fp)
-    img_dir = _feature_image_dir(conf, ds, work)
-    models, steps["model"] = timed("model", _step_model, conf, ds, names, work, state, match_fp, img_dir)
-
-    final_fp = _digest(["final", state.get("model").get("fp"), _poses_digest(ds), asdict(conf) | {"verbose": None}])
-    report_path = out / "report.json"
+def _is_up_to_date(out: Path, report_path: Path, final_fp: str | None) -> bool:
+    """Every final output exists and ``report.json`` was made with ``final_fp`` (any, when None)."""
     if report_path.is_file() and all((out / p).exists() for p in ("sparse", "dataset", "points3D.ply",
                                                                    "alignment.json")):
         try:
-            if json.loads(report_path.read_text()).get("fingerprint") == final_fp:
-                _say(conf, f"[bold]recon[/] {out} is up to date")
-                return out
+            if final_fp is None or json.loads(report_path.read_text()).get("fingerprint") == final_fp:
+                return True
         except json.JSONDecodeError:
             pass
+    return False
 
+
+def _check_model(conf: ReconConfig, state: _State, models: list, names: list[str], ds: Dataset,
+                 times: dict[str, float]) -> dict:
+    """Fail on too few mapped images, a split run, a moved focal length or a high reprojection error."""
     diag = ""
     kp, nv = state.get("features").get("num_keypoints_mean"), state.get("matches").get("num_verified_pairs")
     if kp is not None and nv is not None:
@@ -821,9 +803,11 @@ def main(conf: ReconConfig, dataset: Path, out: Path) -> Path:
     fcheck = _check_intrinsics(conf, rec, ds)
     times["intrinsics_check"] = round(time.perf_counter() - t0, 3)
     _check_reprojection(conf, rec, ds)
+    return fcheck
 
-    # -- align
-    t0 = time.perf_counter()
+
+def _align_model(conf: ReconConfig, ds: Dataset, rec, names: list[str]) -> _Alignment:
+    """Robust Sim3 of the model's centres (and orientations) to ``poses.csv``; ``rec`` is transformed in place."""
     mpose = _model_poses(rec)
     idx = ds.poses.index()
     reg = [n for n in names if n in mpose]
@@ -848,86 +832,200 @@ def main(conf: ReconConfig, dataset: Path, out: Path) -> Path:
     if not np.allclose(check, S.apply(src), atol=1e-6 * max(1.0, S.scale * np.abs(src).max())):
         raise ReconError("internal: transformed model does not match the alignment (pycolmap Sim3d convention)")
     ang = quat_angle_deg(np.array([wpose[n][1] for n in reg]), ds.poses.quats[[idx[n] for n in reg]])
-    times["align"] = round(time.perf_counter() - t0, 3)
+    return _Alignment(reg, idx, mpose, wpose, ali, ang, weights_from)
+
+
+def _orientation_warnings(conf: ReconConfig, ang: np.ndarray) -> list[str]:
+    """Warn (and print) when the aligned orientations differ from ``poses.csv`` by more than 5° (median)."""
     warnings = []
     if float(np.median(ang)) > 5.0:
         warnings.append(f"aligned SfM orientations differ from poses.csv by {float(np.median(ang)):.1f} deg (median): "
                         "check T_body_camera / compass in the dataset, or the intrinsics")
     for w in warnings:
         _say(conf, f"[yellow]warning:[/] {w}")
+    return warnings
+
+
+def _stage_outputs(conf: ReconConfig, ds: Dataset, rec, al: _Alignment, names: list[str],
+                   staging: Path) -> tuple[dict, dict]:
+    """Write sparse/, dataset/, points3D.ply and alignment.json into ``staging``; returns (intrinsics, alignment)."""
+    reg, idx, wpose, ali, ang = al.reg, al.idx, al.wpose, al.ali, al.ang
+    (staging / "sparse").mkdir(parents=True)
+    rec.write(str(staging / "sparse"))
+    camera = ds.meta.camera
+    if conf.refine_intrinsics or conf.intrinsics == "auto":
+        camera = _camera_from_colmap(next(iter(rec.cameras.values())), ds.meta.camera)
+    cm = next(iter(rec.cameras.values()))
+    intr = {"mode": conf.intrinsics, "refined": conf.refine_intrinsics or conf.intrinsics == "auto",
+            "colmap_model": cm.model.name if hasattr(cm.model, "name") else str(cm.model),
+            "colmap_params": [float(v) for v in cm.params], "camera": asdict(camera),
+            "hfov_deg": hfov_deg(camera), "given": asdict(ds.meta.camera)}
+    dsdir = staging / "dataset"
+    for n in reg:
+        _link(ds.image_path(n), confined_path(dsdir / "images", n), conf.image_link)
+    if ds.sensors_path().is_file():
+        shutil.copy2(ds.sensors_path(), dsdir / "sensors.csv")
+    from nvsaug.mask import dataset_mask_path
+
+    if dataset_mask_path(ds.root) is not None:  # the field's training skips masked pixels too
+        shutil.copy2(dataset_mask_path(ds.root), dsdir / dataset_mask_path(ds.root).name)
+    out_poses = Poses(reg, ds.poses.t_ns[[idx[n] for n in reg]], np.array([wpose[n][0] for n in reg]),
+                      np.array([wpose[n][1] for n in reg]))
+    meta = DatasetMeta(
+        name=f"{ds.meta.name}-recon", kind="camera", camera=camera, T_body_camera=ds.meta.T_body_camera,
+        world_frame=ds.meta.world_frame,
+        provenance={**ds.meta.provenance, "stage": "recon", "source_dataset": str(ds.root.resolve()),
+                    "source_name": ds.meta.name, "image_link": conf.image_link,
+                    "alignment_rmse": ali.stats(ali.inliers)["rmse"], "intrinsics": conf.intrinsics,
+                    "registered": f"{len(reg)}/{len(names)}"})
+    write_dataset_files(dsdir, meta, out_poses)
+    pts = rec.points3D
+    xyz = np.array([p.xyz for p in pts.values()], dtype=np.float64).reshape(-1, 3)
+    rgb = np.array([p.color for p in pts.values()], dtype=np.uint8).reshape(-1, 3)
+    atomic_write_bytes(staging / "points3D.ply", _ply_bytes(xyz, rgb))
+    ajson = {**ali.to_json(), "target": f"{ds.root / 'poses.csv'} camera centres (x, y, z)",
+             "orientation_vs_dataset_deg": {"median": float(np.median(ang)), "max": float(ang.max())}}
+    atomic_write_json(staging / "alignment.json", ajson)
+    return intr, ajson
+
+
+def _recon_report(conf: ReconConfig, ds: Dataset, names: list[str], models: list, al: _Alignment, intr: dict,
+                  ajson: dict, fcheck: dict, warnings: list[str], steps: dict[str, dict], times: dict[str, float],
+                  final_fp: str) -> dict:
+    """``report.json`` content; ``time_s`` is ``times`` itself (the export time is filled in afterwards)."""
+    import pycolmap
+
+    rec, reg = models[0], al.reg
+    unreg = [n for n in names if n not in al.mpose]
+    return {
+        "fingerprint": final_fp,
+        "dataset": str(ds.root.resolve()),
+        "images_in": len(ds.poses),
+        "images_used": len(names),
+        "images_dropped": steps["prepare"].get("dropped", []),
+        "registered": len(reg),
+        "registered_fraction": len(reg) / len(names),
+        "unregistered": unreg,
+        "num_models": len(models),
+        "model_sizes": [int(r.num_reg_images()) for r in models],
+        "points": int(rec.num_points3D()),
+        "mean_track_length": float(rec.compute_mean_track_length()),
+        "mean_observations_per_image": float(rec.compute_mean_observations_per_reg_image()),
+        "mean_reprojection_error_px": float(rec.compute_mean_reprojection_error()),
+        "intrinsics_check": fcheck,
+        "intrinsics": intr,
+        "alignment_weights": al.weights_from,
+        "warnings": warnings,
+        "matcher": steps["matches"].get("matcher", _resolve_matcher(conf, len(names))),
+        "num_pairs": steps["matches"].get("num_pairs"),
+        "num_verified_pairs": steps["matches"].get("num_verified_pairs"),
+        "alignment": {"scale": ajson["scale"], "num_inliers": ajson["num_inliers"],
+                      "residual_inliers": ajson["residual_inliers"],
+                      "orientation_vs_dataset_deg": ajson["orientation_vs_dataset_deg"]},
+        "steps": steps,
+        "time_s": times,
+        "config": {k: v for k, v in asdict(conf).items()},
+        "pycolmap": pycolmap.__version__,
+    }
+
+
+def _say_summary(conf: ReconConfig, out: Path, intr: dict, report: dict, ajson: dict, al: _Alignment,
+                 n_names: int) -> None:
+    """Print the intrinsics estimate (when refined) and the registration / alignment summary."""
+    if intr["refined"]:
+        c = intr["camera"]
+        _say(conf, f"[bold]recon[/] intrinsics estimate ({intr['colmap_model']}): fx {c['fx']:.1f} fy {c['fy']:.1f} "
+                   f"cx {c['cx']:.1f} cy {c['cy']:.1f} px, distortion {[round(v, 4) for v in c['distortion']]}, "
+                   f"{intr['hfov_deg']:.1f}° horizontal FOV → {out / 'dataset' / 'dataset.json'}")
+    _say(conf, f"[bold]recon[/] {len(al.reg)}/{n_names} registered, {report['points']} points, "
+               f"{report['mean_reprojection_error_px']:.2f} px, alignment RMSE "
+               f"{ajson['residual_inliers']['rmse']:.3g} ({al.ali.num_inliers} inliers) → {out}")
+
+
+# --------------------------------------------------------------------------------------------
+# Entry point
+# --------------------------------------------------------------------------------------------
+
+
+def _stage_key(conf: ReconConfig, dataset: Path) -> tuple[dict, dict]:
+    """(config, inputs) of the recon stage's fingerprint (:mod:`nvsaug.stage`): the options that change the
+    result and the content of the dataset's files."""
+    config = asdict(conf) | {"verbose": None}
+    inputs = {"dataset": [dataset / n for n in ("dataset.json", "poses.csv", "images_mask.png", "images")]}
+    return config, inputs
+
+
+
+
+def main(conf: ReconConfig, dataset: Path, out: Path, overwrite: bool = False) -> Path:
+    """The recon stage: register ``dataset`` with SfM and write ``out/`` (see the module docstring); → ``out``.
+
+    The stage rule of :mod:`nvsaug.stage`: a finished run with the same options and dataset content returns at
+    once; an ``out`` made from others is used only with ``overwrite``. Recon builds in place, so its per-step
+    cache (``work/``) is the inner resume: an interrupted or overwritten run redoes only the steps whose inputs
+    changed. Raises :class:`ReconError` (a ValueError) with advice when the run cannot be registered or aligned,
+    and :class:`nvsaug.dataset.DatasetError` for bad input files. Final files are only replaced when the whole
+    run succeeded.
+    """
+    from nvsaug import stage
+
+    conf.validate()
+    dataset, out = Path(dataset), Path(out)
+    ds = read_dataset(dataset)
+    if len(ds.poses) == 0:
+        raise ReconError(f"{dataset / 'poses.csv'}: no images listed")
+    config, inputs = _stage_key(conf, dataset)
+    fp = stage.fingerprint(config, inputs)
+    if stage.is_finished(out, fp) and _is_up_to_date(out, out / "report.json", None):
+        _say(conf, f"[bold]recon[/] {out} is up to date")
+        return out
+    stage.claim(out, fp, overwrite, partial=lambda o: (o / "work" / "state.json").is_file())
+    (out / stage.MARKER).unlink(missing_ok=True)  # written again when this run has finished
+    work = out / "work"
+    work.mkdir(parents=True, exist_ok=True)
+    state = _State(work / "state.json")
+    _LOG_PATH[0] = None if conf.verbose else work / "colmap.log"
+    times: dict[str, float] = {}
+    steps: dict[str, dict] = {}
+
+    def timed(name, fn, *a):
+        t0 = time.perf_counter()
+        _say(conf, f"[bold]recon[/] {name} …")
+        r = fn(*a)
+        times[name] = round(time.perf_counter() - t0, 3)
+        return r
+
+    names_all = select_images(ds, conf.max_images)
+    _check_camera(conf, ds, names_all)
+    names, steps["prepare"] = timed("prepare", _step_prepare, conf, ds, names_all, state)
+    feat_fp, steps["features"] = timed("features", _step_features, conf, ds, names, work, state, ds.meta.camera)
+    match_fp, steps["matches"] = timed("matches", _step_matches, conf, ds, names, work, state, feat_fp)
+    img_dir = _feature_image_dir(conf, ds, work)
+    models, steps["model"] = timed("model", _step_model, conf, ds, names, work, state, match_fp, img_dir)
+
+    final_fp = _digest(["final", state.get("model").get("fp"), _poses_digest(ds), asdict(conf) | {"verbose": None}])
+    report_path = out / "report.json"
+    if _is_up_to_date(out, report_path, final_fp):
+        _say(conf, f"[bold]recon[/] {out} is up to date")
+        stage.mark(out, "recon", fp, config, inputs)
+        return out
+
+    fcheck = _check_model(conf, state, models, names, ds, times)
+    rec = models[0]
+
+    # -- align
+    t0 = time.perf_counter()
+    al = _align_model(conf, ds, rec, names)
+    times["align"] = round(time.perf_counter() - t0, 3)
+    warnings = _orientation_warnings(conf, al.ang)
 
     # -- export (stage everything, then replace final files; report.json last)
     t0 = time.perf_counter()
     staging = out / f".staging-{os.getpid()}"
     shutil.rmtree(staging, ignore_errors=True)
     try:
-        (staging / "sparse").mkdir(parents=True)
-        rec.write(str(staging / "sparse"))
-        camera = ds.meta.camera
-        if conf.refine_intrinsics or conf.intrinsics == "auto":
-            camera = _camera_from_colmap(next(iter(rec.cameras.values())), ds.meta.camera)
-        cm = next(iter(rec.cameras.values()))
-        intr = {"mode": conf.intrinsics, "refined": conf.refine_intrinsics or conf.intrinsics == "auto",
-                "colmap_model": cm.model.name if hasattr(cm.model, "name") else str(cm.model),
-                "colmap_params": [float(v) for v in cm.params], "camera": asdict(camera),
-                "hfov_deg": hfov_deg(camera), "given": asdict(ds.meta.camera)}
-        dsdir = staging / "dataset"
-        for n in reg:
-            _link(ds.image_path(n), confined_path(dsdir / "images", n), conf.image_link)
-        if ds.sensors_path().is_file():
-            shutil.copy2(ds.sensors_path(), dsdir / "sensors.csv")
-        from nvsaug.mask import dataset_mask_path
-
-        if dataset_mask_path(ds.root) is not None:  # the field's training skips masked pixels too
-            shutil.copy2(dataset_mask_path(ds.root), dsdir / dataset_mask_path(ds.root).name)
-        out_poses = Poses(reg, ds.poses.t_ns[[idx[n] for n in reg]], np.array([wpose[n][0] for n in reg]),
-                          np.array([wpose[n][1] for n in reg]))
-        meta = DatasetMeta(
-            name=f"{ds.meta.name}-recon", kind="camera", camera=camera, T_body_camera=ds.meta.T_body_camera,
-            world_frame=ds.meta.world_frame,
-            provenance={**ds.meta.provenance, "stage": "recon", "source_dataset": str(ds.root.resolve()),
-                        "source_name": ds.meta.name, "image_link": conf.image_link,
-                        "alignment_rmse": ali.stats(ali.inliers)["rmse"], "intrinsics": conf.intrinsics,
-                        "registered": f"{len(reg)}/{len(names)}"})
-        write_dataset_files(dsdir, meta, out_poses)
-        pts = rec.points3D
-        xyz = np.array([p.xyz for p in pts.values()], dtype=np.float64).reshape(-1, 3)
-        rgb = np.array([p.color for p in pts.values()], dtype=np.uint8).reshape(-1, 3)
-        atomic_write_bytes(staging / "points3D.ply", _ply_bytes(xyz, rgb))
-        ajson = {**ali.to_json(), "target": f"{ds.root / 'poses.csv'} camera centres (x, y, z)",
-                 "orientation_vs_dataset_deg": {"median": float(np.median(ang)), "max": float(ang.max())}}
-        atomic_write_json(staging / "alignment.json", ajson)
-        unreg = [n for n in names if n not in mpose]
-        report = {
-            "fingerprint": final_fp,
-            "dataset": str(ds.root.resolve()),
-            "images_in": len(ds.poses),
-            "images_used": len(names),
-            "images_dropped": steps["prepare"].get("dropped", []),
-            "registered": len(reg),
-            "registered_fraction": len(reg) / len(names),
-            "unregistered": unreg,
-            "num_models": len(models),
-            "model_sizes": [int(r.num_reg_images()) for r in models],
-            "points": int(rec.num_points3D()),
-            "mean_track_length": float(rec.compute_mean_track_length()),
-            "mean_observations_per_image": float(rec.compute_mean_observations_per_reg_image()),
-            "mean_reprojection_error_px": float(rec.compute_mean_reprojection_error()),
-            "intrinsics_check": fcheck,
-            "intrinsics": intr,
-            "alignment_weights": weights_from,
-            "warnings": warnings,
-            "matcher": steps["matches"].get("matcher", _resolve_matcher(conf, len(names))),
-            "num_pairs": steps["matches"].get("num_pairs"),
-            "num_verified_pairs": steps["matches"].get("num_verified_pairs"),
-            "alignment": {"scale": ajson["scale"], "num_inliers": ajson["num_inliers"],
-                          "residual_inliers": ajson["residual_inliers"],
-                          "orientation_vs_dataset_deg": ajson["orientation_vs_dataset_deg"]},
-            "steps": steps,
-            "time_s": times,
-            "config": {k: v for k, v in asdict(conf).items()},
-            "pycolmap": pycolmap.__version__,
-        }
+        intr, ajson = _stage_outputs(conf, ds, rec, al, names, staging)
+        report = _recon_report(conf, ds, names, models, al, intr, ajson, fcheck, warnings, steps, times, final_fp)
         times["export"] = 0.0  # filled below; the dict is shared with report
         # replace final outputs: drop the old completion marker first, report.json last
         report_path.unlink(missing_ok=True)
@@ -939,14 +1037,8 @@ def main(conf: ReconConfig, dataset: Path, out: Path) -> Path:
         atomic_write_json(report_path, report)
     finally:
         shutil.rmtree(staging, ignore_errors=True)
-    if intr["refined"]:
-        c = intr["camera"]
-        _say(conf, f"[bold]recon[/] intrinsics estimate ({intr['colmap_model']}): fx {c['fx']:.1f} fy {c['fy']:.1f} "
-                   f"cx {c['cx']:.1f} cy {c['cy']:.1f} px, distortion {[round(v, 4) for v in c['distortion']]}, "
-                   f"{intr['hfov_deg']:.1f}° horizontal FOV → {out / 'dataset' / 'dataset.json'}")
-    _say(conf, f"[bold]recon[/] {len(reg)}/{len(names)} registered, {report['points']} points, "
-               f"{report['mean_reprojection_error_px']:.2f} px, alignment RMSE "
-               f"{ajson['residual_inliers']['rmse']:.3g} ({ali.num_inliers} inliers) → {out}")
+    stage.mark(out, "recon", fp, config, inputs)
+    _say_summary(conf, out, intr, report, ajson, al, len(names))
     return out
 
 

@@ -21,7 +21,8 @@ from pathlib import Path
 import numpy as np
 
 from nvsaug.errors import ConfigError
-from nvsaug.dataset import Camera, DatasetError, file_digest
+from nvsaug.dataset import Camera, DatasetError
+from nvsaug.files import file_digest
 from nvsaug.render.config import FieldConfig, preset  # noqa: F401  (re-exported)
 
 

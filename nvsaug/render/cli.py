@@ -48,7 +48,7 @@ def train_field_cmd(
     """Train a field; writes FIELD/{config.json, checkpoints/, field.pt, train_log.jsonl, eval.json}."""
     from nvsaug.render.config import preset
     from nvsaug.render.trainer import FINAL
-    from nvsaug.stages import train_field
+    from nvsaug.render.trainer import run as train_field
 
     if minutes is not None and iters is not None:
         raise typer.BadParameter("give either --minutes or --iters, not both")

@@ -90,11 +90,6 @@ def lamp_share_prior(weights: torch.Tensor, lamp_logit: torch.Tensor) -> torch.T
     return (weights * lamp_logit.float() ** 2).sum(1).mean()
 
 
-def psnr(mse_value: float, cap_db: float = 120.0) -> float:
-    """PSNR (dB) of an MSE of [0, 1] images, capped at ``cap_db`` (:func:`nvsaug.qa.metrics.psnr_from_mse`)."""
-    from nvsaug.qa.metrics import psnr_from_mse
-
-    return psnr_from_mse(mse_value, cap_db)
 
 
 class RobustLoss(torch.nn.Module):

@@ -25,10 +25,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from nvsaug.dataset import Camera, DatasetError, atomic_write_json, read_dataset
+from nvsaug.dataset import Camera, DatasetError, read_dataset
+from nvsaug.files import atomic_write_json
+from nvsaug.metrics import psnr_from_mse
 from nvsaug.render.config import FieldConfig
 from nvsaug.render.losses import (RobustLoss, beyond_box_weight, distortion_loss, free_space_loss, keypoint_depth_loss,
-                                  lamp_share_prior, psnr)
+                                  lamp_share_prior)
 from nvsaug.render.model import FieldModel  # noqa: F401 - re-exported (older imports)
 from nvsaug.render.lamp import start_share
 from nvsaug.render.priors import DepthObservations, estimate_lamp_share, estimate_veiling_light, read_keypoint_depths
@@ -373,7 +375,7 @@ class Trainer:
         with torch.no_grad():
             mse_v = float(((out["rgb"] - target) ** 2).mean())
         self.step += 1
-        return {"loss": float(loss.detach()), "psnr": psnr(mse_v), "n_coarse": full["n_coarse"],
+        return {"loss": float(loss.detach()), "psnr": psnr_from_mse(mse_v), "n_coarse": full["n_coarse"],
                 "n_fine": full["n_fine"], "inlier": inlier, "depth_loss": depth_l, "free_space_loss": free_l,
                 "open_water_weight": open_l}
 
@@ -400,7 +402,7 @@ class Trainer:
             r = self.model.render_image(d.R_wc[i], d.centres_n[i], dc, zs, None)
             pred = r["rgb"].clamp(0, 1).cpu().numpy()
             gtf = gt.astype(np.float32) / 255
-            ps.append(psnr(float(((pred - gtf) ** 2).mean())))
+            ps.append(psnr_from_mse(float(((pred - gtf) ** 2).mean())))
             if "ssim" in metrics:
                 from skimage.metrics import structural_similarity
 
@@ -534,3 +536,25 @@ def _run(trainer: Trainer, out: Path, progress: bool) -> None:
         learned["medium"] = {k: v.detach().cpu().tolist() for k, v in zip(("attn_per_m", "backscatter_per_m", "colour"),
                                                                           f.medium())}
     atomic_write_json(out / "eval.json", {"step": trainer.step, "elapsed_s": trainer.elapsed, **ev, **learned})
+
+
+def run(conf, recon: Path | str, out: Path | str, resume: bool = False, overwrite: bool = False,
+                progress: bool = True) -> Path:
+    """Train a field on RECON (or a dataset) into ``out``; → ``out``. Skips when ``out`` is this run.
+
+    ``resume`` continues training in ``out`` itself (from its latest checkpoint)."""
+    from nvsaug import stage
+
+    ds_root, ply = find_inputs(Path(recon))
+    config = {k: v for k, v in conf.to_dict().items() if k not in ("threads",)}
+    inputs = {"dataset": ds_root, "points": ply}
+    out = Path(out)
+    if resume:
+        fp = stage.fingerprint(config, inputs)
+        if not stage.is_finished(out, fp):
+            (out / stage.MARKER).unlink(missing_ok=True)
+            train_field(conf, Path(recon), out, resume=True, progress=progress)
+            stage.mark(out, "train-field", fp, config, inputs)
+        return out
+    return stage.run("train-field", out, config, inputs,
+                     lambda dst: train_field(conf, Path(recon), dst, progress=progress), overwrite=overwrite)

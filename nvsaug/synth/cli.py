@@ -32,6 +32,7 @@ def synth(
                                           "at every depth, as an ROV flying level (default: aim at the structure)"),
     lens: str = typer.Option("none", "--lens", help="none | barrel | fisheye: frames with a real lens's distortion, "
                              "logged with a calibration that does not match (and camera_calibration.yaml)"),
+    overwrite: bool = typer.Option(False, "--overwrite", help="replace an --out made with other options"),
 ) -> None:
     """Write a synthetic underwater mapping run (bag or csv folder) plus its ground truth."""
     import json
@@ -42,7 +43,7 @@ def synth(
                        width=width, height=height, fps=fps, format=format, lever_arm=_xyz(lever_arm), lens=lens,
                        transients=transients, overlay=overlay, lamp=lamp, pitch_deg=pitch)
     skipped = is_complete(out, conf)
-    path = main(conf, out)
+    path = main(conf, out, overwrite=overwrite)
     run = json.loads((path / "run.json").read_text())
     what = "already complete, skipped" if skipped else f"written in {run['elapsed_s']} s"
     typer.echo(f"{path}: {run['frames']} frames, {run['format']} log '{run['log']}', {what}")

@@ -32,6 +32,17 @@ def save_model(path: Path | str, model, conf: PoseTrainConfig, norm: PositionNor
                               **(extra or {})}, path)
 
 
+def model_file(model: Path | str) -> Path:
+    """``model.pt`` of a model folder (or the file itself); raises naming it and the fix when it is absent."""
+    from nvsaug.errors import NvsaugError
+
+    model = Path(model)
+    f = model / MODEL_FILE if model.is_dir() else model
+    if not f.is_file():
+        raise NvsaugError(f"{f}: model file not found; train one with `nvsaug train-pose ... --out MODEL`")
+    return f
+
+
 def read_checkpoint(path: Path | str) -> dict:
     """Read ``model.pt`` (or a model folder containing it); errors name the file and the fix."""
     path = Path(path)

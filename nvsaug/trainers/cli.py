@@ -47,6 +47,7 @@ def train_pose(
     grid: bool = typer.Option(False, "--grid", help="search lr × weight decay (× β for the β-loss) on the "
                               "validation L; lr grid by optimizer (sgd 1e-3,1e-2; adam 1e-4,1e-3)"),
     resume: bool = typer.Option(False, "--resume", help="continue from OUT/checkpoint_last.pt"),
+    overwrite: bool = typer.Option(False, "--overwrite", help="replace an --out trained from other data/options"),
     device: str = typer.Option("auto", "--device", help="auto | cpu | cuda | cuda:N | mps"),
     threads: Optional[int] = typer.Option(None, "--threads", help="torch CPU threads"),
 ) -> None:
@@ -70,7 +71,8 @@ def train_pose(
                         jitter_contrast=jitter_contrast, jitter_saturation=jitter_saturation, jitter_hue=jitter_hue,
                         seed=seed,
                         pretrained=str(pretrained) if pretrained else None)
-    path = train_mod.main(conf, train, list(val) if val else None, out, device=device, resume=resume, grid=grid)
+    path = train_mod.main(conf, train, list(val) if val else None, out, device=device, resume=resume, grid=grid,
+                          overwrite=overwrite)
     import json
 
     s = json.loads((path / train_mod.SUMMARY_FILE).read_text())
@@ -90,6 +92,7 @@ def eval_pose(
     batch_size: int = typer.Option(32, "--batch-size"),
     device: str = typer.Option("auto", "--device"),
     threads: Optional[int] = typer.Option(None, "--threads", help="torch CPU threads"),
+    overwrite: bool = typer.Option(False, "--overwrite", help="replace an --out made from other inputs/options"),
 ) -> None:
     """Evaluate a pose model: predictions.csv, metrics.json, CDF plots."""
     import torch
@@ -99,7 +102,7 @@ def eval_pose(
     if threads:
         torch.set_num_threads(threads)
     path = evaluate.main(model, dataset, out, mc_samples=mc_samples, device=device, batch_size=batch_size,
-                         d=d, split=split)
+                         d=d, split=split, overwrite=overwrite)
     m = evaluate.read_metrics(path)
     typer.echo(f"{m['n_images']} images: median {m['median_pos_err_m']:.3f} m, {m['median_ang_err_deg']:.2f}°, "
                f"L = {m['L_m']:.3f} m (d = {m['d_m']:g} m); {m.get('inference_ms_per_image_batch1', float('nan')):.1f} "

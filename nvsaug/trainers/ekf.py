@@ -373,6 +373,106 @@ def _valid_rows(a: np.ndarray | None, n: int) -> np.ndarray:
     return np.all(np.isfinite(a.reshape(n, -1)), axis=1)
 
 
+def _channel_rows(meas: FrameMeasurements) -> dict[str, np.ndarray]:
+    """Per channel, the frames (bool (N,)) with a complete reading (and, for the sensors, its noise)."""
+    n = len(meas)
+    return {
+        "position": _valid_rows(meas.position, n),
+        "orientation": _valid_rows(meas.quat, n),
+        "compass": _valid_rows(meas.compass_quat, n) & (_valid_rows(meas.compass_std_rad, n)
+                                                        if meas.compass_std_rad is not None else False),
+        "altimeter": _valid_rows(meas.altitude, n) & (_valid_rows(meas.altitude_std, n)
+                                                      if meas.altitude_std is not None else False),
+    }
+
+
+def _initialize_at(ekf: PoseEKF, meas: FrameMeasurements, i: int, has: dict, var_p: np.ndarray,
+                   var_r: np.ndarray, status: dict) -> set[str]:
+    """Initialise the filter at frame ``i`` (see :func:`run_filter`); returns the channels it used there."""
+    skip = {"position"}
+    q0, Rq0 = None, None
+    if has["compass"][i]:
+        q0, Rq0 = meas.compass_quat[i], meas.compass_std_rad[i] ** 2 * np.eye(3)
+        skip.add("compass")
+    elif has["orientation"][i]:
+        q0, Rq0 = meas.quat[i], np.diag(var_r[i])
+        skip.add("orientation")
+    ekf.initialize(meas.position[i], np.diag(var_p[i]), q0, Rq0)
+    if has["altimeter"][i]:          # height from the sensor, not from the image regressor
+        ekf.reset_height(meas.altitude[i], meas.altitude_std[i] ** 2)
+        skip.add("altimeter")
+    for ch in skip:
+        status[ch][i] = ACCEPTED
+    return skip
+
+
+def _apply_sensors(ekf: PoseEKF, meas: FrameMeasurements, i: int, has: dict, skip: set[str], status: dict,
+                   d2: dict, streak: dict, max_rejects: int) -> bool:
+    """Compass and altimeter updates (with gate resets) at frame ``i``; True if the compass was accepted or reset."""
+    compass_ok = False
+    # --- compass (camera orientation)
+    if has["compass"][i] and "compass" not in skip:
+        Rc = meas.compass_std_rad[i] ** 2 * np.eye(3)
+        ok, d2["compass"][i] = ekf.update_orientation(meas.compass_quat[i], Rc)
+        status["compass"][i] = ACCEPTED if ok else REJECTED
+        streak["compass"] = 0 if ok else streak["compass"] + 1
+        if streak["compass"] >= max_rejects:   # locked out: trust the sensor again
+            ekf.reset_orientation(meas.compass_quat[i], Rc)
+            status["compass"][i], streak["compass"], ok = RESET, 0, True
+        compass_ok = ok
+    # --- altimeter (body z)
+    if has["altimeter"][i] and "altimeter" not in skip:
+        ok, d2["altimeter"][i] = ekf.update_altitude(meas.altitude[i], meas.altitude_std[i] ** 2)
+        status["altimeter"][i] = ACCEPTED if ok else REJECTED
+        streak["altimeter"] = 0 if ok else streak["altimeter"] + 1
+        if streak["altimeter"] >= max_rejects:
+            ekf.reset_height(meas.altitude[i], meas.altitude_std[i] ** 2)
+            status["altimeter"][i], streak["altimeter"] = RESET, 0
+    return compass_ok
+
+
+def _apply_regressor(ekf: PoseEKF, meas: FrameMeasurements, i: int, has: dict, skip: set[str], status: dict,
+                     d2: dict, streak: dict, conf: EKFConfig, var_p: np.ndarray, var_r: np.ndarray,
+                     orient_other_ok: bool) -> bool:
+    """Regressor position and orientation updates (with gate resets) at frame ``i``; returns the new
+    ``orient_other_ok``."""
+    # --- regressor position
+    if has["position"][i] and "position" not in skip:
+        if has["altimeter"][i] and not conf.regressor_z_with_altimeter:
+            ok, d2["position"][i] = ekf.update_horizontal(meas.position[i], np.diag(var_p[i]))
+        else:
+            ok, d2["position"][i] = ekf.update_position(meas.position[i], np.diag(var_p[i]))
+        if ok:
+            streak["position"] = 0
+            status["position"][i] = ACCEPTED
+        else:
+            streak["position"] += 1
+            status["position"][i] = REJECTED
+            if streak["position"] >= conf.max_consecutive_rejects:
+                ekf.reset_position(meas.position[i], np.diag(var_p[i]))
+                status["position"][i] = RESET
+                streak["position"] = 0
+                if status["altimeter"][i] >= ACCEPTED:  # the reset dropped it: z from the altimeter again
+                    ekf.reset_height(meas.altitude[i], meas.altitude_std[i] ** 2)
+    # --- regressor orientation
+    if has["orientation"][i] and "orientation" not in skip:
+        ok, d2["orientation"][i] = ekf.update_orientation(meas.quat[i], np.diag(var_r[i]))
+        if ok:
+            streak["orientation"] = 0
+            orient_other_ok = False
+            status["orientation"][i] = ACCEPTED
+        else:
+            streak["orientation"] += 1
+            status["orientation"][i] = REJECTED
+            if streak["orientation"] >= conf.max_consecutive_rejects:
+                if not orient_other_ok:
+                    ekf.reset_orientation(meas.quat[i], np.diag(var_r[i]))
+                    status["orientation"][i] = RESET
+                streak["orientation"] = 0
+                orient_other_ok = False
+    return orient_other_ok
+
+
 def run_filter(meas: FrameMeasurements, conf: EKFConfig | None = None) -> FilterResult:
     """Filter a whole sequence; returns the posterior at every frame and what each gate did.
 
@@ -390,14 +490,7 @@ def run_filter(meas: FrameMeasurements, conf: EKFConfig | None = None) -> Filter
     t0 = time.perf_counter()
     ekf = PoseEKF(conf, meas.t_cb)
     var_p, var_r = _regressor_noise(meas, conf)
-    has = {
-        "position": _valid_rows(meas.position, n),
-        "orientation": _valid_rows(meas.quat, n),
-        "compass": _valid_rows(meas.compass_quat, n) & (_valid_rows(meas.compass_std_rad, n)
-                                                        if meas.compass_std_rad is not None else False),
-        "altimeter": _valid_rows(meas.altitude, n) & (_valid_rows(meas.altitude_std, n)
-                                                      if meas.altitude_std is not None else False),
-    }
+    has = _channel_rows(meas)
     status = {ch: np.full(n, MISSING, dtype=np.int8) for ch in CHANNELS}
     d2 = {ch: np.full(n, np.nan) for ch in CHANNELS}
     out_p = np.full((n, 3), np.nan)
@@ -412,78 +505,16 @@ def run_filter(meas: FrameMeasurements, conf: EKFConfig | None = None) -> Filter
         if not ekf.initialized:
             if not has["position"][i]:
                 continue
-            skip = {"position"}
-            q0, Rq0 = None, None
-            if has["compass"][i]:
-                q0, Rq0 = meas.compass_quat[i], meas.compass_std_rad[i] ** 2 * np.eye(3)
-                skip.add("compass")
-            elif has["orientation"][i]:
-                q0, Rq0 = meas.quat[i], np.diag(var_r[i])
-                skip.add("orientation")
-            ekf.initialize(meas.position[i], np.diag(var_p[i]), q0, Rq0)
-            if has["altimeter"][i]:          # height from the sensor, not from the image regressor
-                ekf.reset_height(meas.altitude[i], meas.altitude_std[i] ** 2)
-                skip.add("altimeter")
-            for ch in skip:
-                status[ch][i] = ACCEPTED
+            skip = _initialize_at(ekf, meas, i, has, var_p, var_r, status)
             t_prev = meas.t_ns[i]
         else:
             skip = set()
             ekf.predict((int(meas.t_ns[i]) - int(t_prev)) * 1e-9)
             t_prev = meas.t_ns[i]
-        # --- sensors first: they have specified noise and anchor the state the regressor is gated against
-        # --- compass (camera orientation)
-        if has["compass"][i] and "compass" not in skip:
-            Rc = meas.compass_std_rad[i] ** 2 * np.eye(3)
-            ok, d2["compass"][i] = ekf.update_orientation(meas.compass_quat[i], Rc)
-            status["compass"][i] = ACCEPTED if ok else REJECTED
-            streak["compass"] = 0 if ok else streak["compass"] + 1
-            if streak["compass"] >= conf.max_consecutive_rejects:   # locked out: trust the sensor again
-                ekf.reset_orientation(meas.compass_quat[i], Rc)
-                status["compass"][i], streak["compass"], ok = RESET, 0, True
-            orient_other_ok |= ok
-        # --- altimeter (body z)
-        if has["altimeter"][i] and "altimeter" not in skip:
-            ok, d2["altimeter"][i] = ekf.update_altitude(meas.altitude[i], meas.altitude_std[i] ** 2)
-            status["altimeter"][i] = ACCEPTED if ok else REJECTED
-            streak["altimeter"] = 0 if ok else streak["altimeter"] + 1
-            if streak["altimeter"] >= conf.max_consecutive_rejects:
-                ekf.reset_height(meas.altitude[i], meas.altitude_std[i] ** 2)
-                status["altimeter"][i], streak["altimeter"] = RESET, 0
-        # --- regressor position
-        if has["position"][i] and "position" not in skip:
-            if has["altimeter"][i] and not conf.regressor_z_with_altimeter:
-                ok, d2["position"][i] = ekf.update_horizontal(meas.position[i], np.diag(var_p[i]))
-            else:
-                ok, d2["position"][i] = ekf.update_position(meas.position[i], np.diag(var_p[i]))
-            if ok:
-                streak["position"] = 0
-                status["position"][i] = ACCEPTED
-            else:
-                streak["position"] += 1
-                status["position"][i] = REJECTED
-                if streak["position"] >= conf.max_consecutive_rejects:
-                    ekf.reset_position(meas.position[i], np.diag(var_p[i]))
-                    status["position"][i] = RESET
-                    streak["position"] = 0
-                    if status["altimeter"][i] >= ACCEPTED:  # the reset dropped it: z from the altimeter again
-                        ekf.reset_height(meas.altitude[i], meas.altitude_std[i] ** 2)
-        # --- regressor orientation
-        if has["orientation"][i] and "orientation" not in skip:
-            ok, d2["orientation"][i] = ekf.update_orientation(meas.quat[i], np.diag(var_r[i]))
-            if ok:
-                streak["orientation"] = 0
-                orient_other_ok = False
-                status["orientation"][i] = ACCEPTED
-            else:
-                streak["orientation"] += 1
-                status["orientation"][i] = REJECTED
-                if streak["orientation"] >= conf.max_consecutive_rejects:
-                    if not orient_other_ok:
-                        ekf.reset_orientation(meas.quat[i], np.diag(var_r[i]))
-                        status["orientation"][i] = RESET
-                    streak["orientation"] = 0
-                    orient_other_ok = False
+        # sensors first: they have specified noise and anchor the state the regressor is gated against
+        orient_other_ok |= _apply_sensors(ekf, meas, i, has, skip, status, d2, streak, conf.max_consecutive_rejects)
+        orient_other_ok = _apply_regressor(ekf, meas, i, has, skip, status, d2, streak, conf, var_p, var_r,
+                                           orient_other_ok)
         out_p[i], out_v[i], out_q[i], out_w[i], out_P[i] = ekf.p, ekf.v, ekf.q, ekf.w, ekf.P
     return FilterResult(meas.t_ns.copy(), out_p, out_v, out_q, out_w, out_P, status, d2,
                         time.perf_counter() - t0)

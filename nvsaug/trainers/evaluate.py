@@ -22,7 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from nvsaug.dataset import atomic_write_figure, atomic_write_json, atomic_write_text, read_dataset
+from nvsaug.dataset import read_dataset
+from nvsaug.files import atomic_write_figure, atomic_write_json, atomic_write_text
 from nvsaug.geometry import quat_angle_deg
 
 PRED_HEADER = ["image", "x", "y", "z", "qw", "qx", "qy", "qz", "px", "py", "pz", "pqw", "pqx", "pqy", "pqz",
@@ -95,9 +96,9 @@ def time_inference(model, conf, norm, images_u8: np.ndarray, batch_size: int, de
             "inference_note": "preprocessing + forward passes on decoded, resized images (no disk I/O)"}
 
 
-def main(model_dir: Path | str, dataset: str | Path, out: Path | str, mc_samples: int = 0, device: str = "auto",
-         batch_size: int = 32, d: float | None = None, split: str | None = None, timing: bool = True) -> Path:
-    """Evaluate ``model_dir`` on ``dataset`` (``PATH`` or ``PATH:SPLIT``) into ``out``; returns ``out``."""
+def evaluate(model_dir: Path | str, dataset: str | Path, out: Path | str, mc_samples: int = 0, device: str = "auto",
+             batch_size: int = 32, d: float | None = None, split: str | None = None, timing: bool = True) -> Path:
+    """Evaluate ``model_dir`` on ``dataset`` (``PATH`` or ``PATH:SPLIT``) into ``out`` (always computes); → ``out``."""
     from nvsaug.trainers.checkpoint import load_model, resolve_device
     from nvsaug.trainers.data import load_images, parse_dataset_arg
     from nvsaug.trainers.predict import predict_arrays
@@ -139,6 +140,28 @@ def main(model_dir: Path | str, dataset: str | Path, out: Path | str, mc_samples
     atomic_write_json(out / "metrics.json", metrics)
     plot_cdfs(out, pos_err, ang_err, f"{conf.name} on {ds.meta.name}")
     return out
+
+
+def main(model_dir: Path | str, dataset: str | Path, out: Path | str, mc_samples: int = 0, device: str = "auto",
+         batch_size: int = 32, d: float | None = None, split: str | None = None, timing: bool = True,
+         overwrite: bool = False) -> Path:
+    """The eval-pose stage (:mod:`nvsaug.stage`): :func:`evaluate` into ``out``; → ``out``. A rerun with the same
+    model, frames and options returns at once; an ``out`` made from others is replaced only with ``overwrite``."""
+    from nvsaug import stage
+    from nvsaug.trainers.checkpoint import model_file
+    from nvsaug.trainers.data import parse_dataset_arg
+
+    path, sp = parse_dataset_arg(dataset)
+    root = Path(path)
+    read_dataset(root, check_images=False)  # bad input is named before the output folder is looked at
+    config = {"dataset": str(dataset), "split": split or sp, "mc_samples": int(mc_samples), "batch_size": batch_size,
+              "d": d, "timing": timing}  # the device is not a result parameter
+    inputs = {"model": model_file(model_dir),
+              "dataset": [root / n for n in ("dataset.json", "poses.csv", "splits", "images")]}
+    return stage.run("eval-pose", out, config, inputs,
+                     lambda dst: evaluate(model_dir, dataset, dst, mc_samples=mc_samples, device=device,
+                                          batch_size=batch_size, d=d, split=split, timing=timing),
+                     overwrite=overwrite)
 
 
 def read_metrics(eval_dir: Path | str) -> dict:

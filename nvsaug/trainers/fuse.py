@@ -1,6 +1,6 @@
 """The fuse stage: pose regressor (MC dropout) + compass + altimeter → EKF trajectory.
 
-Library entry :func:`main` (CLI ``nvsaug fuse MODEL DATASET --out FUSED/``). Inputs: a model folder from
+Library entry :func:`main`, the stage (CLI ``nvsaug fuse MODEL DATASET --out FUSED/``; :func:`fuse` computes). Inputs: a model folder from
 ``nvsaug train-pose`` and a dataset (``PATH`` or ``PATH:SPLIT``) whose frames are filtered in ``t_ns`` order.
 Sensors come from the dataset's optional ``sensors.csv`` (columns of :data:`nvsaug.dataset.SENSOR_COLUMNS`):
 
@@ -33,18 +33,9 @@ from pathlib import Path
 
 import numpy as np
 
-from nvsaug.errors import ConfigError, NvsaugError
-from nvsaug.dataset import (
-    Dataset,
-    DatasetError,
-    Poses,
-    atomic_write_figure,
-    atomic_write_json,
-    read_dataset,
-    read_poses_csv,
-    read_sensors_csv,
-    write_poses_csv,
-)
+from nvsaug.errors import ConfigError
+from nvsaug.dataset import Dataset, DatasetError, Poses, read_dataset, read_poses_csv, read_sensors_csv, write_poses_csv
+from nvsaug.files import atomic_write_figure, atomic_write_json
 from nvsaug.geometry import invert_T, matrix_to_quat, quat_canonical, quat_multiply
 from nvsaug.trainers.ekf import (
     ACCEPTED,
@@ -210,14 +201,6 @@ def _file_key(p: Path) -> str:
     return digest(manifest(p))
 
 
-def _model_file(model: Path) -> Path:
-    from nvsaug.trainers.checkpoint import MODEL_FILE
-
-    model = Path(model)
-    f = model / MODEL_FILE if model.is_dir() else model
-    if not f.is_file():
-        raise NvsaugError(f"{f}: model file not found; train one with `nvsaug train-pose ... --out MODEL`")
-    return f
 
 
 def predictions(model: Path, ds: Dataset, mc_samples: int, device: str, batch_size: int,
@@ -225,7 +208,9 @@ def predictions(model: Path, ds: Dataset, mc_samples: int, device: str, batch_si
     """``nvsaug.trainers.predict.predict`` on ``ds``, cached as ``cache_dir/regressor.csv`` (+ ``.json``)."""
     from nvsaug.trainers.predict import PosePrediction, predict
 
-    key = {"model": _file_key(_model_file(model)), "poses": _file_key(ds.root / "poses.csv"),
+    from nvsaug.trainers.checkpoint import model_file
+
+    key = {"model": _file_key(model_file(model)), "poses": _file_key(ds.root / "poses.csv"),
            "images": list(ds.poses.images), "mc_samples": int(mc_samples)}
     if cache_dir is not None:
         kp, cp = cache_dir / "regressor.json", cache_dir / "regressor.csv"
@@ -367,59 +352,34 @@ def _model_d(model: Path) -> float:
     return float(read_checkpoint(model)["config"].get("d", 3.0))
 
 
-def main(conf: FuseConfig, model: Path | str, dataset: str | Path, out: Path | str,
-         tune: str | Path | None = None, force: bool = False) -> Path:
-    """Fuse ``model``'s predictions on ``dataset`` (``PATH[:SPLIT]``) into ``out``; returns ``out``.
-
-    With ``tune`` (a validation dataset ``PATH[:SPLIT]``) the process noise is chosen there first. A rerun
-    with the same inputs and options returns at once; the regressor predictions are reused whenever the
-    model, the frames and ``mc_samples`` are unchanged.
-    """
-    conf = conf.validate()
-    model, out = Path(model), Path(out)
-    ds, split = load_frames(dataset)
-    tds = load_frames(tune)[0] if tune else None
-    sens_key = _file_key(ds.sensors_path()) if ds.sensors_path().is_file() else None
-    run_key = {"conf": conf.to_dict(), "model": _file_key(_model_file(model)), "dataset": str(dataset),
-               "poses": _file_key(ds.root / "poses.csv"), "sensors": sens_key,
-               "tune": [str(tune), _file_key(tds.root / "poses.csv")] if tds else None}
-    mpath = out / "metrics.json"
-    if not force and mpath.is_file() and (out / "poses.csv").is_file():
-        try:
-            if json.loads(mpath.read_text()).get("run_key") == json.loads(json.dumps(run_key)):
-                return out
-        except json.JSONDecodeError:
-            pass
-    out.mkdir(parents=True, exist_ok=True)
-    d = conf.d_m if conf.d_m is not None else _model_d(model)
+def _notes(ds: Dataset, conf: FuseConfig) -> list[str]:
     notes = []
     if ds.meta.kind == "nvs":
         notes.append("dataset kind 'nvs': frame order and t_ns may not be a trajectory in time")
     if ds.meta.provenance.get("stage") == "ingest" and (conf.use_compass or conf.use_altimeter):
         notes.append("this dataset's ground truth was built from the same compass and altimeter readings "
                      "(ingest): fused orientation and z are not independently checked")
+    return notes
 
-    # validation-set tuning of the process noise
-    ekf_conf, tune_info = conf.ekf, None
-    if tds is not None:
-        tpred = predictions(model, tds, conf.mc_samples, conf.device, conf.batch_size, out / "tune")
-        tmeas = measurements(tpred, read_sensors(tds, conf), tds, conf)
-        t0 = time.perf_counter()
-        ekf_conf, table = tune_process_noise(tmeas, tpred, tds, conf, d)
-        tune_info = {"valset": str(tune), "metric": conf.tune_metric, "frames": len(tds.poses),
-                     "best": {"accel_psd": ekf_conf.accel_psd, "ang_accel_psd": ekf_conf.ang_accel_psd},
-                     "grid": table, "seconds": time.perf_counter() - t0}
-        atomic_write_json(out / "tune.json", tune_info)
 
-    pred = predictions(model, ds, conf.mc_samples, conf.device, conf.batch_size, out)
-    sensors = read_sensors(ds, conf)
-    meas = measurements(pred, sensors, ds, conf)
-    res = run_filter(meas, ekf_conf)
-    p, q, from_ekf = fused_poses(res, pred)
+def _tune(conf: FuseConfig, model: Path, tds: Dataset, tune: str | Path, d: float, out: Path):
+    """Validation-set tuning of the process noise → ``(EKFConfig, tune.json record)``."""
+    tpred = predictions(model, tds, conf.mc_samples, conf.device, conf.batch_size, out / "tune")
+    tmeas = measurements(tpred, read_sensors(tds, conf), tds, conf)
+    t0 = time.perf_counter()
+    ekf_conf, table = tune_process_noise(tmeas, tpred, tds, conf, d)
+    info = {"valset": str(tune), "metric": conf.tune_metric, "frames": len(tds.poses),
+            "best": {"accel_psd": ekf_conf.accel_psd, "ang_accel_psd": ekf_conf.ang_accel_psd},
+            "grid": table, "seconds": time.perf_counter() - t0}
+    atomic_write_json(out / "tune.json", info)
+    return ekf_conf, info
+
+
+def _pose_columns(res: FilterResult, from_ekf: np.ndarray) -> dict[str, list[str]]:
+    """poses.csv's extra columns: the filter's 1σ (empty before it initialised), the source, the gate per channel."""
     std_p, std_r = res.std()
-
-    extra = {"std_x": [], "std_y": [], "std_z": [], "std_rot_deg": [], "source": []}
-    for i in range(len(p)):
+    extra: dict[str, list[str]] = {"std_x": [], "std_y": [], "std_z": [], "std_rot_deg": [], "source": []}
+    for i in range(len(from_ekf)):
         ok = bool(from_ekf[i])
         for k, c in enumerate(("std_x", "std_y", "std_z")):
             extra[c].append(repr(float(std_p[i, k])) if ok else "")
@@ -427,8 +387,10 @@ def main(conf: FuseConfig, model: Path | str, dataset: str | Path, out: Path | s
         extra["source"].append("ekf" if ok else "regressor")
     for ch in CHANNELS:
         extra[f"gate_{ch}"] = [STATUS_NAMES[int(s)] for s in res.status[ch]]
-    write_poses_csv(out / "poses.csv", Poses(list(ds.poses.images), ds.poses.t_ns, p, q), extra)
+    return extra
 
+
+def _timing(conf: FuseConfig, model: Path, ds: Dataset, pred, res: FilterResult) -> dict:
     timing = {"predict_mc_s_per_image": pred.seconds_per_image, "filter_s_per_frame": res.seconds_per_frame,
               "fuse_s_per_frame": pred.seconds_per_image + res.seconds_per_frame,
               "mc_samples": conf.mc_samples,
@@ -439,7 +401,24 @@ def main(conf: FuseConfig, model: Path | str, dataset: str | Path, out: Path | s
         tb["fuse_s_per_frame"] = tb["predict_mc_s_per_image"] + res.seconds_per_frame
         tb["fuse_over_eval_pose"] = tb["fuse_s_per_frame"] / tb["predict_plain_s_per_image"]
         timing["baseline"] = tb
+    return timing
 
+
+def fuse(conf: FuseConfig, model: Path, dataset: str | Path, out: Path, tune: str | Path | None = None) -> Path:
+    """Fuse ``model``'s predictions on ``dataset`` (``PATH[:SPLIT]``) into ``out`` (always computes; the
+    predictions in ``out/regressor.csv`` are reused when the model, the frames and ``mc_samples`` match)."""
+    conf = conf.validate()
+    model, out = Path(model), Path(out)
+    ds, split = load_frames(dataset)
+    tds = load_frames(tune)[0] if tune else None
+    out.mkdir(parents=True, exist_ok=True)
+    d = conf.d_m if conf.d_m is not None else _model_d(model)
+    ekf_conf, tune_info = _tune(conf, model, tds, tune, d, out) if tds is not None else (conf.ekf, None)
+    pred = predictions(model, ds, conf.mc_samples, conf.device, conf.batch_size, out)
+    sensors = read_sensors(ds, conf)
+    res = run_filter(measurements(pred, sensors, ds, conf), ekf_conf)
+    p, q, from_ekf = fused_poses(res, pred)
+    write_poses_csv(out / "poses.csv", Poses(list(ds.poses.images), ds.poses.t_ns, p, q), _pose_columns(res, from_ekf))
     metrics = {
         "model": str(model), "dataset": str(dataset), "split": split, "frames": len(ds.poses),
         "raw": metrics_of(ds, pred.position, pred.quat, d),
@@ -450,18 +429,58 @@ def main(conf: FuseConfig, model: Path | str, dataset: str | Path, out: Path | s
         "sensors": sensors.info,
         "ekf": ekf_conf.to_dict(),
         "tuned": tune_info["best"] if tune_info else None,
-        "timing": timing,
+        "timing": _timing(conf, model, ds, pred, res),
         "mean_position_std_m": float(np.mean(pred.position_std)) if pred.position_std is not None else None,
         "mean_rotation_std_deg": (float(np.degrees(np.mean(pred.rotation_std_rad)))
                                   if pred.rotation_std_rad is not None else None),
-        "notes": notes,
-        "run_key": run_key,
+        "notes": _notes(ds, conf),
     }
     plot_trajectories(out, ds.poses.positions, pred.position, p,
                       f"{ds.meta.name}{':' + split if split else ''} — fused L {metrics['fused']['L_m']:.3f} m "
                       f"(raw {metrics['raw']['L_m']:.3f} m)", gated=res.status["position"] != ACCEPTED)
-    atomic_write_json(mpath, metrics)
+    atomic_write_json(out / "metrics.json", metrics)
     return out
+
+
+def _dataset_inputs(dataset: str | Path | None) -> list[Path] | None:
+    """The files of a ``PATH[:SPLIT]`` dataset that fuse reads (the stage fingerprints their content)."""
+    if dataset is None:
+        return None
+    from nvsaug.trainers.data import parse_dataset_arg
+
+    root = Path(parse_dataset_arg(dataset)[0])
+    return [root / n for n in ("dataset.json", "poses.csv", "sensors.csv", "splits", "images")]
+
+
+def main(conf: FuseConfig, model: Path | str, dataset: str | Path, out: Path | str,
+         tune: str | Path | None = None, overwrite: bool = False) -> Path:
+    """The fuse stage (:mod:`nvsaug.stage`): :func:`fuse` into ``out``; → ``out``.
+
+    With ``tune`` (a validation dataset ``PATH[:SPLIT]``) the process noise is chosen there first. A rerun with
+    the same inputs and options returns at once; other options or inputs replace ``out`` only with ``overwrite``,
+    and then reuse its regressor predictions when the model, the frames and ``mc_samples`` are unchanged.
+    """
+    import shutil
+
+    from nvsaug import stage
+    from nvsaug.trainers.checkpoint import model_file
+
+    conf = conf.validate()
+    model, out = Path(model), Path(out)
+    for d in (dataset, tune):  # bad input is named before the output folder is looked at
+        if d is not None:
+            load_frames(d)
+    config = {"conf": conf.to_dict(), "dataset": str(dataset), "tune": None if tune is None else str(tune)}
+    inputs = {"model": model_file(model), "dataset": _dataset_inputs(dataset), "tune": _dataset_inputs(tune)}
+
+    def build(dst: Path) -> None:
+        for rel in ("regressor.csv", "regressor.json", "tune/regressor.csv", "tune/regressor.json"):
+            if (out / rel).is_file():  # the previous run's predictions: reused when their key matches
+                (dst / rel).parent.mkdir(parents=True, exist_ok=True)
+                shutil.copy2(out / rel, dst / rel)
+        fuse(conf, model, dataset, dst, tune=tune)
+
+    return stage.run("fuse", out, config, inputs, build, overwrite=overwrite)
 
 
 def with_overrides(conf: FuseConfig, **ekf_overrides) -> FuseConfig:

@@ -31,7 +31,7 @@ def fuse_cmd(
     time_baseline: bool = typer.Option(False, "--time-baseline", help="also time the plain prediction "
                                        "(eval-pose) and report fuse/eval-pose per frame"),
     timing_repeats: int = typer.Option(3, "--timing-repeats", help="with --time-baseline: best of N timings"),
-    force: bool = typer.Option(False, "--force", help="recompute even if FUSED/ is up to date"),
+    overwrite: bool = typer.Option(False, "--overwrite", help="replace a FUSED/ made from other inputs/options"),
 ) -> None:
     """Fuse MODEL's predictions on DATASET with compass and altimeter (EKF) into FUSED/."""
     from rich.console import Console
@@ -43,7 +43,7 @@ def fuse_cmd(
                       device=device, batch_size=batch_size, time_baseline=time_baseline,
                       timing_repeats=timing_repeats)
     conf = with_overrides(conf, accel_psd=accel_psd, ang_accel_psd=ang_accel_psd, gate_prob=gate_prob)
-    out_dir = main(conf, model, dataset, out, tune=tune, force=force)
+    out_dir = main(conf, model, dataset, out, tune=tune, overwrite=overwrite)
     import json
 
     m = json.loads((out_dir / "metrics.json").read_text())

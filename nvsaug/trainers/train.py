@@ -20,14 +20,14 @@ import json
 import random
 import shutil
 import time
-from dataclasses import replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from nvsaug.errors import ConfigError
-from nvsaug.dataset import atomic_write_json, atomic_write_text
+from nvsaug.files import atomic_write_json, atomic_write_text
 from nvsaug.files import CheckpointError, torch_load, torch_save_atomic
 from nvsaug.trainers.checkpoint import LAST_FILE, MODEL_FILE, resolve_device, save_model
 from nvsaug.trainers.config import GRID_LR, PoseTrainConfig
@@ -85,36 +85,23 @@ def _summary_matches(out: Path, conf: PoseTrainConfig, data: dict) -> bool:
     return d.get("config") == conf.to_dict() and d.get("data") == data and d.get("finished", False)
 
 
-def train_one(conf: PoseTrainConfig, train: PoseSamples, val: PoseSamples | None, out: Path,
-              device: str = "auto", resume: bool = False, progress: bool = True,
-              cache: dict | None = None, checkpoint_every: int = 5) -> dict:
-    """Train one configuration into ``out``; returns the summary dict (also ``out/train_summary.json``).
-
-    The best weights are kept in memory and written (with ``checkpoint_last.pt``) every
-    ``checkpoint_every`` epochs and at the end, so ``--resume`` loses at most that many epochs.
-    """
-    conf.validate()
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    data = {"train": sorted(set(str(p.parent.parent) for p in train.paths)), "n_train": len(train),
+def _data_info(train: PoseSamples, val: PoseSamples | None) -> dict:
+    """The datasets behind ``train``/``val`` and their row counts, as stored in the summary."""
+    return {"train": sorted(set(str(p.parent.parent) for p in train.paths)), "n_train": len(train),
             "val": sorted(set(str(p.parent.parent) for p in val.paths)) if val else None,
             "n_val": len(val) if val else 0}
-    if not resume and _summary_matches(out, conf, data):
-        return json.loads((out / SUMMARY_FILE).read_text())
-    dev = resolve_device(device)
-    seed_everything(conf.seed)
-    cache = cache if cache is not None else {}
-    key = ("train", conf.image_size)
-    if key not in cache:
-        cache[key] = load_images(train.paths, conf.image_size, progress)
-    tr_img = cache[key]
-    va_img = None
-    if val is not None:
-        key = ("val", conf.image_size)
-        if key not in cache:
-            cache[key] = load_images(val.paths, conf.image_size, progress)
-        va_img = cache[key]
 
+
+def _cached_images(cache: dict, split: str, samples: PoseSamples, conf: PoseTrainConfig, progress: bool) -> np.ndarray:
+    """The images of ``samples`` at ``conf.image_size``, loaded once into ``cache`` under ``(split, size)``."""
+    key = (split, conf.image_size)
+    if key not in cache:
+        cache[key] = load_images(samples.paths, conf.image_size, progress)
+    return cache[key]
+
+
+def _build_model(conf: PoseTrainConfig, train: PoseSamples, val: PoseSamples | None, dev):
+    """``(norm, model, loss_fn, opt, jitter)`` for a fresh run (built in this order: it draws from the torch RNG)."""
     from nvsaug.augment.jitter import JitterConfig, color_jitter
     from nvsaug.trainers.models import PoseRegressor
 
@@ -127,104 +114,163 @@ def train_one(conf: PoseTrainConfig, train: PoseSamples, val: PoseSamples | None
     opt = make_optimizer(conf, list(model.parameters()) + list(loss_fn.parameters()))
     jitter = color_jitter(JitterConfig(conf.jitter_brightness, conf.jitter_contrast, conf.jitter_saturation,
                                        conf.jitter_hue)) if conf.jitter else None
-    ds = PoseTensorDataset(tr_img, train.positions, train.quats)
+    return norm, model, loss_fn, opt, jitter
 
-    start_epoch, best, best_epoch, bad, history, wall0, since_drop = 0, float("inf"), -1, 0, [], 0.0, 0
-    best_val: dict = {}
-    last = out / LAST_FILE
-    if resume and last.is_file():
-        ck = torch_load(last, "cpu", "training checkpoint", "start without --resume or use a new --out")
-        if ck.get("config") != conf.to_dict():
-            raise CheckpointError(f"{last}: --resume with a different configuration; use a new --out or the same "
-                                  "options")
-        model.load_state_dict({"input_keep": model.input_keep.clone(), **ck["model"]})  # older: no input mask
-        loss_fn.load_state_dict(ck["loss"])
-        opt.load_state_dict(ck["optimizer"])
-        torch.set_rng_state(ck["torch_rng"])
-        start_epoch, best, best_epoch, bad = ck["epoch"] + 1, ck["best"], ck["best_epoch"], ck["bad"]
-        history, wall0, best_val = ck["history"], ck["wall_s"], ck.get("best_val", {})
-        since_drop = ck.get("since_drop", 0)
-    t_start = time.perf_counter()
-    stopped_early = False
-    best_state = None
 
-    def write_checkpoints(epoch: int) -> None:
-        if best_state is not None:
-            cur = model.state_dict()
-            model.load_state_dict(best_state)
-            save_model(out / MODEL_FILE, model, conf, norm, best_epoch, best, {"pretrained_info": model.pretrained_info})
-            model.load_state_dict(cur)
-        torch_save_atomic({"config": conf.to_dict(), "model": model.state_dict(), "loss": loss_fn.state_dict(),
-                           "optimizer": opt.state_dict(), "torch_rng": torch.get_rng_state(), "epoch": epoch,
-                           "best": best, "best_epoch": best_epoch, "bad": bad, "history": history,
-                           "since_drop": since_drop,
-                           "best_val": best_val, "wall_s": wall0 + time.perf_counter() - t_start}, last)
-    epochs = range(start_epoch, conf.epochs)
-    bar = None
-    if progress:
-        from tqdm import tqdm
+@dataclass
+class _TrainState:
+    """What a run carries from epoch to epoch (and through ``checkpoint_last.pt``)."""
+    start_epoch: int = 0
+    best: float = float("inf")
+    best_epoch: int = -1
+    bad: int = 0
+    history: list = field(default_factory=list)
+    wall0: float = 0.0
+    since_drop: int = 0
+    best_val: dict = field(default_factory=dict)
+    best_state: dict | None = None
 
-        bar = tqdm(total=conf.epochs, initial=start_epoch, desc=f"train {conf.name}", unit="epoch")
-    for epoch in epochs:
-        if bad >= conf.patience:
-            stopped_early = True
-            break
-        te = time.perf_counter()
-        model.train()
-        gen = torch.Generator().manual_seed(conf.seed * 1000 + epoch)
-        loader = torch.utils.data.DataLoader(ds, batch_size=conf.batch_size, shuffle=True, generator=gen,
-                                             drop_last=len(ds) > conf.batch_size and len(ds) % conf.batch_size == 1)
-        tot, nb = 0.0, 0
-        for img, p, q in loader:
-            x = to_input_tensor(img, conf.colour, jitter).to(dev)
-            p, q = p.to(dev), q.to(dev)
-            p_n, q_hat = model(x)
-            loss, _ = loss_fn(p, q, norm.denormalize_torch(p_n), q_hat)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            tot += float(loss.detach())
-            nb += 1
-        train_loss = tot / max(nb, 1)
-        if va_img is not None:
-            v = evaluate_loss(model, loss_fn, norm, va_img, val.positions, val.quats, conf, dev)
-        else:
-            v = {"loss": train_loss, "L_p": float("nan"), "L_theta": float("nan"), "L_m": float("nan")}
-        rec = {"epoch": epoch, "train_loss": train_loss, "val_loss": v["loss"], "val_L_p": v["L_p"],
-               "val_L_theta": v["L_theta"], "val_L_m": v.get("L_m", float("nan")),
-               "lr": opt.param_groups[0]["lr"], "seconds": time.perf_counter() - te}
-        history.append(rec)
-        if v["loss"] < best:
-            best, best_epoch, bad, best_val, since_drop = v["loss"], epoch, 0, v, 0
-            best_state = {k: t.detach().clone() for k, t in model.state_dict().items()}
-        else:
-            bad += 1
-            since_drop += 1
-            if conf.lr_drop > 0 and since_drop >= conf.lr_drop_patience:
-                for g in opt.param_groups:
-                    g["lr"] *= conf.lr_drop
-                since_drop = 0
-        if (epoch + 1) % max(checkpoint_every, 1) == 0 or epoch + 1 == conf.epochs or bad >= conf.patience:
-            write_checkpoints(epoch)
-        if bar is not None:
-            bar.set_postfix(train=f"{train_loss:.3f}", val=f"{v['loss']:.3f}", best=best_epoch)
-            bar.update(1)
-    if bar is not None:
-        bar.close()
+
+def _resume_state(last: Path, conf: PoseTrainConfig, model, loss_fn, opt) -> _TrainState:
+    """Load ``checkpoint_last.pt`` into model, loss, optimizer and the torch RNG; returns the run's state."""
+    ck = torch_load(last, "cpu", "training checkpoint", "start without --resume or use a new --out")
+    if ck.get("config") != conf.to_dict():
+        raise CheckpointError(f"{last}: --resume with a different configuration; use a new --out or the same "
+                              "options")
+    model.load_state_dict({"input_keep": model.input_keep.clone(), **ck["model"]})  # older: no input mask
+    loss_fn.load_state_dict(ck["loss"])
+    opt.load_state_dict(ck["optimizer"])
+    torch.set_rng_state(ck["torch_rng"])
+    return _TrainState(start_epoch=ck["epoch"] + 1, best=ck["best"], best_epoch=ck["best_epoch"], bad=ck["bad"],
+                       history=ck["history"], wall0=ck["wall_s"], best_val=ck.get("best_val", {}),
+                       since_drop=ck.get("since_drop", 0))
+
+
+def _write_checkpoints(out: Path, conf: PoseTrainConfig, model, loss_fn, opt, norm: PositionNormalizer,
+                       st: _TrainState, epoch: int, t_start: float) -> None:
+    """Write the best weights (``model.pt``, when there are any) and ``checkpoint_last.pt``."""
+    if st.best_state is not None:
+        cur = model.state_dict()
+        model.load_state_dict(st.best_state)
+        save_model(out / MODEL_FILE, model, conf, norm, st.best_epoch, st.best,
+                   {"pretrained_info": model.pretrained_info})
+        model.load_state_dict(cur)
+    torch_save_atomic({"config": conf.to_dict(), "model": model.state_dict(), "loss": loss_fn.state_dict(),
+                       "optimizer": opt.state_dict(), "torch_rng": torch.get_rng_state(), "epoch": epoch,
+                       "best": st.best, "best_epoch": st.best_epoch, "bad": st.bad, "history": st.history,
+                       "since_drop": st.since_drop,
+                       "best_val": st.best_val, "wall_s": st.wall0 + time.perf_counter() - t_start}, out / LAST_FILE)
+
+
+def _train_epoch(model, loss_fn, opt, norm: PositionNormalizer, ds, conf: PoseTrainConfig, jitter, dev,
+                 epoch: int) -> float:
+    """One shuffled pass over ``ds`` (generator seeded ``seed·1000 + epoch``); returns the mean batch loss."""
+    model.train()
+    gen = torch.Generator().manual_seed(conf.seed * 1000 + epoch)
+    loader = torch.utils.data.DataLoader(ds, batch_size=conf.batch_size, shuffle=True, generator=gen,
+                                         drop_last=len(ds) > conf.batch_size and len(ds) % conf.batch_size == 1)
+    tot, nb = 0.0, 0
+    for img, p, q in loader:
+        x = to_input_tensor(img, conf.colour, jitter).to(dev)
+        p, q = p.to(dev), q.to(dev)
+        p_n, q_hat = model(x)
+        loss, _ = loss_fn(p, q, norm.denormalize_torch(p_n), q_hat)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        tot += float(loss.detach())
+        nb += 1
+    return tot / max(nb, 1)
+
+
+def _update_best(st: _TrainState, v: dict, epoch: int, model, opt, conf: PoseTrainConfig) -> None:
+    """Keep a new best validation loss (and its weights), else count the epoch as bad and apply the plateau drop."""
+    if v["loss"] < st.best:
+        st.best, st.best_epoch, st.bad, st.best_val, st.since_drop = v["loss"], epoch, 0, v, 0
+        st.best_state = {k: t.detach().clone() for k, t in model.state_dict().items()}
+    else:
+        st.bad += 1
+        st.since_drop += 1
+        if conf.lr_drop > 0 and st.since_drop >= conf.lr_drop_patience:
+            for g in opt.param_groups:
+                g["lr"] *= conf.lr_drop
+            st.since_drop = 0
+
+
+def _write_results(out: Path, conf: PoseTrainConfig, data: dict, norm: PositionNormalizer, model,
+                   st: _TrainState, stopped_early: bool, dev, t_start: float) -> dict:
+    """Write ``model.pt`` if no epoch did, ``history.csv`` and ``train_summary.json``; returns the summary."""
+    history, best_epoch = st.history, st.best_epoch
     if not (out / MODEL_FILE).is_file():  # epochs == 0: store the initial model
         save_model(out / MODEL_FILE, model, conf, norm, -1, float("nan"))
     cols = ["epoch", "train_loss", "val_loss", "val_L_p", "val_L_theta", "val_L_m", "lr", "seconds"]
     atomic_write_text(out / "history.csv", ",".join(cols) + "\n" + "".join(
         ",".join(repr(h[c]) if isinstance(h[c], float) else str(h[c]) for c in cols) + "\n" for h in history))
     summary = {"config": conf.to_dict(), "data": data, "normalizer": norm.to_dict(), "best_epoch": best_epoch,
-               "best_val_loss": best, "best_val": best_val, "epochs_run": len(history),
+               "best_val_loss": st.best, "best_val": st.best_val, "epochs_run": len(history),
                "final_train_loss": history[-1]["train_loss"] if history else None,
                "best_epoch_train_loss": next((h["train_loss"] for h in history if h["epoch"] == best_epoch), None),
-               "stopped_early": stopped_early or bad >= conf.patience, "device": str(dev),
-               "wall_s": wall0 + time.perf_counter() - t_start, "torch": torch.__version__,
+               "stopped_early": stopped_early or st.bad >= conf.patience, "device": str(dev),
+               "wall_s": st.wall0 + time.perf_counter() - t_start, "torch": torch.__version__,
                "pretrained_info": model.pretrained_info, "finished": True}
     atomic_write_json(out / SUMMARY_FILE, summary)
     return summary
+
+
+def train_one(conf: PoseTrainConfig, train: PoseSamples, val: PoseSamples | None, out: Path,
+              device: str = "auto", resume: bool = False, progress: bool = True,
+              cache: dict | None = None, checkpoint_every: int = 5) -> dict:
+    """Train one configuration into ``out``; returns the summary dict (also ``out/train_summary.json``).
+
+    The best weights are kept in memory and written (with ``checkpoint_last.pt``) every
+    ``checkpoint_every`` epochs and at the end, so ``--resume`` loses at most that many epochs.
+    """
+    conf.validate()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    data = _data_info(train, val)
+    if not resume and _summary_matches(out, conf, data):
+        return json.loads((out / SUMMARY_FILE).read_text())
+    dev = resolve_device(device)
+    seed_everything(conf.seed)
+    cache = cache if cache is not None else {}
+    tr_img = _cached_images(cache, "train", train, conf, progress)
+    va_img = _cached_images(cache, "val", val, conf, progress) if val is not None else None
+
+    norm, model, loss_fn, opt, jitter = _build_model(conf, train, val, dev)
+    ds = PoseTensorDataset(tr_img, train.positions, train.quats)
+
+    last = out / LAST_FILE
+    st = _resume_state(last, conf, model, loss_fn, opt) if resume and last.is_file() else _TrainState()
+    t_start = time.perf_counter()
+    stopped_early = False
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=conf.epochs, initial=st.start_epoch, desc=f"train {conf.name}", unit="epoch")
+    for epoch in range(st.start_epoch, conf.epochs):
+        if st.bad >= conf.patience:
+            stopped_early = True
+            break
+        te = time.perf_counter()
+        train_loss = _train_epoch(model, loss_fn, opt, norm, ds, conf, jitter, dev, epoch)
+        if va_img is not None:
+            v = evaluate_loss(model, loss_fn, norm, va_img, val.positions, val.quats, conf, dev)
+        else:
+            v = {"loss": train_loss, "L_p": float("nan"), "L_theta": float("nan"), "L_m": float("nan")}
+        st.history.append({"epoch": epoch, "train_loss": train_loss, "val_loss": v["loss"], "val_L_p": v["L_p"],
+                           "val_L_theta": v["L_theta"], "val_L_m": v.get("L_m", float("nan")),
+                           "lr": opt.param_groups[0]["lr"], "seconds": time.perf_counter() - te})
+        _update_best(st, v, epoch, model, opt, conf)
+        if (epoch + 1) % max(checkpoint_every, 1) == 0 or epoch + 1 == conf.epochs or st.bad >= conf.patience:
+            _write_checkpoints(out, conf, model, loss_fn, opt, norm, st, epoch, t_start)
+        if bar is not None:
+            bar.set_postfix(train=f"{train_loss:.3f}", val=f"{v['loss']:.3f}", best=st.best_epoch)
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    return _write_results(out, conf, data, norm, model, st, stopped_early, dev, t_start)
 
 
 def grid_configs(conf: PoseTrainConfig) -> list[PoseTrainConfig]:
@@ -235,22 +281,52 @@ def grid_configs(conf: PoseTrainConfig) -> list[PoseTrainConfig]:
             for lr, wd, b in itertools.product(lrs, conf.grid_weight_decay, betas)]
 
 
+def _dataset_files(args: list[str | Path]) -> list[Path]:
+    """The files of ``PATH[:SPLIT]`` datasets that training reads (the stage fingerprints their content)."""
+    from nvsaug.trainers.data import parse_dataset_arg
+
+    roots = sorted({Path(parse_dataset_arg(a)[0]) for a in args})
+    return [r / n for r in roots for n in ("dataset.json", "poses.csv", "splits", "images")]
+
+
 def main(conf: PoseTrainConfig, train: list[str | Path], val: str | Path | list[str | Path] | None, out: Path | str,
-         device: str = "auto", resume: bool = False, grid: bool = False, progress: bool = True) -> Path:
-    """Train into ``out`` (see :mod:`nvsaug.trainers.checkpoint` for the folder). ``train``/``val`` are
-    ``PATH`` or ``PATH:SPLIT`` (``val`` may be a list: its rows are pooled into one validation set). With
-    ``grid``, every :func:`grid_configs` run goes to ``out/grid/<tag>/`` and the one with the lowest
-    validation ``L_m`` is copied to ``out``. Returns ``out``."""
+         device: str = "auto", resume: bool = False, grid: bool = False, progress: bool = True,
+         overwrite: bool = False) -> Path:
+    """The train-pose stage: train into ``out`` (see :mod:`nvsaug.trainers.checkpoint` for the folder). ``train``/
+    ``val`` are ``PATH`` or ``PATH:SPLIT`` (``val`` may be a list: its rows are pooled into one validation set).
+    With ``grid``, every :func:`grid_configs` run goes to ``out/grid/<tag>/`` and the one with the lowest
+    validation ``L_m`` is copied to ``out``. Returns ``out``.
+
+    The stage rule of :mod:`nvsaug.stage` for an in-place build: a finished run with the same config and data
+    returns at once; an ``out`` made from others is used only with ``overwrite`` (or ``resume``, which continues
+    its ``checkpoint_last.pt``); an unfinished run's folder is reused."""
+    from nvsaug import stage
+
     out = Path(out)
     if not train:
         raise ConfigError("no training dataset given (--train PATH[:split] ...)")
     tr = load_samples(list(train))
     vals = list(val) if isinstance(val, (list, tuple)) else ([val] if val else [])
     va = load_samples(vals) if vals else None
+    config = {"conf": conf.to_dict(), "train": [str(t) for t in train], "val": [str(v) for v in vals], "grid": grid}
+    inputs = {"train": _dataset_files(list(train)), "val": _dataset_files(vals)}
+    fp = stage.fingerprint(config, inputs)
+    if not resume and stage.is_finished(out, fp) and (out / MODEL_FILE).is_file():
+        return out
+    stage.claim(out, fp, overwrite or resume, partial=lambda o: (o / LAST_FILE).is_file())
+    (out / stage.MARKER).unlink(missing_ok=True)
+    _train_into(conf, tr, va, out, device, resume, grid, progress)
+    stage.mark(out, "train-pose", fp, config, inputs)
+    return out
+
+
+def _train_into(conf: PoseTrainConfig, tr: PoseSamples, va: PoseSamples | None, out: Path, device: str,
+                resume: bool, grid: bool, progress: bool) -> None:
+    """One run, or the grid's runs under ``out/grid/<tag>/`` with the best copied to ``out``."""
     cache: dict = {}
     if not grid:
         train_one(conf, tr, va, out, device, resume, progress, cache)
-        return out
+        return
     if va is None:
         raise ConfigError("--grid needs a validation set (--val PATH[:split])")
     results = []
@@ -263,4 +339,3 @@ def main(conf: PoseTrainConfig, train: list[str | Path], val: str | Path | list[
     for f in (MODEL_FILE, LAST_FILE, "history.csv", SUMMARY_FILE):
         shutil.copyfile(out / "grid" / win["tag"] / f, out / f)
     atomic_write_json(out / "grid.json", {"results": results, "best": win})
-    return out

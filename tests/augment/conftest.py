@@ -17,7 +17,7 @@ TINY_FIELD = dict(water_medium=False, lamp=False, max_iters=30, rays_per_batch=2
 def toy_field(tmp_path_factory):
     """(toy dataset folder, trained field folder) from nvsaug.render's analytic toy basin."""
     from nvsaug.render.api import preset, train_field
-    from nvsaug.render.toyscene import write_toy_dataset
+    from tests.toys.toyscene import write_toy_dataset
 
     root = tmp_path_factory.mktemp("toyfield")
     ds = write_toy_dataset(root / "toy", n=12, width=32, height=24)

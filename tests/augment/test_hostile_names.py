@@ -2,7 +2,6 @@
 
 from pathlib import Path
 
-import numpy as np
 from typer.testing import CliRunner
 
 from nvsaug.cli import app

@@ -126,7 +126,7 @@ def test_resume_after_sigkill(baseline, toy_field, field_poses, tmp_path):
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     from nvsaug.stage import staging_path
-    from nvsaug.stages import render_views as run
+    from nvsaug.augment.render_views import run
 
     done = staging_path(out) / ".render_views" / "done"  # the command builds in its staging folder
     t0 = time.time()

@@ -7,10 +7,8 @@ import numpy as np
 import pytest
 
 from nvsaug import geometry as g
-from nvsaug.dataset import (
-    Camera, DatasetError, DatasetMeta, Poses, atomic_write_text, random_splits, read_dataset, read_poses_csv,
-    staging_dir, write_dataset_files, write_image, write_splits,
-)
+from nvsaug.dataset import Camera, DatasetError, DatasetMeta, Poses, random_splits, read_dataset, read_poses_csv, write_dataset_files, write_image, write_splits
+from nvsaug.files import atomic_write_text, staging_dir
 
 
 def make_dataset(root: Path, n: int = 6, seed: int = 0) -> Path:

@@ -10,7 +10,8 @@ import torch
 from typer.testing import CliRunner
 
 from nvsaug.cli import app
-from nvsaug.dataset import DatasetError, confined_path, read_dataset, read_poses_csv, read_split
+from nvsaug.dataset import DatasetError, read_dataset, read_poses_csv, read_split
+from nvsaug.files import confined_path
 from nvsaug.files import CheckpointError, ImageError, decode_image, torch_load, torch_save_atomic
 from tests.core.test_dataset import _rewrite_row, make_dataset
 

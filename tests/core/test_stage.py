@@ -51,7 +51,7 @@ def test_run_skips_refuses_and_overwrites(tmp_path):
     assert (out / "result.txt").read_text() == "1" and not stage.staging_path(out).parent.exists()
     stage.run("demo", out, {"k": 1}, {"src": src}, _builder(calls))
     assert len(calls) == 1 and (out / stage.MARKER).read_bytes() == marker   # a no-op
-    with pytest.raises(stage.StageError, match=r"OUT: holds a demo run with other inputs or options; .*--overwrite"):
+    with pytest.raises(stage.StageError, match=r"OUT: holds an earlier demo run with other inputs or options; .*--overwrite"):
         stage.run("demo", out, {"k": 2}, {"src": src}, _builder(calls))
     assert (out / "result.txt").read_text() == "1"
     stage.run("demo", out, {"k": 2}, {"src": src}, _builder(calls), overwrite=True)

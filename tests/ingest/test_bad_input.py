@@ -31,7 +31,7 @@ def _report(out):
 
 def _no_leftovers(tmp_path, name="ds"):
     assert not (tmp_path / name).exists()
-    assert not [p for p in tmp_path.iterdir() if ".ingest-tmp-" in p.name or ".ingest-old-" in p.name]
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no staging folder left behind
 
 
 # -- unreadable / truncated bags --------------------------------------------------------------
@@ -267,13 +267,12 @@ def test_rerun_skips_when_complete_and_redoes_when_config_changes(base, tmp_path
     stamp = (out / "ingest_report.json").stat().st_mtime_ns
     main(IngestConfig(), run, tmp_path / "ds", quiet=True)
     assert (out / "ingest_report.json").stat().st_mtime_ns == stamp  # skipped
-    main(IngestConfig(rate=2.0), run, tmp_path / "ds", quiet=True)
+    main(IngestConfig(rate=2.0), run, tmp_path / "ds", quiet=True, overwrite=True)
     assert _report(out)["config"]["rate"] == 2.0 and len(read_dataset(out).poses) == 9
-    (out / "poses.csv").unlink()  # incomplete → redone
+    (out / "poses.csv").unlink()  # incomplete → redone (no --overwrite needed: the same run)
     main(IngestConfig(rate=2.0), run, tmp_path / "ds", quiet=True)
     assert (out / "poses.csv").is_file()
-    _no_leftovers_except = [p for p in tmp_path.iterdir() if ".ingest-" in p.name]
-    assert not _no_leftovers_except
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
 
 
 def test_failed_rerun_keeps_the_previous_dataset(base, tmp_path):
@@ -283,16 +282,31 @@ def test_failed_rerun_keeps_the_previous_dataset(base, tmp_path):
     with pytest.raises(IngestError):
         main(IngestConfig(compass_topic="/x", intrinsics=str(tmp_path / "nope.json")), run, tmp_path / "ds", quiet=True)
     assert (out / "poses.csv").read_text() == before
-    assert not [p for p in tmp_path.iterdir() if ".ingest-" in p.name]
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
 
 
 def test_refuses_to_replace_a_folder_that_is_not_an_ingest_output(base, tmp_path):
+    from nvsaug.stage import StageError
+
     (tmp_path / "ds").mkdir()
     (tmp_path / "ds" / "precious.txt").write_text("x")
     run = write_run(base, tmp_path / "run", "csv")
-    with pytest.raises(IngestError, match="exists and is not an ingest output"):
+    with pytest.raises(StageError, match="not a finished nvsaug stage output.*--overwrite"):
         main(IngestConfig(), run, tmp_path / "ds", quiet=True)
     assert (tmp_path / "ds" / "precious.txt").is_file()
+
+
+def test_another_config_replaces_an_ingest_only_with_overwrite(base, tmp_path):
+    from nvsaug.stage import StageError
+
+    run = write_run(base, tmp_path / "run", "csv")
+    out = main(IngestConfig(), run, tmp_path / "ds", quiet=True)
+    mtime = (out / "poses.csv").stat().st_mtime_ns
+    assert main(IngestConfig(), run, out, quiet=True) == out and (out / "poses.csv").stat().st_mtime_ns == mtime
+    with pytest.raises(StageError, match="an earlier ingest run with other inputs or options.*--overwrite"):
+        main(IngestConfig(rate=2.0), run, out, quiet=True)
+    main(IngestConfig(rate=2.0), run, out, quiet=True, overwrite=True)
+    assert _report(out)["config"]["rate"] == 2.0
 
 
 def test_cli(base, tmp_path):

@@ -118,7 +118,12 @@ def test_main_writes_csv_report_and_skips(tmp_path):
     main(conf, ds, out, mesh=copy)
     assert out.stat().st_mtime_ns == mtime                               # the same content elsewhere: skipped
     pillar_mesh().apply_translation([0.0, 0.0, -1.0]).export(mesh)     # new content, same path
-    main(conf, ds, out, mesh=mesh)
+    from nvsaug.stage import StageError
+
+    with pytest.raises(StageError, match="--overwrite"):                # other inputs: replaced only when asked
+        main(conf, ds, out, mesh=mesh)
+    assert out.stat().st_mtime_ns == mtime
+    main(conf, ds, out, mesh=mesh, overwrite=True)
     assert out.stat().st_mtime_ns != mtime                               # recomputed
     with pytest.raises(ValueError, match="nothing to vary"):
         PosegenConfig()

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from skimage.metrics import peak_signal_noise_ratio, structural_similarity
 
-from nvsaug.qa import metrics as M
+from nvsaug import metrics as M
 
 
 def _texture(h=64, w=80, seed=0):

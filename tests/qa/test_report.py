@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from nvsaug.dataset import read_dataset
-from nvsaug.qa import metrics as M
+from nvsaug import metrics as M
 from nvsaug.qa.config import QAConfig
 from nvsaug.qa.report import main
 from nvsaug.qa.selftest import FakeRenderer
@@ -161,12 +161,18 @@ def test_plain_camera_dataset_reports_what_it_can(qa_scene, tmp_path):
     assert "not computed: no --field FIELD given" in text and "not computed: no --recon RECON given" in text
     for ref in html_refs(html).refs:
         assert (tmp_path / ref).is_file()
-    # rerun with the same inputs is skipped; --force redoes it
-    m0 = (tmp_path / "report.json").stat().st_mtime_ns
-    main(QAConfig(stats_width=96), [qa_scene["real"]], tmp_path)
-    assert (tmp_path / "report.json").stat().st_mtime_ns == m0
-    main(QAConfig(stats_width=96, force=True), [qa_scene["real"]], tmp_path)
-    assert (tmp_path / "report.json").stat().st_mtime_ns != m0
+    # the qa stage: a rerun with the same inputs is skipped; other options refuse the folder unless --overwrite
+    from nvsaug.qa.report import run
+    from nvsaug.stage import StageError
+
+    st = run(QAConfig(stats_width=96), [qa_scene["real"]], tmp_path / "stage")
+    m0 = (st / "report.json").stat().st_mtime_ns
+    run(QAConfig(stats_width=96), [qa_scene["real"]], st)
+    assert (st / "report.json").stat().st_mtime_ns == m0
+    with pytest.raises(StageError, match="--overwrite"):
+        run(QAConfig(stats_width=80), [qa_scene["real"]], st)
+    run(QAConfig(stats_width=80), [qa_scene["real"]], st, overwrite=True)
+    assert (st / "report.json").stat().st_mtime_ns != m0
 
 
 def test_embedded_report_is_self_contained(qa_scene, tmp_path):
@@ -227,7 +233,8 @@ def test_floater_column_decides_over_the_depth_only_test(qa_scene, tmp_path):
     (the planted frame 14) is not flagged, and one whose column is high is, whatever its depth map says."""
     import shutil
 
-    from nvsaug.dataset import atomic_write_text, poses_to_csv, read_poses_csv
+    from nvsaug.dataset import poses_to_csv, read_poses_csv
+    from nvsaug.files import atomic_write_text
 
     gen = tmp_path / "gen"
     shutil.copytree(qa_scene["gen"], gen)
@@ -252,7 +259,8 @@ def test_trust_flags_likely_bad_views_and_counts_unconfirmed_ones(qa_scene, tmp_
     ``unconfirmed_trust`` is counted as unconfirmed, not flagged, so the flagged share tracks the bad share."""
     import shutil
 
-    from nvsaug.dataset import atomic_write_text, poses_to_csv, read_poses_csv
+    from nvsaug.dataset import poses_to_csv, read_poses_csv
+    from nvsaug.files import atomic_write_text
     from nvsaug.qa.config import FlagConfig
 
     fc = FlagConfig()

@@ -130,8 +130,13 @@ def test_rerun_skips_finished_work(recon_basin, recon_basin_dataset, tmp_path):
     main(_conf(), recon_basin_dataset, out)
     assert time.perf_counter() - t0 < 10.0
     assert (out / "report.json").read_text() == before  # up to date: nothing rewritten
-    # a changed threshold re-evaluates the cached model without extracting or matching again
-    main(_conf(min_registered=0.6), recon_basin_dataset, out)
+    # a changed threshold (with --overwrite) re-evaluates the cached model without extracting or matching again
+    from nvsaug.stage import StageError
+
+    with pytest.raises(StageError, match="--overwrite"):
+        main(_conf(min_registered=0.6), recon_basin_dataset, out)
+    assert (out / "report.json").read_text() == before
+    main(_conf(min_registered=0.6), recon_basin_dataset, out, overwrite=True)
     rep = json.loads((out / "report.json").read_text())
     assert rep["steps"]["features"]["skipped"] and rep["steps"]["matches"]["skipped"]
     assert rep["steps"]["model"]["skipped"] and rep["config"]["min_registered"] == 0.6
@@ -141,7 +146,7 @@ def test_global_mapper_reuses_the_matches(recon_basin, recon_basin_dataset, basi
     """``mapper="global"`` (pycolmap's global SfM) maps the cached matches again, as accurately as the incremental
     mapper (the same bounds as :func:`test_aligned_poses_beat_the_usbl`); back to incremental finds its model."""
     out = _copy_recon(recon_basin, tmp_path / "r")
-    main(_conf(mapper="global"), recon_basin_dataset, out)
+    main(_conf(mapper="global"), recon_basin_dataset, out, overwrite=True)
     rep = json.loads((out / "report.json").read_text())
     assert rep["steps"]["features"]["skipped"] and rep["steps"]["matches"]["skipped"]
     assert rep["steps"]["model"]["mapper"] == "global" and not rep["steps"]["model"].get("skipped")
@@ -152,14 +157,14 @@ def test_global_mapper_reuses_the_matches(recon_basin, recon_basin_dataset, basi
     assert err["orientation_deg"]["median"] < 0.5
     assert err["position_m"]["median"] < max(0.05, floor + 0.025)
     with pytest.raises(Exception, match="--use-priors needs the incremental mapper"):
-        main(_conf(mapper="global", use_priors=True), recon_basin_dataset, out)
+        main(_conf(mapper="global", use_priors=True), recon_basin_dataset, out, overwrite=True)
 
 
 def test_failure_leaves_previous_outputs_untouched(recon_basin, recon_basin_dataset, tmp_path):
     out = _copy_recon(recon_basin, tmp_path / "r")
     before = {p: (out / p).read_bytes() for p in ("report.json", "alignment.json", "points3D.ply")}
     with pytest.raises(ReconError, match="alignment to poses.csv failed"):
-        main(_conf(align_max_error=1e-4), recon_basin_dataset, out)
+        main(_conf(align_max_error=1e-4), recon_basin_dataset, out, overwrite=True)
     assert {p: (out / p).read_bytes() for p in before} == before
     assert not list(out.glob(".staging*"))
 

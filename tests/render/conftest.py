@@ -24,7 +24,7 @@ def tiny_conf(**kw):
 
 @pytest.fixture(scope="session")
 def toy_scene(tmp_path_factory):
-    from nvsaug.render.toyscene import write_toy_dataset
+    from tests.toys.toyscene import write_toy_dataset
 
     return write_toy_dataset(tmp_path_factory.mktemp("toy") / "scene", n=12, width=32, height=24)
 

@@ -8,7 +8,7 @@ import pytest
 from nvsaug.dataset import DatasetError, read_dataset
 from nvsaug.geometry import look_at
 from nvsaug.render.api import RenderOutput, load_field
-from nvsaug.render.toyscene import render_pose
+from tests.toys.toyscene import render_pose
 
 
 def _psnr(a, b):

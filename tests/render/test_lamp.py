@@ -70,7 +70,7 @@ def test_lamp_learned_from_range_renders_a_nearer_view(tmp_path, n_train):
     (measured: no lamp 12.7 dB, per-point 13.5, global 15.1 at 200 steps), but must still beat no lamp."""
     from nvsaug.dataset import Camera
     from nvsaug.render.api import load_field, train_field
-    from nvsaug.render.toyscene import orbit_poses, render_pose, write_toy_dataset
+    from tests.toys.toyscene import orbit_poses, render_pose, write_toy_dataset
 
     lit = (0.3, 0.25)                                      # colour × (0.3 + 0.25 / r²)
     poses = orbit_poses(n_train // 2, radius=1.3) + orbit_poses(n_train // 2, radius=0.95, phase=0.2)

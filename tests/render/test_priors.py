@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from nvsaug.geometry import look_at
-from nvsaug.render import toyscene
+from tests.toys import toyscene
 from nvsaug.render.priors import DepthObservations, estimate_veiling_light
 from nvsaug.render.scene import camera_dirs
 from nvsaug.render.trainer import Trainer, load_data

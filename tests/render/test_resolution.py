@@ -44,7 +44,6 @@ def test_a_field_trained_with_auto_resolution_stores_it_and_reruns_as_done(toy_s
 
 
 def test_resume_keeps_the_resolution_the_grid_was_built_with(toy_scene, tmp_path):
-    from dataclasses import replace
 
     from nvsaug.render.api import load_field, train_field
 

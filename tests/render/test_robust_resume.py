@@ -41,7 +41,7 @@ def test_robust_loss_ignores_transients_in_training(toy_scene, tmp_path):
     """Train on images with magenta squares: the robust field renders the clean scene better than L2."""
     from nvsaug.dataset import read_dataset
     from nvsaug.render.api import load_field, train_field
-    from nvsaug.render.toyscene import render_pose, write_toy_dataset
+    from tests.toys.toyscene import render_pose, write_toy_dataset
     from tests.render.conftest import tiny_conf
 
     scene = write_toy_dataset(tmp_path / "dirty", n=12, width=32, height=24, transients=True, seed=3)

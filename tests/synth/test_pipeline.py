@@ -11,7 +11,7 @@ import pytest
 
 from nvsaug.dataset import read_poses_csv
 from nvsaug.geometry import quat_to_matrix
-from nvsaug.synth import SynthConfig, SynthError, main
+from nvsaug.synth import SynthConfig, main
 
 SMALL = dict(seconds=1.0, width=96, height=72)
 
@@ -80,25 +80,28 @@ def test_ros2_bags_readable(tmp_path, fmt):
 
 
 def test_skip_refuse_and_no_partial_output(tmp_path, monkeypatch):
+    from nvsaug.synth.pipeline import _stage_config as pl_stage_config
+
     conf = SynthConfig(**SMALL)
     out = main(conf, tmp_path / "run", progress=False)
     mtime = (out / "run.json").stat().st_mtime_ns
     assert main(conf, out, progress=False) == out  # complete: skipped
     assert (out / "run.json").stat().st_mtime_ns == mtime
-    with pytest.raises(SynthError, match="another configuration"):
+    from nvsaug.stage import StageError
+
+    with pytest.raises(StageError, match="an earlier synth run with other inputs or options.*--overwrite"):
         main(SynthConfig(seed=9, **SMALL), out, progress=False)
-    # a run made before a setting existed (no "lamp" in its run.json) is this run while the setting is left at
-    # None, and another run once it is set
-    meta = json.loads((out / "run.json").read_text())
-    del meta["config"]["lamp"]
-    (out / "run.json").write_text(json.dumps(meta))
-    assert main(conf, out, progress=False) == out
-    with pytest.raises(SynthError, match="another configuration"):
+    assert (out / "run.json").stat().st_mtime_ns == mtime
+    # a setting left at None (its "as before" value) is not part of the fingerprint; once set, it is another run
+    assert "lamp" not in pl_stage_config(conf) and pl_stage_config(SynthConfig(lamp=0.0, **SMALL))["lamp"] == 0.0
+    with pytest.raises(StageError, match="--overwrite"):
         main(SynthConfig(lamp=0.0, **SMALL), out, progress=False)
+    main(SynthConfig(seed=9, **SMALL), out, progress=False, overwrite=True)
+    assert json.loads((out / "run.json").read_text())["config"]["seed"] == 9
     other = tmp_path / "other"
     other.mkdir()
     (other / "x.txt").write_text("x")
-    with pytest.raises(SynthError, match="not a finished synth run"):
+    with pytest.raises(StageError, match="not a finished nvsaug stage output"):
         main(conf, other, progress=False)
     # a run that dies half-way leaves neither the output nor its temporary folder
     import nvsaug.synth.pipeline as pl

@@ -144,13 +144,17 @@ def test_fuse_with_sensors_improves_and_gates(fuse_data, tmp_path, monkeypatch):
         assert (out / f).stat().st_size > 1000
     t = m["timing"]
     assert t["fuse_s_per_frame"] == pytest.approx(t["predict_mc_s_per_image"] + t["filter_s_per_frame"])
-    # a rerun with the same inputs is skipped; a changed option recomputes and reuses the predictions
+    # a rerun with the same inputs is skipped; a changed option (with --overwrite) recomputes, reusing the predictions
     mtime = (out / "metrics.json").stat().st_mtime_ns
     fuse.main(fuse.FuseConfig(compass_std_deg=COMPASS_STD_DEG, altimeter_std_m=ALT_STD, d_m=3.0), model, ds, out)
     assert (out / "metrics.json").stat().st_mtime_ns == mtime
     monkeypatch.setattr(predict_mod, "predict", lambda *a, **k: pytest.fail("predictions not reused"))
-    fuse.main(fuse.FuseConfig(compass_std_deg=COMPASS_STD_DEG, altimeter_std_m=ALT_STD, d_m=3.0,
-                              use_compass=False), model, ds, out)
+    no_compass = fuse.FuseConfig(compass_std_deg=COMPASS_STD_DEG, altimeter_std_m=ALT_STD, d_m=3.0, use_compass=False)
+    from nvsaug.stage import StageError
+
+    with pytest.raises(StageError, match="--overwrite"):  # other options: the folder is replaced only when asked
+        fuse.main(no_compass, model, ds, out)
+    fuse.main(no_compass, model, ds, out, overwrite=True)
     m2 = json.loads((out / "metrics.json").read_text())
     assert m2["gate"]["compass"]["missing"] == N and m2["sensors"]["compass"] == "off"
     assert m2["raw"] == pytest.approx(m["raw"], rel=1e-12)

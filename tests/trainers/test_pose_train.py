@@ -17,7 +17,7 @@ from nvsaug.trainers.config import named_config
 from nvsaug.trainers.data import PositionNormalizer, load_images
 from nvsaug.trainers.models import PoseRegressor
 from nvsaug.trainers.predict import predict, predict_arrays
-from nvsaug.trainers.toydata import make_toy_dataset
+from tests.toys.toydata import make_toy_dataset
 
 SIZE = 32
 
@@ -184,6 +184,15 @@ def test_eval_pose_cli_writes_predictions_metrics_plots(toy_ds, overfit_model, t
     assert (out / "predictions_mc.csv").read_text().splitlines()[0] == "image,t_ns,sx,sy,sz,srx,sry,srz"
     bad = CliRunner().invoke(app, ["eval-pose", str(tmp_path / "none"), str(toy_ds), "--out", str(out)])
     assert bad.exit_code == 2 and "model file not found" in bad.output
+    # the stage rule: the same run is skipped; other options replace --out only with --overwrite
+    args = ["eval-pose", str(overfit_model), f"{toy_ds}:test", "--out", str(out), "--mc-samples", "4", "--device", "cpu"]
+    mtime = (out / "metrics.json").stat().st_mtime_ns
+    assert CliRunner().invoke(app, [*args, "--d", "2.0"]).exit_code == 0
+    assert (out / "metrics.json").stat().st_mtime_ns == mtime
+    other = CliRunner().invoke(app, [*args, "--d", "3.0"])
+    assert other.exit_code == 2 and "--overwrite" in other.output
+    assert CliRunner().invoke(app, [*args, "--d", "3.0", "--overwrite"]).exit_code == 0
+    assert json.loads((out / "metrics.json").read_text())["d_m"] == 3.0
 
 
 def test_train_pose_cli_and_grid(toy_ds, tmp_path):

@@ -7,7 +7,7 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from nvsaug.trainers.toydata import make_toy_dataset
+from tests.toys.toydata import make_toy_dataset
 
 
 @pytest.fixture(scope="module")

@@ -93,7 +93,7 @@ def make_toy_dataset(root: Path | str, n: int = 40, depth: float = 1.5, width: i
     pos, quats = T_to_pose(Ts)
     poses = Poses(names, np.arange(n, dtype=np.int64) * 200_000_000 + 1_700_000_000_000_000_000, pos, quats)
     meta = DatasetMeta(name=name or root.name, kind="camera", camera=cam,
-                       provenance={"source": "nvsaug.trainers.toydata", "depth": depth, "seed": seed})
+                       provenance={"source": "tests.toys.toydata", "depth": depth, "seed": seed})
     write_splits(root, random_splits(names, fractions, seed=seed))
     write_dataset_files(root, meta, poses)
     return root

@@ -123,7 +123,7 @@ def write_toy_dataset(root: Path | str, n: int = 12, width: int = 32, height: in
         names.append(name)
         pos.append(c)
         quats.append(q)
-    meta = DatasetMeta(name="toy_basin", kind="camera", camera=cam, provenance={"source": "nvsaug.render.toyscene"})
+    meta = DatasetMeta(name="toy_basin", kind="camera", camera=cam, provenance={"source": "tests.toys.toyscene"})
     write_dataset_files(root, meta, Poses(names, np.arange(n) * 100_000_000, np.array(pos), np.array(quats)))
     if with_points:
         pts = rng.uniform(BOX_LO, BOX_HI, (400, 3))
