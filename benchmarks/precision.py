@@ -24,7 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from nvsaug.dataset import read_dataset  # noqa: E402
-from nvsaug.files import atomic_write_json, decode_image  # noqa: E402
+from nvsaug.files import atomic_write_json  # noqa: E402
 from nvsaug.geometry import pose_to_T  # noqa: E402
 from nvsaug.metrics import psnr, resize  # noqa: E402
 from nvsaug.render.api import load_field  # noqa: E402
@@ -54,7 +54,7 @@ def main(argv: list[str] | None = None) -> dict:
     for i in idx:
         name = ds.poses.images[i]
         T = pose_to_T(ds.poses.positions[i], ds.poses.quats[i])
-        real = resize(decode_image(ds.image_path(name))[..., ::-1], cam_s.width, cam_s.height)  # BGR → RGB
+        real = resize(ds.load_image(name), cam_s.width, cam_s.height)
         r32, t32 = render_at(renderer, T, cam_s, "fp32")
         r16, t16 = render_at(renderer, T, cam_s, "bf16")
         row = {"image": name, "psnr_fp32": psnr(r32, real), "psnr_bf16": psnr(r16, real),

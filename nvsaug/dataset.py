@@ -393,6 +393,15 @@ class Dataset:
         return self.root / "sensors.csv"
 
 
+#: the files and folders of a dataset: what a stage that reads one fingerprints (absent ones count as absent)
+DATASET_FILES = ("dataset.json", "poses.csv", "sensors.csv", "splits", "images", "images_mask.png")
+
+
+def dataset_files(root: Path | str) -> list[Path]:
+    """``root / name`` for every name of :data:`DATASET_FILES`."""
+    return [Path(root) / n for n in DATASET_FILES]
+
+
 def read_dataset(root: Path | str, check_images: bool = True) -> Dataset:
     """Read and validate ``dataset.json`` + ``poses.csv`` (+ that every listed image exists)."""
     root = Path(root)

@@ -139,10 +139,7 @@ def run(name: str, out: Path | str, config: dict, inputs: dict, build: Callable[
     if finished and (check is None or check(out)):
         return out
     if out.exists() and not (overwrite or finished) and (not out.is_dir() or any(out.iterdir())):
-        prev = read_marker(out)
-        what = (f"an earlier {prev.get('stage')} run with other inputs or options" if prev else
-                "files that are not a finished nvsaug stage output")
-        raise StageError(out, f"holds {what}; use a new --out or pass --overwrite to replace it")
+        refuse(out)
     stage_dir = staging_path(out)
     pending = stage_dir.parent / "pending.json"  # beside the build folder: the build sees only its own files
     keep = False
@@ -185,6 +182,13 @@ def claim(out: Path | str, fp: str, overwrite: bool, partial: Callable[[Path], b
         return
     if marker is None and partial(out):
         return
-    what = (f"an earlier {marker.get('stage')} run with other inputs or options" if marker else
-            "files that are not a finished nvsaug stage output")
+    refuse(out)
+
+
+def refuse(out: Path | str, what: str | None = None):
+    """Raise the one refusal of an output that holds something else (``what``; default: read from its marker)."""
+    if what is None:
+        marker = read_marker(out)
+        what = (f"an earlier {marker.get('stage')} run with other inputs or options" if marker else
+                "files that are not a finished nvsaug stage output")
     raise StageError(out, f"holds {what}; use a new --out or pass --overwrite to replace it")

@@ -312,10 +312,9 @@ def _finished(out: Path, report_path: Path, key: str, overwrite: bool) -> bool:
     if same and out.is_file():
         return True
     if not overwrite:
-        from nvsaug.stage import StageError
+        from nvsaug.stage import refuse
 
-        raise StageError(out, "holds poses made from other inputs or options; use a new --out or pass "
-                         "--overwrite to replace them")
+        refuse(out, "poses made from other inputs or options")
     return False
 
 

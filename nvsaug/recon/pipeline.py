@@ -42,7 +42,8 @@ from pathlib import Path
 import numpy as np
 
 from nvsaug.errors import ConfigError, NvsaugError
-from nvsaug.dataset import Camera, Dataset, DatasetError, DatasetMeta, Poses, read_dataset, write_dataset_files
+from nvsaug.dataset import (Camera, Dataset, DatasetError, DatasetMeta, Poses, dataset_files, read_dataset,
+                            write_dataset_files)
 from nvsaug.files import atomic_write_bytes, atomic_write_json, atomic_write_text, confined_path, file_digest
 from nvsaug.geometry import colmap_to_pose, matrix_to_quat, quat_angle_deg
 from nvsaug.camcheck import hfov_deg, problems
@@ -951,7 +952,7 @@ def _stage_key(conf: ReconConfig, dataset: Path) -> tuple[dict, dict]:
     """(config, inputs) of the recon stage's fingerprint (:mod:`nvsaug.stage`): the options that change the
     result and the content of the dataset's files."""
     config = asdict(conf) | {"verbose": None}
-    inputs = {"dataset": [dataset / n for n in ("dataset.json", "poses.csv", "images_mask.png", "images")]}
+    inputs = {"dataset": dataset_files(dataset)}
     return config, inputs
 
 

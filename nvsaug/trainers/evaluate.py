@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from nvsaug.dataset import read_dataset
+from nvsaug.dataset import dataset_files, read_dataset
 from nvsaug.files import atomic_write_figure, atomic_write_json, atomic_write_text
 from nvsaug.geometry import quat_angle_deg
 
@@ -157,7 +157,7 @@ def main(model_dir: Path | str, dataset: str | Path, out: Path | str, mc_samples
     config = {"dataset": str(dataset), "split": split or sp, "mc_samples": int(mc_samples), "batch_size": batch_size,
               "d": d, "timing": timing}  # the device is not a result parameter
     inputs = {"model": model_file(model_dir),
-              "dataset": [root / n for n in ("dataset.json", "poses.csv", "splits", "images")]}
+              "dataset": dataset_files(root)}
     return stage.run("eval-pose", out, config, inputs,
                      lambda dst: evaluate(model_dir, dataset, dst, mc_samples=mc_samples, device=device,
                                           batch_size=batch_size, d=d, split=split, timing=timing),

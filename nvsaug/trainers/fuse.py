@@ -404,13 +404,15 @@ def _timing(conf: FuseConfig, model: Path, ds: Dataset, pred, res: FilterResult)
     return timing
 
 
-def fuse(conf: FuseConfig, model: Path, dataset: str | Path, out: Path, tune: str | Path | None = None) -> Path:
+def fuse(conf: FuseConfig, model: Path, dataset: str | Path, out: Path, tune: str | Path | None = None,
+         frames: tuple | None = None) -> Path:
     """Fuse ``model``'s predictions on ``dataset`` (``PATH[:SPLIT]``) into ``out`` (always computes; the
-    predictions in ``out/regressor.csv`` are reused when the model, the frames and ``mc_samples`` match)."""
+    predictions in ``out/regressor.csv`` are reused when the model, the frames and ``mc_samples`` match).
+    ``frames``: ``(load_frames(dataset), load_frames(tune) or None)`` when the caller has read them already."""
     conf = conf.validate()
     model, out = Path(model), Path(out)
-    ds, split = load_frames(dataset)
-    tds = load_frames(tune)[0] if tune else None
+    frames = frames or (load_frames(dataset), load_frames(tune) if tune else None)
+    (ds, split), tds = frames[0], frames[1][0] if frames[1] else None
     out.mkdir(parents=True, exist_ok=True)
     d = conf.d_m if conf.d_m is not None else _model_d(model)
     ekf_conf, tune_info = _tune(conf, model, tds, tune, d, out) if tds is not None else (conf.ekf, None)
@@ -446,10 +448,10 @@ def _dataset_inputs(dataset: str | Path | None) -> list[Path] | None:
     """The files of a ``PATH[:SPLIT]`` dataset that fuse reads (the stage fingerprints their content)."""
     if dataset is None:
         return None
+    from nvsaug.dataset import dataset_files
     from nvsaug.trainers.data import parse_dataset_arg
 
-    root = Path(parse_dataset_arg(dataset)[0])
-    return [root / n for n in ("dataset.json", "poses.csv", "sensors.csv", "splits", "images")]
+    return dataset_files(parse_dataset_arg(dataset)[0])
 
 
 def main(conf: FuseConfig, model: Path | str, dataset: str | Path, out: Path | str,
@@ -467,9 +469,7 @@ def main(conf: FuseConfig, model: Path | str, dataset: str | Path, out: Path | s
 
     conf = conf.validate()
     model, out = Path(model), Path(out)
-    for d in (dataset, tune):  # bad input is named before the output folder is looked at
-        if d is not None:
-            load_frames(d)
+    frames = (load_frames(dataset), load_frames(tune) if tune else None)  # bad input named before --out is looked at
     config = {"conf": conf.to_dict(), "dataset": str(dataset), "tune": None if tune is None else str(tune)}
     inputs = {"model": model_file(model), "dataset": _dataset_inputs(dataset), "tune": _dataset_inputs(tune)}
 
@@ -478,7 +478,7 @@ def main(conf: FuseConfig, model: Path | str, dataset: str | Path, out: Path | s
             if (out / rel).is_file():  # the previous run's predictions: reused when their key matches
                 (dst / rel).parent.mkdir(parents=True, exist_ok=True)
                 shutil.copy2(out / rel, dst / rel)
-        fuse(conf, model, dataset, dst, tune=tune)
+        fuse(conf, model, dataset, dst, tune=tune, frames=frames)
 
     return stage.run("fuse", out, config, inputs, build, overwrite=overwrite)
 

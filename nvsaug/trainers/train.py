@@ -283,10 +283,10 @@ def grid_configs(conf: PoseTrainConfig) -> list[PoseTrainConfig]:
 
 def _dataset_files(args: list[str | Path]) -> list[Path]:
     """The files of ``PATH[:SPLIT]`` datasets that training reads (the stage fingerprints their content)."""
+    from nvsaug.dataset import dataset_files
     from nvsaug.trainers.data import parse_dataset_arg
 
-    roots = sorted({Path(parse_dataset_arg(a)[0]) for a in args})
-    return [r / n for r in roots for n in ("dataset.json", "poses.csv", "splits", "images")]
+    return [f for r in sorted({Path(parse_dataset_arg(a)[0]) for a in args}) for f in dataset_files(r)]
 
 
 def main(conf: PoseTrainConfig, train: list[str | Path], val: str | Path | list[str | Path] | None, out: Path | str,
