@@ -40,7 +40,7 @@ class FieldRenderer:
     accepts_render_options = True   # render(..., fine_samples=, coarse_stride=) (render-views passes them)
 
     def __init__(self, model, camera: Camera, digest: str, field_dir: Path, image_names: list[str], device,
-                 train_poses: np.ndarray | None = None):
+                 train_poses: np.ndarray | None = None, train_camera: Camera | None = None):
         self.model = model
         self.camera = camera
         self.digest = digest
@@ -48,6 +48,7 @@ class FieldRenderer:
         self.image_names = image_names
         self.device = device
         self.train_poses = train_poses        # (N,4,4) world camera-to-world of the training images, or None
+        self.train_camera = train_camera or camera  # the size the field was trained at (its finest detail)
         self._views = None
 
     def training_views(self):
@@ -55,7 +56,7 @@ class FieldRenderer:
         from nvsaug.render.trust import TrainingViews, TrustConfig
 
         if self._views is None and self.train_poses is not None and len(self.train_poses):
-            self._views = TrainingViews(self, self.train_poses, self.camera, TrustConfig())
+            self._views = TrainingViews(self, self.train_poses, self.camera, TrustConfig(), self.train_camera)
         return self._views
 
     def trust(self, T_wc: np.ndarray, camera: Camera, out: "RenderOutput") -> dict:
@@ -153,7 +154,8 @@ def load_field(field_dir: Path | str, device: str = "auto", checkpoint: Path | s
     tp = np.asarray(tp, dtype=np.float64).reshape(-1, 4, 4) if tp else None
     if tp is not None and not np.all(np.isfinite(tp)):
         raise DatasetError(cfg_path, "train_poses holds non-finite values; retrain the field")
-    return FieldRenderer(model, cam, file_digest(ck), field_dir, list(meta["images"]), dev, tp)
+    train_cam = Camera.from_dict(meta["train_camera"], cfg_path) if meta.get("train_camera") else None
+    return FieldRenderer(model, cam, file_digest(ck), field_dir, list(meta["images"]), dev, tp, train_cam)
 
 
 def train_field(conf: FieldConfig, recon_or_dataset: Path, out: Path, resume: bool = False,

@@ -13,7 +13,14 @@ Cues of one render (depth ``d`` along the optical axis, accumulation ``a``, dept
   ``ρ`` is the ``min_views``-th smallest range ratio ``‖X − c_j‖ / ‖X − c‖`` over the views that saw it (∞ when
   fewer did), and its unconfirmed weight is ``w = clip((ρ − 1)/(r − 1), 0, 1)``: 0 when two training views were at
   least as near, 1 when the judged view is ``r``× (1.5) nearer than the second-nearest of them or they did not see
-  it. Nearer than its views, a render needs detail they did not record and (with a lamp) light they never saw: on
+  it. The ranges are counted in pixel footprints when the render is coarser than the training frames: ρ is multiplied
+  by ``min(1, f / f_train)`` (``f = √(f_x f_y)`` in pixels of the judged render, ``f_train`` of the frames), since a
+  pixel of the judged view covers ``‖X − c‖ / f`` and one of view j ``‖X − c_j‖ / f_train``; a nearer view rendered
+  at a coarser size needs no finer detail than the frames recorded (a render finer than the frames counts as at
+  their size). On the paper benchmark's aimed D4 (96² renders of 320×240 frames, factor 0.35) the views 1 m below
+  D2, 27–33 dB, had trust 0.37 median with ranges alone and 0.98 with footprints, while the views 2 m below it (25 cm
+  above the floor, 55 of 63 below 20 dB) stay at 0.32. Nearer than its views, a render needs detail they did not
+  record and (with a lamp) light they never saw: on
   benchmarks/field.py's pillar (40 moved views, 10-min field) the squared error of seen pixels is 0.0019 at
   ρ 0.8–1, 0.0056 at 1–1.25, 0.0084 at 1.25–1.5 and 0.018 at 1.5–2; farther views (ρ < 1) stay good (0.0031 at
   0.5–0.67), so they are not penalised. A fog wall (a camera inside density that the training views saw from metres
@@ -98,10 +105,14 @@ def _grid(camera: Camera, nx: int, ny: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 class TrainingViews:
-    """Depth maps of the training cameras, rendered once by the field at ``train_width``, for the visibility test."""
+    """Depth maps of the training cameras, rendered once by the field at ``train_width``, for the visibility test,
+    and the focal length of the frames the field was trained on (``train_camera``), for the footprint scale."""
 
-    def __init__(self, renderer, T_wc: np.ndarray, camera: Camera, conf: TrustConfig):
+    def __init__(self, renderer, T_wc: np.ndarray, camera: Camera, conf: TrustConfig,
+                 train_camera: Camera | None = None):
         self.conf = conf
+        fc = train_camera or camera           # the size the field was trained at (default: ``camera``'s)
+        self.focal_px = float(np.sqrt(fc.fx * fc.fy))   #: f_train: the training frames' focal length (px)
         w = min(conf.train_width, camera.width)
         h = max(1, int(round(camera.height * w / camera.width)))
         self.camera = camera.scaled(w, h)
@@ -156,12 +167,17 @@ class TrainingViews:
         ratio = np.where(seen, r_j / np.maximum(r_new, 1e-9)[None], np.inf)
         return np.partition(ratio, k - 1, axis=0)[k - 1]
 
-    def unconfirmed(self, X: np.ndarray, c_new: np.ndarray) -> np.ndarray:
-        """Weight ``w = clip((ρ − 1)/(r − 1), 0, 1)`` (``r`` = ``max_distance_ratio``) of each surface point: 0 when
-        ``min_views`` training views saw it from as near as the judged view, 1 when it is ``r``× nearer than they
-        were or fewer saw it."""
+    def footprint_scale(self, camera: Camera) -> float:
+        """``min(1, f / f_train)``: how much coarser a pixel of a render with ``camera`` is than a training frame's
+        at the same range (module doc)."""
+        return min(1.0, float(np.sqrt(camera.fx * camera.fy)) / self.focal_px)
+
+    def unconfirmed(self, X: np.ndarray, c_new: np.ndarray, footprint_scale: float = 1.0) -> np.ndarray:
+        """Weight ``w = clip((s·ρ − 1)/(r − 1), 0, 1)`` (``r`` = ``max_distance_ratio``, ``s`` =
+        ``footprint_scale``) of each surface point: 0 when ``min_views`` training views saw it with pixels as fine as
+        the judged view's, 1 when it needs ``r``× finer ones than they had or fewer saw it."""
         r = self.conf.max_distance_ratio
-        rho = self.nearness(X, c_new)
+        rho = self.nearness(X, c_new) * footprint_scale
         return np.where(np.isfinite(rho), np.clip((rho - 1.0) / (r - 1.0), 0.0, 1.0), 1.0)
 
     def free_rays(self, origin: np.ndarray, dirs: np.ndarray, chunk: int = 4096) -> np.ndarray:
@@ -203,7 +219,7 @@ def view_support(views: TrainingViews, T_wc: np.ndarray, camera: Camera, out) ->
         return {"support": 0.0, "unsupported": 0.0, "observed": float(empty.sum()) / n, "opaque_share": 0.0,
                 "floater": 0.0}
     X = rays[opaque] * depth[opaque][:, None] + c
-    w = views.unconfirmed(X, c)                         # 0 = confirmed … 1 = unconfirmed surface point
+    w = views.unconfirmed(X, c, views.footprint_scale(camera))  # 0 = confirmed … 1 = unconfirmed surface point
     d = depth[opaque]
     near = d < conf.floater_depth_ratio * np.median(d)
     return {"support": float((1.0 - w).sum()) / max(int(opaque.sum()), conf.min_opaque * n),

@@ -184,6 +184,45 @@ def test_trust_of_exact_renders_keeps_the_seen_wall_and_rejects_blank_unseen_and
     assert trust_score(0.0, 0.05) == pytest.approx(0.5) and trust_score(0.0, 0.0) == 0.0
 
 
+def test_trust_counts_nearness_in_pixel_footprints_of_the_render():
+    """A view 4× nearer to the wall than the training views needs 4× their resolution at its own size, but not when
+    it is rendered at a quarter of their focal length: its pixels are then as coarse on the wall as theirs. At half
+    the focal length it still needs 2× their detail; a render finer than the frames counts as at their size."""
+    from types import SimpleNamespace
+
+    from nvsaug.dataset import Camera
+    from nvsaug.render.trust import TrainingViews, TrustConfig, view_trust
+
+    class Wall:
+        def render(self, T, cam):
+            return SimpleNamespace(depth=np.full((cam.height, cam.width), 2.0 - T[2, 3]),
+                                   accumulation=np.ones((cam.height, cam.width)))
+
+    frames = Camera(64, 48, 50.0, 50.0, 31.5, 23.5)
+    T = np.stack([np.eye(4)] * 3)
+    T[:, 0, 3] = [-0.1, 0.0, 0.1]
+    views = TrainingViews(Wall(), T, frames, TrustConfig())
+    close = np.eye(4)
+    close[2, 3] = 1.5                                    # 0.5 m from the wall; the views were 2 m from it
+
+    def judged(cam: Camera, pose: np.ndarray) -> dict:
+        return view_trust(views, pose, cam, Wall().render(pose, cam))
+
+    assert views.footprint_scale(frames.scaled(16, 12)) == pytest.approx(0.25)
+    assert judged(frames.scaled(16, 12), close)["trust"] == pytest.approx(1.0, abs=0.02)
+    half = judged(frames.scaled(32, 24), close)
+    assert half["unsupported"] > 0.95 and half["trust"] < 0.05, half
+    assert judged(frames, close)["trust"] < 0.05
+    # finer than the frames: judged as at their size, so a neighbour of the training views stays trusted
+    near_training = np.eye(4)
+    near_training[0, 3] = 0.03
+    assert views.footprint_scale(frames.scaled(128, 96)) == 1.0
+    assert judged(frames.scaled(128, 96), near_training)["trust"] == pytest.approx(1.0, abs=0.02)
+    # the frames the field was trained at set the scale, not the camera the views are rendered with
+    coarse_field = TrainingViews(Wall(), T, frames, TrustConfig(), train_camera=frames.scaled(16, 12))
+    assert coarse_field.footprint_scale(frames.scaled(16, 12)) == 1.0
+
+
 def test_trust_support_needs_the_surface_a_training_view_saw():
     """A point on the surface that two training views saw is supported; a floater in the space they saw through,
     and a point hidden behind that surface, are not."""
