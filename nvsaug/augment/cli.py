@@ -44,6 +44,7 @@ def render_views(
     count: int = OPT["count"], seed: int = OPT["seed"], stride: int = OPT["stride"],
     clearance: float = OPT["clearance"], max_unmapped: float = OPT["max_unmapped"],
     max_range: float = OPT["max_range"], seabed_z: float = OPT["seabed_z"], surface_z: float = OPT["surface_z"],
+    min_altitude: float = OPT["min_altitude"],
     voxel: float = OPT["voxel"], orientation: str = OPT["orientation"], rotation_deg: float = OPT["rotation_deg"],
     max_planned: int = typer.Option(None, "--max-planned", help="with --from: plan up to this many poses and render "
                                     "them in a seeded random order until --count views pass --min-trust / "
@@ -75,7 +76,7 @@ def render_views(
             mode=mode, per_pose=per_pose, count=max_planned if max_planned is not None else count, seed=seed,
             stride=stride, clearance=clearance,
             max_unmapped=max_unmapped, max_range=max_range, seabed_z=seabed_z, surface_z=surface_z,
-            orientation=orientation, rotation_deg=rotation_deg)
+            min_altitude=min_altitude, orientation=orientation, rotation_deg=rotation_deg)
     path = run(conf, out, spec, poses_csv=poses, source=from_ or source, posegen=pg,
                points=points if from_ is not None else None,
                structure_mesh=structure_mesh if from_ is not None else None, voxel=voxel)

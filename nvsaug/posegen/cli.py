@@ -26,6 +26,7 @@ OPT = {
     "max_range": typer.Option(None, "--max-range", help="probe ray range (m); default: mapped-volume diagonal"),
     "seabed_z": typer.Option(None, "--seabed-z", help="seabed height (m, world z); default: from the structure"),
     "surface_z": typer.Option(0.0, "--surface-z", help="water surface height (m, world z)"),
+    "min_altitude": typer.Option(0.5, "--min-altitude", help="metres above the seabed that a new camera keeps"),
     "voxel": typer.Option(None, "--voxel", help="voxel edge (m) for point structures; default: from spacing"),
     "orientation": typer.Option(DEFAULT_ORIENTATION, "--orientation", help="keep (the source rotation) | aim (look at the "
                                 "point the source view was centred on, roll level) | perturb (--rotation-deg per "
@@ -71,6 +72,7 @@ def posegen(
     count: int = OPT["count"], seed: int = OPT["seed"], stride: int = OPT["stride"],
     clearance: float = OPT["clearance"], max_unmapped: float = OPT["max_unmapped"],
     max_range: float = OPT["max_range"], seabed_z: float = OPT["seabed_z"], surface_z: float = OPT["surface_z"],
+    min_altitude: float = OPT["min_altitude"],
     voxel: float = OPT["voxel"], orientation: str = OPT["orientation"], rotation_deg: float = OPT["rotation_deg"],
     overwrite: bool = typer.Option(False, "--overwrite", help="replace an OUT made from other inputs/options"),
 ) -> None:
@@ -86,8 +88,8 @@ def posegen(
     conf = config_from_options(
         depth_offsets=depth_offsets, standoff_offsets=standoff_offsets, standoff_scales=standoff_scales, mode=mode,
         per_pose=per_pose, count=count, seed=seed, stride=stride, clearance=clearance, max_unmapped=max_unmapped,
-        max_range=max_range, seabed_z=seabed_z, surface_z=surface_z, orientation=orientation,
-        rotation_deg=rotation_deg)
+        max_range=max_range, seabed_z=seabed_z, surface_z=surface_z, min_altitude=min_altitude,
+        orientation=orientation, rotation_deg=rotation_deg)
     if sum(x is not None for x in (field, points, mesh)) != 1:
         raise typer.BadParameter("give exactly one of --field, --points, --mesh")
     path = main(conf, dataset, out, mesh=mesh, points=points, field=field, voxel=voxel, overwrite=overwrite)

@@ -14,7 +14,8 @@ mixture); the rejection tests below see the final pose. A grid draw takes every 
 unchanged pose; a random draw takes ``per_pose`` uniform samples from the same ranges.
 
 Candidates are rejected, first failing test wins, and counted by reason:
-``above_water`` (z > surface_z), ``below_seabed`` (z < seabed_z), ``outside_volume`` (outside the box of
+``above_water`` (z > surface_z), ``too_low`` (z < seabed_z + min_altitude: an ROV keeps off the seabed, and a
+camera a few decimetres above it looks at seabed no mapping frame saw from so near), ``outside_volume`` (outside the box of
 structure and source cameras grown by ``volume_margin``), ``too_close`` (nearest structure point closer than
 ``clearance``, or beyond a surface: the segment from the source camera to the candidate crosses the
 structure, or most probe rays first hit a back face of an oriented surface), ``standoff_unknown`` (a standoff variation of a source whose probe rays hit nothing),
@@ -36,7 +37,7 @@ from nvsaug.geometry import matrix_to_quat
 from nvsaug.posegen.orientation import DEFAULT_ORIENTATION, applied_rotvec_deg, assign, orient, parse_mixture
 from nvsaug.posegen.structure import PointStructure, Structure, pixel_rays, points_from_field
 
-REASONS = ("above_water", "below_seabed", "outside_volume", "too_close", "standoff_unknown", "unmapped_view")
+REASONS = ("above_water", "too_low", "outside_volume", "too_close", "standoff_unknown", "unmapped_view")
 EXTRA_COLUMNS = ("source_image", "depth_offset", "standoff_shift", "standoff_m", "orientation", "rotation_deg",
                  "rot_x_deg", "rot_y_deg", "rot_z_deg")
 
@@ -57,6 +58,9 @@ class PosegenConfig:
     volume_margin: float = 0.5                 #: metres added around structure ∪ cameras
     surface_z: float = 0.0
     seabed_z: float | None = None              #: default: estimated from the structure
+    #: metres above seabed_z that a new camera keeps. On the paper benchmark's D4 every planned view below 20 dB
+    #: that trust kept (20 of 336 on the level run) was within 0.5 m of the seabed (0.3 m removed 4 of them)
+    min_altitude: float = 0.5
     probe_nx: int = 8
     probe_ny: int = 6
     #: orientation policy or mixture (nvsaug.posegen.orientation), e.g. "keep", "aim", "keep:0.5,aim:0.5"
@@ -77,6 +81,8 @@ class PosegenConfig:
             raise ConfigError(f"count must be ≥ 1, got {self.count}")
         if self.stride < 1 or self.per_pose < 1:
             raise ConfigError("stride and per_pose must be ≥ 1")
+        if not (np.isfinite(self.min_altitude) and self.min_altitude >= 0):
+            raise ConfigError(f"min_altitude must be ≥ 0 metres, got {self.min_altitude}")
         if not (np.isfinite(self.rotation_deg) and self.rotation_deg >= 0):
             raise ConfigError(f"rotation_deg must be ≥ 0, got {self.rotation_deg}")
         parse_mixture(self.orientation)
@@ -225,7 +231,7 @@ def _reject_candidates(conf: PosegenConfig, structure: Structure, cand: _Candida
 
     if n:
         reject(cc[:, 2] > conf.surface_z, "above_water")
-        reject(cc[:, 2] < seabed, "below_seabed")
+        reject(cc[:, 2] < seabed + conf.min_altitude, "too_low")
         reject(np.any((cc < lo) | (cc > hi), axis=1), "outside_volume")
         live = np.flatnonzero(reason == "")
         near = np.full(n, np.inf)

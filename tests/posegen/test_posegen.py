@@ -31,7 +31,8 @@ def counts(**kw):
 # One variation each, 9 source poses (8 facing the block at 2 m, 1 looking away from everything).
 CASES = [
     (dict(depth_offsets=(-4,)), counts(above_water=9)),            # z = -3.5 + 4 = 0.5 > 0
-    (dict(depth_offsets=(2,)), counts(below_seabed=9)),            # z = -5.5 < seabed -5.02
+    (dict(depth_offsets=(2,)), counts(too_low=9)),                 # z = -5.5 < seabed -5.02
+    (dict(depth_offsets=(1.2,)), counts(too_low=9)),               # z = -4.7: 0.32 m above the seabed < 0.5 m
     (dict(standoff_offsets=(10,)), counts(outside_volume=9)),      # 10 m back: beyond the mapped box
     (dict(standoff_offsets=(-1.9,)), counts(too_close=8, outside_volume=1)),  # 0.1 m from / inside the block
     (dict(standoff_offsets=(-2.4,)), counts(too_close=8, outside_volume=1)),  # through the face, inside
