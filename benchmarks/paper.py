@@ -124,7 +124,7 @@ class PaperConfig:
     recon_max_image_size: int = 1600
     field_minutes: float | None = None  # a wall-time budget (--field-minutes) gives fewer steps on a loaded machine
     field_iters: int | None = 720    # steps of train-field (≈ 4 min on 2 idle cores): the same field under any load
-    depth_offsets: str = "1,2"       # D4 at D1's depth +1 / +2 m deeper (−2.5 / −3.5 m, toward D2/D3)
+    depth_offsets: str = "1,2"       # each source frame (D1, D2) 1 / 2 m deeper: D2 + 1 m reaches D3 (−4 m)
     standoff_offsets: str = "-0.5,0,0.5"
     orientation: str = DEFAULT_ORIENTATION  # posegen policy of D4 / D7 (the "+D4" row)
     d4_policies: str = ""            # more D4 rows, one per policy, ";"-separated (e.g. "keep:0.5,aim:0.5;aim")

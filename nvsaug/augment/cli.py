@@ -21,10 +21,11 @@ def render_views(
     height: int = typer.Option(224, "--height"),
     min_confidence: float = typer.Option(0.0, "--min-confidence", help="renders below are dropped or flagged"),
     min_trust: float = typer.Option(0.0, "--min-trust", help="renders whose trust (0-1: how much of the view the "
-                                    "training views confirm) is below are dropped or flagged. On the paper "
-                                    "benchmark's D4 sets 0.5 kept 98-99 % good views (>= 20 dB) and 58-78 % of the "
-                                    "good ones; 0.15 kept 84-100 % good and 94-100 % of them "
-                                    "(benchmarks/trust_tiers.py)"),
+                                    "training views confirm, with pixels as fine as the render's) is below are "
+                                    "dropped or flagged. 0.5 kept only views >= 20 dB, and all of them, on the "
+                                    "paper benchmark's D4 sets (672 renders at 96x96); on views at the frames' own "
+                                    "size moved +-0.75 m it kept none below 20 dB and 62-100 % of the good ones "
+                                    "(benchmarks/trust_tiers.py, docs/results.md)"),
     low_confidence: str = typer.Option("drop", "--low-confidence", help="drop | flag"),
     workers: int = typer.Option(1, "--workers", help="local worker processes (or Ray actors with --ray)"),
     ray: str = typer.Option(None, "--ray", help="auto | local | ADDRESS: shard over Ray actors"),
