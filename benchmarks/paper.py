@@ -134,6 +134,7 @@ class PaperConfig:
     degrade: bool = True             # the "+D4+degrade" row: D4 through `nvsaug degrade --match D1`
     min_trust: float = 0.5           # D4 keeps renders with trust ≥ this (README: 0.5 keeps the ≥ 20 dB views)
     trust_oversample: float = 2.0    # poses rendered per D4 view kept (when min_trust > 0)
+    supersample: int = 1             # render-views --supersample of D4 / D7 (s×s rays per pixel, averaged)
     image_size: int = 96
     backbone: str = "resnet18"       # CPU backbone of C2–C6 (C1 keeps GoogLeNet)
     paper_configs: bool = False      # C1–C6 exactly (GoogLeNet / ResNet50, LSTM) at 224²
@@ -409,7 +410,8 @@ def make_rendered(r: Runner, conf: PaperConfig, cache: Path, key: str, n_views: 
     planned = int(math.ceil(conf.trust_oversample * n_views)) if conf.min_trust > 0 else n_views
     posegen = [f"--depth-offsets={conf.depth_offsets}", f"--standoff-offsets={conf.standoff_offsets}", "--count",
                planned, "--width", conf.image_size, "--height", conf.image_size, "--seed", conf.seed,
-               "--orientation", policy or conf.orientation]
+               "--orientation", policy or conf.orientation,
+               *(["--supersample", conf.supersample] if conf.supersample > 1 else [])]
     try:
         # runs merged (D12): every pair is matched, since the sequential window never crosses from one run to the other
         r.run(f"recon_{src}", ["recon", cache / src, "--out", recon, "--max-image-size", conf.recon_max_image_size,

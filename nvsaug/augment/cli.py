@@ -36,6 +36,8 @@ def render_views(
                                      "training value)"),
     coarse_stride: int = typer.Option(0, "--coarse-stride", help="field: one coarse ray per s×s pixels "
                                       "(0 = auto: 2 from 128 px up)"),
+    supersample: int = typer.Option(1, "--supersample", help="render s×s rays per pixel and average them "
+                                    "(anti-aliasing, s² the render time)"),
     overwrite: bool = typer.Option(False, "--overwrite", help="discard an OUT made with other arguments"),
     points: Path = typer.Option(None, "--points", help="posegen structure: recon points3D.ply "
                                 "(default: the field's depth, or the --mesh)"),
@@ -68,7 +70,8 @@ def render_views(
                              low_confidence=low_confidence, appearance=appearance, workers=workers, ray=ray,
                              batch=batch, device=device, overwrite=overwrite,
                              fine_samples=fine_samples or None, coarse_stride=coarse_stride or None,
-                             keep=count if max_planned is not None else None, order_seed=seed)
+                             keep=count if max_planned is not None else None, order_seed=seed,
+                             supersample=supersample)
     spec = RendererSpec("field", str(field), device) if field is not None else RendererSpec("mesh", str(mesh))
     pg = None
     if from_ is not None:

@@ -23,6 +23,10 @@ the image. ``depth_spread`` = median relative spread ``σ_d/d`` over opaque pixe
 that the training views do not confirm, :mod:`nvsaug.render.trust`; NaN for renderers without training views) are dropped (``low_confidence="drop"``) or kept with ``low_confidence=1``
 (``"flag"``); both are counted.
 
+Anti-aliasing (``supersample`` s > 1): each view is rendered at ``s·W × s·H`` (the camera scaled) and each s×s block
+of pixels is averaged, as a camera pixel integrates its footprint; confidence and trust are scored on the averaged
+image at W×H.
+
 Resume: each image's files are written atomically (temp + rename), then its record; an image counts as
 done only when its record exists, so a run killed at any moment and rerun with the same arguments
 renders the rest and ends with the same files as an uninterrupted run. ``poses.csv`` and
@@ -42,6 +46,7 @@ import shutil
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any, Iterator, Protocol
 
 import numpy as np
@@ -89,6 +94,9 @@ class RenderViewsConfig:
     #: None renders the whole plan. The plan (posegen's --count, render-views' --max-planned) is the budget
     keep: int | None = None
     order_seed: int = 0
+    #: render at s× the width and height and average each s×s block (an area prefilter, as a camera's pixel
+    #: integrates its footprint): anti-aliased views at s² the render time; 1 renders one ray per pixel
+    supersample: int = 1
 
     def __post_init__(self):
         if self.width < 8 or self.height < 8:
@@ -103,12 +111,17 @@ class RenderViewsConfig:
             raise ConfigError(f"coarse_stride must be ≥ 1 (or None: auto), got {self.coarse_stride}")
         if self.keep is not None and self.keep < 1:
             raise ConfigError(f"keep (views wanted) must be ≥ 1, got {self.keep}")
+        if not 1 <= self.supersample <= 8:
+            raise ConfigError(f"supersample must be 1–8 (rays per pixel side), got {self.supersample}")
 
     def result_params(self) -> dict:
         """The settings that change the output (not how it is computed)."""
-        return {k: getattr(self, k) for k in ("width", "height", "min_confidence", "min_trust", "low_confidence",
-                                              "spread_rel", "depth_min_accumulation", "appearance",
-                                              "fine_samples", "coarse_stride", "keep", "order_seed")}
+        params = {k: getattr(self, k) for k in ("width", "height", "min_confidence", "min_trust", "low_confidence",
+                                                "spread_rel", "depth_min_accumulation", "appearance",
+                                                "fine_samples", "coarse_stride", "keep", "order_seed")}
+        if self.supersample != 1:  # absent at 1, so that the outputs made before the option keep their hash
+            params["supersample"] = self.supersample
+        return params
 
 
 @dataclass(frozen=True)
@@ -148,13 +161,39 @@ def _png(img: np.ndarray) -> bytes:
     return buf.tobytes()
 
 
+def block_average(out, s: int, height: int, width: int) -> SimpleNamespace:
+    """A render of ``s·width × s·height`` pixels as ``width × height``: rgb, accumulation and depth_std are the
+    means of each s×s block; depth is the accumulation-weighted mean over the block's pixels with a depth (0
+    where none has one)."""
+    def blocks(a: np.ndarray) -> np.ndarray:
+        a = np.asarray(a, np.float32)
+        return a.reshape(height, s, width, s, *a.shape[2:])
+
+    acc = np.clip(np.asarray(out.accumulation, np.float32), 0.0, 1.0).reshape(height * s, width * s)
+    depth = np.asarray(out.depth, np.float32).reshape(height * s, width * s)
+    has = np.isfinite(depth) & (depth > 0)
+    w = np.where(has, acc, 0.0)
+    wsum = blocks(w).sum((1, 3))
+    dsum = blocks(np.where(has, depth, 0.0) * w).sum((1, 3))
+    std = getattr(out, "depth_std", None)
+    std = np.zeros_like(depth) if std is None else np.nan_to_num(np.asarray(std, np.float32).reshape(depth.shape))
+    return SimpleNamespace(rgb=blocks(out.rgb).mean((1, 3)), accumulation=blocks(acc).mean((1, 3)),
+                           depth=np.where(wsum > 0, dsum / np.maximum(wsum, 1e-12), 0.0).astype(np.float32),
+                           depth_std=blocks(std).mean((1, 3)))
+
+
 def render_one(renderer: Renderer, job: tuple[int, str, list], camera: Camera, params: dict) -> dict:
-    """Render job ``(index, name, T_wc)``; return encoded files and the confidence statistics."""
+    """Render job ``(index, name, T_wc)``; return encoded files and the confidence statistics (of the
+    block-averaged image when ``params["supersample"]`` > 1)."""
     idx, name, T = job
     opts = ({"fine_samples": params.get("fine_samples"), "coarse_stride": params.get("coarse_stride")}
             if getattr(renderer, "accepts_render_options", False) else {})
-    out = renderer.render(np.asarray(T, dtype=np.float64), camera, params["appearance"], **opts)
     H, W = camera.height, camera.width
+    s = int(params.get("supersample", 1))
+    cam_r = camera.scaled(W * s, H * s) if s > 1 else camera
+    out = renderer.render(np.asarray(T, dtype=np.float64), cam_r, params["appearance"], **opts)
+    if s > 1:
+        out = block_average(out, s, H, W)
     rgb = np.asarray(out.rgb, dtype=np.float32)
     depth = np.asarray(out.depth, dtype=np.float32).reshape(H, W)
     acc = np.clip(np.asarray(out.accumulation, dtype=np.float32).reshape(H, W), 0.0, 1.0)

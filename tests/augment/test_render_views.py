@@ -330,3 +330,42 @@ def test_cli_max_planned_keeps_the_count(pillar, tmp_path):
     assert "5 of 5 wanted passed" in r.output
     c = read_dataset(tmp_path / "D4").meta.provenance["counts"]
     assert c["planned"] <= 12 and c["written"] == 5 and c["rendered"] <= c["planned"]
+
+
+def test_supersampled_render_is_the_block_mean_of_the_larger_render():
+    """``supersample=2`` renders the camera scaled 2× and averages 2×2 blocks: a pixel-wide stripe pattern (which a
+    one-ray render aliases) comes out as its mean grey; depth is the accumulation-weighted block mean."""
+    from types import SimpleNamespace
+
+    from nvsaug.augment.render_views import block_average, render_one
+    from nvsaug.dataset import Camera
+    from nvsaug.files import decode_image
+
+    class Stripes:                       # a stripe per pixel column of the 2× render; depth 2 m / 4 m by row parity
+        camera = Camera(32, 24, 30.0, 30.0, 15.5, 11.5)
+        digest = "stripes"
+        seen = []
+
+        def render(self, T, cam, appearance=None):
+            self.seen.append((cam.width, cam.height, cam.fx))
+            u = np.arange(cam.width)[None, :].repeat(cam.height, 0)
+            v = np.arange(cam.height)[:, None].repeat(cam.width, 1)
+            rgb = np.repeat((u % 2 == 0)[..., None].astype(np.float32), 3, axis=2)
+            acc = np.where(v % 2 == 0, 1.0, 0.5).astype(np.float32)
+            return SimpleNamespace(rgb=rgb, depth=np.where(v % 2 == 0, 2.0, 4.0).astype(np.float32),
+                                   accumulation=acc, depth_std=np.zeros_like(acc))
+
+    r = Stripes()
+    small = r.camera.scaled(16, 12)
+    params = {"appearance": None, "depth_min_accumulation": 0.5, "spread_rel": 0.1, "supersample": 2}
+    rec = render_one(r, (0, "v.png", np.eye(4).tolist()), small, params)
+    assert r.seen[-1] == (32, 24, pytest.approx(30.0))      # rendered with the camera scaled 2×
+    img = decode_image(rec["rgb"])
+    assert img.shape == (12, 16, 3) and np.abs(img.astype(int) - 128).max() <= 1   # the stripes' mean, 0.5
+    avg = block_average(r.render(np.eye(4), r.camera), 2, 12, 16)
+    assert avg.depth == pytest.approx(np.full((12, 16), (2.0 * 1.0 + 4.0 * 0.5) / 1.5))
+    assert avg.accumulation == pytest.approx(np.full((12, 16), 0.75))
+    one = render_one(r, (0, "v.png", np.eye(4).tolist()), r.camera, {**params, "supersample": 1})
+    assert set(np.unique(decode_image(one["rgb"]))) == {0, 255}  # one ray per pixel keeps the stripes
+    with pytest.raises(Exception, match="supersample"):
+        RenderViewsConfig(supersample=0)
