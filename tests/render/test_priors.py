@@ -128,15 +128,13 @@ def test_trust_low_for_unobserved_view(tiny_field):
     assert t_near["unsupported"] < t_away["unsupported"] - 0.2
 
 
-def test_trust_of_exact_renders_keeps_the_seen_wall_and_rejects_blank_unseen_and_near_views():
-    """Training views see a wall 2 m ahead. A neighbour that renders the wall is trusted (1); the same view
-    rendered empty (the field missed the wall the views saw), a view of the sky that no training view looked into
-    (rendered empty: right or wrong, nothing confirms it), and a view 4× nearer to the wall than any training view
-    (it needs 4× their resolution) are not."""
+def _wall_views():
+    """A wall 2 m ahead of three training views 10 cm apart (64×48, f 50 px): (the wall renderer class, their
+    camera, their poses, their TrainingViews)."""
     from types import SimpleNamespace
 
     from nvsaug.dataset import Camera
-    from nvsaug.render.trust import TrainingViews, TrustConfig, trust_score, view_trust
+    from nvsaug.render.trust import TrainingViews, TrustConfig
 
     class Wall:
         def render(self, T, cam):
@@ -146,7 +144,19 @@ def test_trust_of_exact_renders_keeps_the_seen_wall_and_rejects_blank_unseen_and
     cam = Camera(64, 48, 50.0, 50.0, 31.5, 23.5)
     T = np.stack([np.eye(4)] * 3)
     T[:, 0, 3] = [-0.1, 0.0, 0.1]
-    views = TrainingViews(Wall(), T, cam, TrustConfig())
+    return Wall, cam, T, TrainingViews(Wall(), T, cam, TrustConfig())
+
+
+def test_trust_of_exact_renders_keeps_the_seen_wall_and_rejects_blank_unseen_and_near_views():
+    """Training views see a wall 2 m ahead. A neighbour that renders the wall is trusted (1); the same view
+    rendered empty (the field missed the wall the views saw), a view of the sky that no training view looked into
+    (rendered empty: right or wrong, nothing confirms it), and a view 4× nearer to the wall than any training view
+    (it needs 4× their resolution) are not."""
+    from types import SimpleNamespace
+
+    from nvsaug.render.trust import TrainingViews, TrustConfig, trust_score, view_trust
+
+    Wall, cam, T, views = _wall_views()
     assert views.median_depth == pytest.approx(2.0)
     judged = np.eye(4)
     judged[0, 3] = 0.03
@@ -188,24 +198,13 @@ def test_trust_counts_nearness_in_pixel_footprints_of_the_render():
     """A view 4× nearer to the wall than the training views needs 4× their resolution at its own size, but not when
     it is rendered at a quarter of their focal length: its pixels are then as coarse on the wall as theirs. At half
     the focal length it still needs 2× their detail; a render finer than the frames counts as at their size."""
-    from types import SimpleNamespace
-
-    from nvsaug.dataset import Camera
     from nvsaug.render.trust import TrainingViews, TrustConfig, view_trust
 
-    class Wall:
-        def render(self, T, cam):
-            return SimpleNamespace(depth=np.full((cam.height, cam.width), 2.0 - T[2, 3]),
-                                   accumulation=np.ones((cam.height, cam.width)))
-
-    frames = Camera(64, 48, 50.0, 50.0, 31.5, 23.5)
-    T = np.stack([np.eye(4)] * 3)
-    T[:, 0, 3] = [-0.1, 0.0, 0.1]
-    views = TrainingViews(Wall(), T, frames, TrustConfig())
+    Wall, frames, T, views = _wall_views()
     close = np.eye(4)
     close[2, 3] = 1.5                                    # 0.5 m from the wall; the views were 2 m from it
 
-    def judged(cam: Camera, pose: np.ndarray) -> dict:
+    def judged(cam, pose: np.ndarray) -> dict:
         return view_trust(views, pose, cam, Wall().render(pose, cam))
 
     assert views.footprint_scale(frames.scaled(16, 12)) == pytest.approx(0.25)
