@@ -38,18 +38,17 @@ def validate(dataset: Path = typer.Argument(..., help="dataset folder (dataset.j
 def export(
     dataset: Path = typer.Argument(..., help="dataset folder"),
     format: str = typer.Option(..., "--format", help="cambridge | nerfstudio"),
-    out: Path = typer.Option(None, "--out", help="output folder (cambridge) or file (nerfstudio); default: in the dataset"),
+    out: Path = typer.Option(None, "--out", help="output folder; default: DATASET_<format> beside the dataset"),
+    overwrite: bool = typer.Option(False, "--overwrite", help="replace an OUT made from another dataset or format"),
 ) -> None:
-    """Export a dataset as Cambridge Landmarks text files or a nerfstudio transforms.json."""
-    from nvsaug.exports import export_cambridge, export_transforms
+    """Export a dataset as Cambridge Landmarks text files or a nerfstudio transforms.json (one folder whose
+    image paths point at the dataset's images)."""
+    from nvsaug.exports import main
 
-    if format == "cambridge":
-        for p in export_cambridge(dataset, out):
+    folder = main(dataset, format, out, overwrite=overwrite)
+    for p in sorted(folder.iterdir()):
+        if not p.name.startswith("."):
             typer.echo(p)
-    elif format == "nerfstudio":
-        typer.echo(export_transforms(dataset, out))
-    else:
-        raise typer.BadParameter(f"--format must be cambridge or nerfstudio, got {format!r}")
 
 
 def import_transforms_cmd(

@@ -6,6 +6,10 @@
   and ``W P Q R`` is the quaternion of the **world-to-camera** rotation ``R_cw`` (scalar first).
 - **nerfstudio / instant-ngp** ``transforms.json``: camera-to-world matrices in OpenGL camera axes
   (x right, y up, looking along −z) — converted with :func:`nvsaug.geometry.opencv_to_opengl`.
+
+``nvsaug export`` (:func:`main`) is a stage of :mod:`nvsaug.stage`: it writes one folder (default
+``<DATASET>_<format>`` beside the dataset) whose image paths point back at the dataset's ``images/``, and a rerun
+with the same dataset and format returns at once.
 """
 
 from __future__ import annotations
@@ -42,11 +46,13 @@ def cambridge_lines(dataset: Dataset, names: list[str], image_prefix: str = "ima
     return "".join(out)
 
 
-def export_cambridge(dataset_dir: Path | str, out_dir: Path | str | None = None) -> tuple[Path, Path]:
+def export_cambridge(dataset_dir: Path | str, out_dir: Path | str | None = None,
+                     paths_from: Path | str | None = None) -> tuple[Path, Path]:
     """Write ``dataset_train.txt`` (train + val splits) and ``dataset_test.txt`` (test split).
 
     Without splits every image goes to ``dataset_train.txt`` and ``dataset_test.txt`` is empty.
-    Image paths are relative to the dataset folder (``images/<name>``); ``out_dir`` defaults to it.
+    Image paths are relative to ``paths_from`` (default ``out_dir``, which defaults to the dataset folder:
+    ``images/<name>``).
     """
     ds = read_dataset(dataset_dir)
     out_dir = Path(out_dir) if out_dir is not None else ds.root
@@ -57,7 +63,7 @@ def export_cambridge(dataset_dir: Path | str, out_dir: Path | str | None = None)
         test = read_split(ds.root, "test") if (ds.root / "splits" / "test.txt").is_file() else []
     else:
         train, test = list(ds.poses.images), []
-    prefix = os.path.relpath(ds.image_dir, out_dir).replace(os.sep, "/") + "/"
+    prefix = os.path.relpath(ds.image_dir, paths_from or out_dir).replace(os.sep, "/") + "/"
     p_train = atomic_write_text(out_dir / "dataset_train.txt", cambridge_lines(ds, train, prefix))
     p_test = atomic_write_text(out_dir / "dataset_test.txt", cambridge_lines(ds, test, prefix))
     return p_train, p_test
@@ -88,13 +94,15 @@ def read_cambridge(path: Path | str) -> Poses:
 # --------------------------------------------------------------------------------------------
 
 
-def export_transforms(dataset_dir: Path | str, out_path: Path | str | None = None) -> Path:
-    """Write a nerfstudio ``transforms.json`` (OPENCV camera model, OpenGL camera-to-world matrices)."""
+def export_transforms(dataset_dir: Path | str, out_path: Path | str | None = None,
+                      paths_from: Path | str | None = None) -> Path:
+    """Write a nerfstudio ``transforms.json`` (OPENCV camera model, OpenGL camera-to-world matrices); image
+    paths are relative to ``paths_from`` (default: the file's folder)."""
     ds = read_dataset(dataset_dir)
     out_path = Path(out_path) if out_path is not None else ds.root / "transforms.json"
     cam = ds.meta.camera
     k1, k2, p1, p2 = (list(cam.distortion) + [0.0] * 4)[:4]
-    rel = os.path.relpath(ds.image_dir, out_path.parent).replace(os.sep, "/")
+    rel = os.path.relpath(ds.image_dir, paths_from or out_path.parent).replace(os.sep, "/")
     frames = []
     for name, T in zip(ds.poses.images, ds.poses.matrices()):
         frames.append({"file_path": f"{rel}/{name}", "transform_matrix": opencv_to_opengl(T).tolist()})
@@ -105,6 +113,33 @@ def export_transforms(dataset_dir: Path | str, out_path: Path | str | None = Non
         "frames": frames,
     }
     return atomic_write_json(out_path, doc)
+
+
+EXPORT_FORMATS = ("cambridge", "nerfstudio")
+
+
+def main(dataset_dir: Path | str, fmt: str, out: Path | str | None = None, overwrite: bool = False) -> Path:
+    """``nvsaug export``: ``dataset_train.txt`` + ``dataset_test.txt`` (cambridge) or ``transforms.json``
+    (nerfstudio) in folder ``out`` (default ``<DATASET>_<fmt>`` beside the dataset), under the stage rule
+    (:func:`nvsaug.stage.run`: same dataset and format → nothing to do). → ``out``."""
+    from nvsaug.errors import ConfigError
+    from nvsaug.stage import run
+
+    if fmt not in EXPORT_FORMATS:
+        raise ConfigError(f"--format must be one of {', '.join(EXPORT_FORMATS)}, got {fmt!r}")
+    ds_dir = Path(dataset_dir)
+    read_dataset(ds_dir, check_images=False)  # a clear error before anything is written
+    out = Path(out) if out is not None else ds_dir.parent / f"{ds_dir.name}_{fmt}"
+
+    def build(dst: Path) -> None:
+        dst.mkdir(parents=True)
+        if fmt == "cambridge":
+            export_cambridge(ds_dir, dst, paths_from=out)
+        else:
+            export_transforms(ds_dir, dst / "transforms.json", paths_from=out)
+
+    inputs = {"dataset": [ds_dir / n for n in ("dataset.json", "poses.csv", "splits")]}
+    return run("export", out, {"format": fmt}, inputs, build, overwrite=overwrite)
 
 
 def _camera_from_transforms(d: dict, path: Path, first_image: Path | None) -> Camera:

@@ -76,3 +76,24 @@ def test_fox_import(tmp_path):
     assert ds.poses.images[0] == Path(raw["file_path"]).name
     np.testing.assert_allclose(ds.poses.positions[0], np.array(raw["transform_matrix"])[:3, 3])
     assert ds.load_image(ds.poses.images[0]).shape == (1920, 1080, 3)
+
+
+def test_export_stage_writes_one_folder_that_points_at_the_images_and_skips_a_rerun(tmp_path):
+    """``nvsaug export`` is a stage: its folder's image paths resolve to the dataset's images, a rerun with the
+    same dataset and format does nothing, and a folder made from another format is refused without --overwrite."""
+    from nvsaug.exports import main
+    from nvsaug.stage import MARKER, StageError
+
+    root = make_dataset(tmp_path / "d", n=6)
+    out = main(root, "cambridge")
+    assert out == tmp_path / "d_cambridge"
+    back = read_cambridge(out / "dataset_train.txt")
+    assert all((out / name).resolve().is_file() for name in back.images)   # images/<name> of the dataset
+    marker = (out / MARKER).stat().st_mtime_ns
+    assert main(root, "cambridge") == out and (out / MARKER).stat().st_mtime_ns == marker
+    with pytest.raises(StageError, match="--overwrite"):
+        main(root, "nerfstudio", out)
+    main(root, "nerfstudio", out, overwrite=True)
+    doc = json.loads((out / "transforms.json").read_text())
+    assert not (out / "dataset_train.txt").exists()
+    assert (out / doc["frames"][0]["file_path"]).resolve().is_file()
