@@ -59,9 +59,11 @@ def test_onednn_mlp_matches_fp32_in_blocks_and_odd_row_counts():
 
 def test_blocked_fp32_mlp_matches_eager_and_auto_mode_follows_the_cpu(monkeypatch):
     """The gradient-free fp32 path (row blocks, in-place ReLU) equals the eager MLP; ``auto`` picks bf16 only where
-    the CPU flags list native bf16, and gradients always get the eager fp32 MLP."""
+    the CPU flags list native bf16, and gradients always get the eager fp32 MLP; ``$NVSAUG_MLP_PRECISION`` overrides
+    the rule on any CPU (this test sets it itself, so it checks the same under a forced make test)."""
     import nvsaug.render.field as fld
 
+    monkeypatch.delenv(fld.PRECISION_ENV, raising=False)
     torch.manual_seed(0)
     net = mlp(39, 64, 3, 2)
     for n in (1, 16385, 40000):
@@ -80,4 +82,9 @@ def test_blocked_fp32_mlp_matches_eager_and_auto_mode_follows_the_cpu(monkeypatc
             assert inference_mode(cpu, "float32") == "blocked"
             assert inference_mode(cpu, "bfloat16") == "onednn"
         assert inference_mode(cpu, "auto") == "fp32"          # with gradients
+        for forced, mode in (("bf16", "onednn"), ("fp32", "blocked")):
+            monkeypatch.setenv(fld.PRECISION_ENV, forced)
+            with torch.no_grad():
+                assert inference_mode(cpu, "auto") == inference_mode(cpu, "float32") == mode
+            monkeypatch.delenv(fld.PRECISION_ENV)
     fld._cpu_has_fast_bf16.cache_clear()
