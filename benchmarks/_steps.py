@@ -191,9 +191,12 @@ def file_digest(p: Path) -> str | None:
 
 
 def dataset_digest(ds: Path) -> dict:
-    """Digests of a dataset's ``poses.csv`` and split files: its content as a step key."""
+    """Digests of a dataset's ``poses.csv``, split files and images: its content as a step key (the images
+    count: a view re-rendered under the same name and pose is another input)."""
+    from nvsaug.stage import digest, manifest
+
     ds = Path(ds)
-    return {"poses": file_digest(ds / "poses.csv"),
+    return {"poses": file_digest(ds / "poses.csv"), "images": digest(manifest(ds / "images")),
             **{f"split_{w}": file_digest(ds / "splits" / f"{w}.txt") for w in ("train", "val", "test")}}
 
 

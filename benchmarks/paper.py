@@ -358,7 +358,11 @@ def _derived(cache: Path, name: str, key: dict, out: Path, build) -> Path:
 
 
 def _poses_digest(ds: Path) -> str:
-    return hashlib.sha256((ds / "poses.csv").read_bytes()).hexdigest()
+    """sha256 of ``poses.csv`` and of the images: a derived copy is rebuilt when either changes (the copies hard-link
+    the images, so a re-rendered source under the same names would otherwise keep the old ones)."""
+    from nvsaug.stage import digest, manifest
+
+    return digest([hashlib.sha256((ds / "poses.csv").read_bytes()).hexdigest(), manifest(ds / "images")])
 
 
 def train_val_split(names: list[str], val_fraction: float, seed: int) -> dict[str, list[str]]:
