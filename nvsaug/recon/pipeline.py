@@ -1020,13 +1020,23 @@ def main(conf: ReconConfig, dataset: Path, out: Path, overwrite: bool = False) -
     times["align"] = round(time.perf_counter() - t0, 3)
     warnings = _orientation_warnings(conf, al.ang)
 
-    # -- export (stage everything, then replace final files; report.json last)
+    intr, report, ajson = _export(conf, ds, rec, al, names, out, lambda intr, ajson: _recon_report(
+        conf, ds, names, models, al, intr, ajson, fcheck, warnings, steps, times, final_fp), times)
+    stage.mark(out, "recon", fp, config, inputs)
+    _say_summary(conf, out, intr, report, ajson, al, len(names))
+    return out
+
+
+def _export(conf: ReconConfig, ds, rec, al, names: list[str], out: Path, make_report, times: dict):
+    """Stage every output in ``out/.staging-PID``, then replace the final files (``report.json`` from
+    ``make_report(intr, ajson)`` last, so a run stopped half-way leaves no report); → (intr, report, ajson)."""
     t0 = time.perf_counter()
     staging = out / f".staging-{os.getpid()}"
+    report_path = out / "report.json"
     shutil.rmtree(staging, ignore_errors=True)
     try:
         intr, ajson = _stage_outputs(conf, ds, rec, al, names, staging)
-        report = _recon_report(conf, ds, names, models, al, intr, ajson, fcheck, warnings, steps, times, final_fp)
+        report = make_report(intr, ajson)
         times["export"] = 0.0  # filled below; the dict is shared with report
         # replace final outputs: drop the old completion marker first, report.json last
         report_path.unlink(missing_ok=True)
@@ -1038,9 +1048,7 @@ def main(conf: ReconConfig, dataset: Path, out: Path, overwrite: bool = False) -
         atomic_write_json(report_path, report)
     finally:
         shutil.rmtree(staging, ignore_errors=True)
-    stage.mark(out, "recon", fp, config, inputs)
-    _say_summary(conf, out, intr, report, ajson, al, len(names))
-    return out
+    return intr, report, ajson
 
 
 def load_report(out: Path | str) -> dict:
