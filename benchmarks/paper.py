@@ -79,7 +79,7 @@ import shutil
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor, as_completed
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -131,7 +131,8 @@ class PaperConfig:
     # the runs D4's field (recon → train-field) and its source poses come from: the paper trains its NVS model on
     # images of D1 and D2, so D4's poses 1–2 m deeper than D2's reach D3's depth; "D1": one mapping run alone
     field_runs: str = "D1,D2"
-    degrade: bool = True             # the "+D4+degrade" row: D4 through `nvsaug degrade --match D1`
+    degrade: bool = True             # the "+D4+degrade" row: D4 through `nvsaug degrade --match <degrade_match>`
+    degrade_match: str = "D1"        # the real frames the degradation is fitted to: D1, D2, or D12 (D1 + D2 merged)
     min_trust: float = 0.5           # D4 keeps renders with trust ≥ this (README: 0.5 keeps the ≥ 20 dB views)
     trust_oversample: float = 2.0    # poses rendered per D4 view kept (when min_trust > 0)
     supersample: int = 1             # render-views --supersample of D4 / D7 (s×s rays per pixel, averaged)
@@ -558,9 +559,14 @@ def prepare_data(r: Runner, conf: PaperConfig, cache: Path, tables: list[str]) -
         if key == conf.d4_default() and conf.degrade:  # the degraded copy of the same views
             dkey = f"D4deg{conf.d4_tag()}"
             deg = cache / f"{dkey}_all"
-            r.run(f"degrade_{key}", ["degrade", all_dir, "--match", cache / "D1", "--out", deg, "--size", conf.image_size,
+            real = cache / conf.degrade_match
+            if conf.degrade_match == "D12":
+                field_source(r, replace(conf, field_runs="D1,D2"), cache, key)  # the merge of D1 and D2 (cached)
+            elif conf.degrade_match not in ("D1", "D2"):
+                raise SystemExit(f"--degrade-match: D1, D2 or D12, got {conf.degrade_match!r}")
+            r.run(f"degrade_{key}", ["degrade", all_dir, "--match", real, "--out", deg, "--size", conf.image_size,
                                  "--seed", conf.seed], [deg], key={"gen": dataset_digest(all_dir),
-                                                                   "real": dataset_digest(cache / "D1")})
+                                                                   "real": dataset_digest(real)})
             tv(dkey, deg, names)
             data["rendered"][dkey] = {**info, "selection": sel, "orientation": pol,
                                          "degradation": read_json(deg / "degradation.json")}
