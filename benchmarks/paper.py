@@ -358,14 +358,6 @@ def _derived(cache: Path, name: str, key: dict, out: Path, build) -> Path:
     return out
 
 
-def _poses_digest(ds: Path) -> str:
-    """sha256 of ``poses.csv`` and of the images: a derived copy is rebuilt when either changes (the copies hard-link
-    the images, so a re-rendered source under the same names would otherwise keep the old ones)."""
-    from nvsaug.stage import digest, manifest
-
-    return digest([hashlib.sha256((ds / "poses.csv").read_bytes()).hexdigest(), manifest(ds / "images")])
-
-
 def train_val_split(names: list[str], val_fraction: float, seed: int) -> dict[str, list[str]]:
     """Random train / val (``1 − v`` / ``v``), no test rows."""
     from nvsaug.dataset import random_splits
@@ -508,7 +500,7 @@ def prepare_data(r: Runner, conf: PaperConfig, cache: Path, tables: list[str]) -
         from nvsaug.dataset import read_dataset
 
         rows = names if names is not None else list(read_dataset(src).poses.images)
-        key_ = {"src": _poses_digest(src), "rows": hashlib.sha256("\n".join(rows).encode()).hexdigest(),
+        key_ = {"src": dataset_digest(src), "rows": hashlib.sha256("\n".join(rows).encode()).hexdigest(),
                 "v": conf.val_fraction, "seed": conf.seed}
         _derived(cache, f"{key}_tv", key_, out, lambda: linked_dataset(
             src, out, images=rows, splits=train_val_split(rows, conf.val_fraction, conf.seed)))
@@ -516,7 +508,7 @@ def prepare_data(r: Runner, conf: PaperConfig, cache: Path, tables: list[str]) -
 
     def truth(key: str, splits: dict | None = None, suffix: str = "_truth") -> None:
         out = cache / f"{key}{suffix}"
-        key_ = {"src": _poses_digest(cache / key), "splits": splits is not None}
+        key_ = {"src": dataset_digest(cache / key), "splits": splits is not None}
         _derived(cache, f"{key}{suffix}", key_, out, lambda: linked_dataset(
             cache / key, out, poses_csv=cache / f"run_{key}" / "gt_camera_poses.csv", splits=splits,
             stage="benchmark-truth"))
@@ -532,7 +524,7 @@ def prepare_data(r: Runner, conf: PaperConfig, cache: Path, tables: list[str]) -
         names = list(read_dataset(cache / "D1").poses.images)
         sp = random_splits(names, (0.6, 0.2, 0.2), conf.seed)
         out = cache / "D1_cfg"
-        _derived(cache, "D1_cfg", {"src": _poses_digest(cache / "D1"), "seed": conf.seed}, out,
+        _derived(cache, "D1_cfg", {"src": dataset_digest(cache / "D1"), "seed": conf.seed}, out,
                  lambda: linked_dataset(cache / "D1", out, splits=sp))
         sets["D1_cfg"] = out
         truth("D1", splits=sp, suffix="_cfg_truth")
@@ -581,7 +573,7 @@ def measure_gaps(conf: PaperConfig, data: dict, cache: Path, tables: list[str]) 
     if "sea" in tables:
         pairs["D7"] = ["D5"]
     for gen, reals in pairs.items():
-        key = {"gen": _poses_digest(data["sets"][gen]), "reals": {k: _poses_digest(data["sets"][k]) for k in reals},
+        key = {"gen": dataset_digest(data["sets"][gen]), "reals": {k: dataset_digest(data["sets"][k]) for k in reals},
                "size": conf.image_size, "v": 2}
         path = cache / f"gap_{gen}.json"
         saved = read_json(path)

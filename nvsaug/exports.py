@@ -22,6 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
+from nvsaug import stage
+from nvsaug.errors import ConfigError
 from nvsaug.dataset import Camera, Dataset, DatasetError, DatasetMeta, Poses, read_dataset, read_split, write_dataset_files
 from nvsaug.files import check_name, confined_path, atomic_write_json, atomic_write_text, staging_dir
 from nvsaug.geometry import T_to_pose, opencv_to_opengl, opengl_to_opencv, quat_conjugate
@@ -122,9 +124,6 @@ def main(dataset_dir: Path | str, fmt: str, out: Path | str | None = None, overw
     """``nvsaug export``: ``dataset_train.txt`` + ``dataset_test.txt`` (cambridge) or ``transforms.json``
     (nerfstudio) in folder ``out`` (default ``<DATASET>_<fmt>`` beside the dataset), under the stage rule
     (:func:`nvsaug.stage.run`: same dataset and format → nothing to do). → ``out``."""
-    from nvsaug.errors import ConfigError
-    from nvsaug.stage import run
-
     if fmt not in EXPORT_FORMATS:
         raise ConfigError(f"--format must be one of {', '.join(EXPORT_FORMATS)}, got {fmt!r}")
     ds_dir = Path(dataset_dir)
@@ -139,7 +138,7 @@ def main(dataset_dir: Path | str, fmt: str, out: Path | str | None = None, overw
             export_transforms(ds_dir, dst / "transforms.json", paths_from=out)
 
     inputs = {"dataset": [ds_dir / n for n in ("dataset.json", "poses.csv", "splits")]}
-    return run("export", out, {"format": fmt}, inputs, build, overwrite=overwrite)
+    return stage.run("export", out, {"format": fmt}, inputs, build, overwrite=overwrite)
 
 
 def _camera_from_transforms(d: dict, path: Path, first_image: Path | None) -> Camera:

@@ -98,6 +98,11 @@ def image_confidence(out, min_accumulation: float = 0.5, spread_rel: float = 0.1
             "neg_depth_spread": -spread if np.isfinite(spread) else float("nan")}
 
 
+def _focal_px(camera: Camera) -> float:
+    """``√(f_x f_y)``: a camera's focal length in pixels, the angular size of its pixel (footprint scale)."""
+    return float(np.sqrt(camera.fx * camera.fy))
+
+
 def _grid(camera: Camera, nx: int, ny: int) -> tuple[np.ndarray, np.ndarray]:
     u = (np.arange(nx) + 0.5) * camera.width / nx - 0.5
     v = (np.arange(ny) + 0.5) * camera.height / ny - 0.5
@@ -111,8 +116,8 @@ class TrainingViews:
     def __init__(self, renderer, T_wc: np.ndarray, camera: Camera, conf: TrustConfig,
                  train_camera: Camera | None = None):
         self.conf = conf
-        fc = train_camera or camera           # the size the field was trained at (default: ``camera``'s)
-        self.focal_px = float(np.sqrt(fc.fx * fc.fy))   #: f_train: the training frames' focal length (px)
+        #: f_train: the focal length (px) of the frames the field was trained at (default: ``camera``'s)
+        self.focal_px = _focal_px(train_camera or camera)
         w = min(conf.train_width, camera.width)
         h = max(1, int(round(camera.height * w / camera.width)))
         self.camera = camera.scaled(w, h)
@@ -170,7 +175,7 @@ class TrainingViews:
     def footprint_scale(self, camera: Camera) -> float:
         """``min(1, f / f_train)``: how much coarser a pixel of a render with ``camera`` is than a training frame's
         at the same range (module doc)."""
-        return min(1.0, float(np.sqrt(camera.fx * camera.fy)) / self.focal_px)
+        return min(1.0, _focal_px(camera) / self.focal_px)
 
     def unconfirmed(self, X: np.ndarray, c_new: np.ndarray, footprint_scale: float = 1.0) -> np.ndarray:
         """Weight ``w = clip((s·ρ − 1)/(r − 1), 0, 1)`` (``r`` = ``max_distance_ratio``, ``s`` =
