@@ -133,6 +133,9 @@ class PaperConfig:
     field_runs: str = "D1,D2"
     degrade: bool = True             # the "+D4+degrade" row: D4 through `nvsaug degrade --match <degrade_match>`
     degrade_match: str = "D1"        # the real frames the degradation is fitted to: D1, D2, or D12 (D1 + D2 merged)
+    # how the row uses the fitted model: "train" (train-pose --degrade-model: D4's renders degraded afresh each
+    # epoch, half of them, at a random strength) or "copy" (D4 replaced by the degraded copy that degrade writes)
+    degrade_mode: str = "train"
     min_trust: float = 0.5           # D4 keeps renders with trust ≥ this (README: 0.5 keeps the ≥ 20 dB views)
     trust_oversample: float = 2.0    # poses rendered per D4 view kept (when min_trust > 0)
     supersample: int = 1             # render-views --supersample of D4 / D7 (s×s rays per pixel, averaged)
@@ -561,7 +564,8 @@ def prepare_data(r: Runner, conf: PaperConfig, cache: Path, tables: list[str]) -
                                                                    "real": dataset_digest(real)})
             tv(dkey, deg, names)
             data["rendered"][dkey] = {**info, "selection": sel, "orientation": pol,
-                                         "degradation": read_json(deg / "degradation.json")}
+                                         "degradation": read_json(deg / "degradation.json"),
+                                         "degradation_file": str(deg / "degradation.json")}
     data["counts"] = {k: count(v) for k, v in sets.items()}
     return data
 
@@ -662,6 +666,7 @@ class Row:
     base: str | None = None         # EKF rows: the row whose model is fused
     ekf: bool = False
     config: str | None = None       # None: the table's config
+    degrade: str | None = None      # the rendered set whose degradation.json train-pose applies (--degrade-model)
 
 
 def general_rows(conf: PaperConfig) -> tuple[Row, ...]:
@@ -672,7 +677,13 @@ def general_rows(conf: PaperConfig) -> tuple[Row, ...]:
     rows.append(Row("+D4", ("D1", "D2", conf.d4_default())))
     last = "+D4"
     if conf.degrade:
-        rows.append(Row("+D4+degrade", ("D1", "D2", f"D4deg{conf.d4_tag()}")))
+        deg = f"D4deg{conf.d4_tag()}"
+        if conf.degrade_mode == "copy":
+            rows.append(Row("+D4+degrade", ("D1", "D2", deg)))
+        elif conf.degrade_mode == "train":
+            rows.append(Row("+D4+degrade", ("D1", "D2", conf.d4_default()), degrade=deg))
+        else:
+            raise SystemExit(f"--degrade-mode: train or copy, got {conf.degrade_mode!r}")
         last = "+D4+degrade"
     rows.append(Row(f"{last}+EKF", base=last, ekf=True))
     return tuple(rows)
@@ -727,6 +738,7 @@ class Model:
     jitter: dict | None
     seed: int
     test: str                       # test set argument (PATH or PATH:test)
+    degrade: Path | None = None     # degradation.json applied at training time
     fuse: bool = False
     n_train: int = 0
     n_val: int = 0
@@ -735,8 +747,10 @@ class Model:
         return self.n_train * size * size
 
 
-def model_name(table: str, config: str, parts: tuple[str, ...], jitter: str, seed: int) -> str:
-    return f"{'cfg' if table == 'config' else 'gen'}_{config}_{'_'.join(parts)}_{jitter}_s{seed}"
+def model_name(table: str, config: str, parts: tuple[str, ...], jitter: str, seed: int,
+               degrade: str | None = None) -> str:
+    deg = f"_trdeg{degrade.removeprefix('D4deg')}" if degrade else ""
+    return f"{'cfg' if table == 'config' else 'gen'}_{config}_{'_'.join(parts)}_{jitter}{deg}_s{seed}"
 
 
 def plan_models(conf: PaperConfig, data: dict, gaps: dict, tables: dict[str, tuple[Row, ...]], cfg: str,
@@ -757,11 +771,12 @@ def plan_models(conf: PaperConfig, data: dict, gaps: dict, tables: dict[str, tup
             test = f"{sets['D1_cfg_truth']}:test" if table == "config" else str(
                 sets["D6_truth" if table == "sea" else "D3_truth"])
             for s in range(conf.seeds):
-                name = model_name(table, c, src.parts, src.jitter, s)
+                name = model_name(table, c, src.parts, src.jitter, s, src.degrade)
                 if name not in models:
                     n_tr = sum(len(read_split(sets[p], "train")) for p in src.parts)
                     n_va = sum(len(read_split(sets[p], "val")) for p in src.parts)
-                    models[name] = Model(name, c, src.parts, jit, s, test, n_train=n_tr, n_val=n_va)
+                    deg = Path(data["rendered"][src.degrade]["degradation_file"]) if src.degrade else None
+                    models[name] = Model(name, c, src.parts, jit, s, test, deg, n_train=n_tr, n_val=n_va)
                 models[name].fuse |= rw.ekf
                 where[(table, rw.label, s)] = name
     return models, where
@@ -785,12 +800,15 @@ def run_model(r: Runner, conf: PaperConfig, data: dict, m: Model, cache: Path) -
         f"{m.jitter['contrast']:.4f}", "--jitter-saturation", f"{m.jitter['saturation']:.4f}", "--jitter-hue",
         f"{m.jitter['hue']:.4f}"]
     th = ["--threads", conf.threads]
+    deg = [] if m.degrade is None else ["--degrade-model", m.degrade]
     test_dir = Path(m.test.rsplit(":", 1)[0] if m.test.endswith(":test") else m.test)
+    key = {p: dataset_digest(sets[p]) for p in m.parts}
+    if m.degrade is not None:
+        key["degradation"] = file_digest(m.degrade)
     r.run(f"train_{m.name}", ["train-pose", *train, *val, "--out", mdir, *config_args(conf, m.config), "--d", conf.d,
                               "--batch-size", conf.batch_size, "--epochs", conf.epochs, "--patience", conf.patience,
                               "--lr-drop", conf.lr_drop, "--lr-drop-patience", conf.lr_drop_patience,
-                              "--seed", m.seed, *jit, "--device", conf.device, *th], [mdir],
-          key={p: dataset_digest(sets[p]) for p in m.parts})
+                              "--seed", m.seed, *jit, *deg, "--device", conf.device, *th], [mdir], key=key)
     (mdir / "checkpoint_last.pt").unlink(missing_ok=True)  # resume state (3× the model): never used here
     key = {"model": file_digest(mdir / "model.pt"), "test": dataset_digest(test_dir)}
     r.run(f"eval_{m.name}", ["eval-pose", mdir, m.test, "--out", edir, "--device", conf.device, *th], [edir], key=key)

@@ -62,7 +62,13 @@ def test_general_rows_follow_the_config():
     assert labels == ["D1", "D1+D2", "D1+D2+EKF", "+D4 keep:0.5,aim:0.5", "+D4", "+D4+degrade", "+D4+degrade+EKF"]
     by = {r.label: r for r in rows}
     assert by["+D4 keep:0.5,aim:0.5"].parts == ("D1", "D2", "D4keep05aim05f12")
-    assert by["+D4+degrade"].parts == ("D1", "D2", "D4degf12") and by["+D4"].parts == ("D1", "D2", "D4f12")
+    # the degradation at training time (the default): D4's own renders, with the model fitted into D4degf12
+    assert by["+D4+degrade"].parts == ("D1", "D2", "D4f12") and by["+D4+degrade"].degrade == "D4degf12"
+    assert by["+D4"].parts == ("D1", "D2", "D4f12") and by["+D4"].degrade is None
+    assert paper.model_name("general", "C6", ("D1", "D2", "D4f12"), "none", 0, "D4degf12") != paper.model_name(
+        "general", "C6", ("D1", "D2", "D4f12"), "none", 0)
+    copy = {r.label: r for r in paper.general_rows(paper.PaperConfig(degrade_mode="copy"))}
+    assert copy["+D4+degrade"].parts == ("D1", "D2", "D4degf12") and copy["+D4+degrade"].degrade is None
     # the field of D1 + D2 (the paper's protocol); the default policy keeps the source rotation
     assert conf.d4_keys() == {"D4f12": "keep", "D4keep05aim05f12": "keep:0.5,aim:0.5"}
     one = paper.PaperConfig(field_runs="D1", d4_policies="keep")                 # one mapping run: the earlier names

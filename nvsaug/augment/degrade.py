@@ -21,13 +21,18 @@ after (``degradation.json``).
 
 ``main`` is the stage ``nvsaug degrade GEN --match REAL --out OUT``: OUT is GEN with every image degraded
 (names, poses, extra columns and splits kept), its ``dataset.json`` provenance records the model.
+
+**At training time** (``train-pose --degrade-model OUT/degradation.json``, :func:`load_model`): the rendered
+images get the model afresh in every epoch, each with probability ``p`` and at a strength ``s ~ U(0, 1)``
+(:meth:`Degradation.at_strength`: gains and offsets ``1 + s(g − 1)``, ``s·o``; ``s·σ_b``, ``s·σ_n``; JPEG quality
+``100 − s(100 − q)``), at the input size (:meth:`Degradation.at_scale`: σ_b and σ_n scale with the image width).
 """
 
 from __future__ import annotations
 
 import shutil
 import zlib
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -70,6 +75,34 @@ class Degradation:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+    def at_strength(self, s: float) -> "Degradation":
+        """The model ``s`` of the way from no degradation (s = 0) to this one (s = 1), module doc."""
+        q = None if self.jpeg_quality is None or s <= 0 else int(round(100 - s * (100 - self.jpeg_quality)))
+        return Degradation(tuple(1.0 + s * (g - 1.0) for g in self.gain), tuple(s * o for o in self.offset),
+                           s * self.blur_sigma, s * self.noise_sigma, q)
+
+    def at_scale(self, k: float) -> "Degradation":
+        """The model for an image ``k`` times the width it was fitted at: σ_b·k, and σ_n·k (area resampling by
+        1/k averages 1/k² pixels, so independent noise falls by 1/k)."""
+        return replace(self, blur_sigma=self.blur_sigma * k, noise_sigma=self.noise_sigma * k)
+
+    @staticmethod
+    def from_dict(d: dict, where: str = "degradation") -> "Degradation":
+        """From :meth:`to_dict`; a missing or malformed field is a :class:`ConfigError` naming it."""
+        try:
+            gain = tuple(float(v) for v in d["gain"])
+            offset = tuple(float(v) for v in d["offset"])
+            blur, noise = float(d["blur_sigma"]), float(d["noise_sigma"])
+            q = d.get("jpeg_quality")
+            q = None if q is None else int(q)
+        except (KeyError, TypeError, ValueError) as e:
+            raise ConfigError(f"{where}: field {e} is missing or not a number; write it with `nvsaug degrade`") \
+                from None
+        if len(gain) != 3 or len(offset) != 3 or blur < 0 or noise < 0 or (q is not None and not 1 <= q <= 100):
+            raise ConfigError(f"{where}: gain / offset need 3 values, blur_sigma and noise_sigma >= 0, jpeg_quality "
+                              f"1–100; write it with `nvsaug degrade`")
+        return Degradation(gain, offset, blur, noise, q)
 
 
 def image_seed(name: str, seed: int) -> int:
@@ -179,6 +212,35 @@ def fit(real: list[np.ndarray], gen: list[np.ndarray], size: int, jpeg_quality: 
     return Degradation(gain, offset, b, n, jpeg_quality)
 
 
+def load_model(path: Path | str) -> tuple[Degradation, int]:
+    """``(model, fitted width)`` from a ``degradation.json`` that :func:`build` wrote (JSON only; the fitted width is
+    the generated set's image width, or ``size`` for a file without it)."""
+    import json
+
+    path = Path(path)
+    try:
+        report = json.loads(path.read_text())
+    except (OSError, ValueError) as e:
+        raise ConfigError(f"{path}: not a readable degradation.json ({e}); write it with `nvsaug degrade`") from None
+    if not isinstance(report, dict) or not isinstance(report.get("model"), dict):
+        raise ConfigError(f"{path}: field 'model' is missing; write it with `nvsaug degrade`")
+    width = report.get("fitted_width", report.get("size"))
+    if not isinstance(width, int) or width < 1:
+        raise ConfigError(f"{path}: field 'fitted_width' must be a positive integer")
+    return Degradation.from_dict(report["model"], f"{path} field 'model'"), width
+
+
+def degrade_batch(images: np.ndarray, flags: np.ndarray, model: Degradation, prob: float,
+                  rng: np.random.Generator) -> np.ndarray:
+    """Training-time degradation (module doc): each image whose flag is set gets, with probability ``prob``, the
+    model at a strength drawn from U(0, 1). ``images`` (B, H, W, 3) uint8 is not changed; a copy is returned."""
+    out = np.array(images, copy=True)
+    for i in np.flatnonzero(flags):
+        if rng.random() < prob:
+            out[i] = model.at_strength(float(rng.random())).apply(out[i], rng)
+    return out
+
+
 @dataclass
 class DegradeConfig:
     size: int = 224                 #: the pose regressor's input size (statistics are compared at size²)
@@ -221,7 +283,8 @@ def build(conf: DegradeConfig, gen_dir: Path, real_dir: Path, out: Path, progres
         atomic_write_bytes(confined_path(out, f"images/{name}"), encode_image(name, img))
     stats = {"real": set_stats(real, conf.size), "generated": set_stats(gen_fit, conf.size),
              "degraded": set_stats(after_fit, conf.size)}
-    report = {"model": model.to_dict(), "size": conf.size, "real_dataset": str(real_dir),
+    report = {"model": model.to_dict(), "size": conf.size, "fitted_width": int(gen_ds.meta.camera.width),
+              "real_dataset": str(real_dir),
               "generated_dataset": str(gen_dir), "stats": stats,
               "ratio_before": ratios(stats["real"], stats["generated"]),
               "ratio_after": ratios(stats["real"], stats["degraded"])}

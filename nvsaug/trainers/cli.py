@@ -42,6 +42,10 @@ def train_pose(
     jitter_saturation: Optional[float] = typer.Option(None, "--jitter-saturation",
                                                       help="jitter: saturation factor drawn from [1−a, 1+a]"),
     jitter_hue: Optional[float] = typer.Option(None, "--jitter-hue", help="jitter: hue shift drawn from [−h, h]"),
+    degrade_model: Optional[Path] = typer.Option(None, "--degrade-model", help="degradation.json of `nvsaug degrade`: "
+                                                 "the rendered rows get it afresh each epoch, at a random strength"),
+    degrade_prob: Optional[float] = typer.Option(None, "--degrade-prob", help="share of rendered rows degraded per "
+                                                 "epoch (default 0.5)"),
     pretrained: Optional[Path] = typer.Option(None, "--pretrained", help="backbone state-dict file (never downloaded)"),
     seed: Optional[int] = typer.Option(None, "--seed"),
     grid: bool = typer.Option(False, "--grid", help="search lr × weight decay (× β for the β-loss) on the "
@@ -64,12 +68,18 @@ def train_pose(
 
     if threads:
         torch.set_num_threads(threads)
+    deg, deg_width = None, None
+    if degrade_model is not None:
+        from nvsaug.augment.degrade import load_model
+
+        model, deg_width = load_model(degrade_model)
+        deg = {k: list(v) if isinstance(v, tuple) else v for k, v in model.to_dict().items()}  # as JSON stores it
     conf = named_config(config, arch=arch, backbone=backbone, colour=colour, loss=loss, beta=beta, d=d,
                         approx_angle=approx_angle, epochs=epochs, batch_size=batch_size, image_size=image_size,
                         lr=lr, weight_decay=weight_decay, optimizer=optimizer, dropout=dropout,
                         patience=patience, lr_drop=lr_drop, lr_drop_patience=lr_drop_patience, jitter=jitter, jitter_brightness=jitter_brightness,
                         jitter_contrast=jitter_contrast, jitter_saturation=jitter_saturation, jitter_hue=jitter_hue,
-                        seed=seed,
+                        seed=seed, degrade=deg, degrade_width=deg_width, degrade_prob=degrade_prob,
                         pretrained=str(pretrained) if pretrained else None)
     path = train_mod.main(conf, train, list(val) if val else None, out, device=device, resume=resume, grid=grid,
                           overwrite=overwrite)

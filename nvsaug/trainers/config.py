@@ -62,6 +62,11 @@ class PoseTrainConfig:
     jitter_contrast: float = 0.4
     jitter_saturation: float = 0.4
     jitter_hue: float = 0.1
+    # training-time degradation of the rendered rows (nvsaug.augment.degrade, "At training time"): the fitted
+    # model's fields, the image width it was fitted at, and the share of rendered rows degraded per epoch
+    degrade: dict | None = None
+    degrade_width: int = 0
+    degrade_prob: float = 0.5
     seed: int = 0
     pretrained: str | None = None  # state-dict file for the backbone (never downloaded)
     grid_lr: list[float] | None = None  # None: GRID_LR of the optimizer
@@ -83,12 +88,25 @@ class PoseTrainConfig:
                               f"{self.lr_drop_patience}")
         if self.batch_size < 1 or self.epochs < 0:
             raise ConfigError("batch_size must be >= 1 and epochs >= 0")
+        if not 0.0 <= self.degrade_prob <= 1.0 or (self.degrade is not None and self.degrade_width < 1):
+            raise ConfigError(f"degrade_prob must be in [0, 1] and degrade_width >= 1 with a degrade model, got "
+                              f"{self.degrade_prob}, {self.degrade_width}")
+        if self.degrade is not None:
+            from nvsaug.augment.degrade import Degradation
+
+            Degradation.from_dict(self.degrade, "config field 'degrade'")
         if self.arch == "lstm" and self.feature_dim != 2048:
             raise ConfigError("the LSTM head reshapes the 2048 feature to 32×64: feature_dim must be 2048")
         return self
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        """All fields; without a degradation model its three fields are left out, so the stored config (and the
+        key of a finished run) of a model trained without one is what it was before they existed."""
+        d = asdict(self)
+        if d["degrade"] is None:
+            for k in ("degrade", "degrade_width", "degrade_prob"):
+                d.pop(k)
+        return d
 
     @staticmethod
     def from_dict(d: dict) -> "PoseTrainConfig":

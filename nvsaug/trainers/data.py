@@ -3,6 +3,8 @@
 - A dataset argument is ``PATH`` (all rows of ``poses.csv``) or ``PATH:SPLIT`` (``splits/SPLIT.txt``).
 - Images are rescaled directly to ``S×S`` (no crop, ``cv2.INTER_AREA``) once and kept in memory (uint8).
 - Pixels: ``x = (v/255 − mean)/std`` with ImageNet mean/std (grayscale: ITU-R 601 luma, channel-mean stats).
+- ``rendered`` marks the rows of rendered views (``kind: nvs``; in a merged set its ``dataset_kind`` column), the
+  rows that training-time degradation (:func:`nvsaug.augment.degrade.degrade_batch`) applies to.
 - Positions are normalised per axis to [−1, 1] over the training set: ``p_n = (p − c)/h`` with centre
   ``c = (max + min)/2`` and half-range ``h = max((max − min)/2, h_min)``, ``h_min = max(0.05·max_axis_h, 1e-3)``
   so a flat axis (one depth) is not blown up. ``c`` and ``h`` are stored in the checkpoint.
@@ -40,22 +42,40 @@ class PoseSamples:
     t_ns: np.ndarray
     positions: np.ndarray
     quats: np.ndarray
+    rendered: np.ndarray | None = None   # (N,) bool: a rendered view (module doc); None: none is
 
     def __len__(self) -> int:
         return len(self.paths)
 
+    def rendered_flags(self) -> np.ndarray:
+        return np.zeros(len(self), bool) if self.rendered is None else np.asarray(self.rendered, bool)
+
 
 def samples_from_dataset(ds: Dataset, split: str | None = None) -> PoseSamples:
     poses = ds.poses
+    rendered = _rendered_rows(ds)
     if split is not None:
         wanted = read_split(ds.root, split)
         idx = poses.index()
-        poses = poses.subset([idx[n] for n in wanted])
+        rows = [idx[n] for n in wanted]
+        poses, rendered = poses.subset(rows), rendered[rows]
     if len(poses) == 0:
         raise DatasetError(ds.root, f"no images selected (split={split!r}); check poses.csv / splits/")
     return PoseSamples([f"{ds.meta.name}/{n}" for n in poses.images], list(poses.images),
                        [ds.image_path(n) for n in poses.images], poses.t_ns.copy(), poses.positions.copy(),
-                       poses.quats.copy())
+                       poses.quats.copy(), rendered)
+
+
+def _rendered_rows(ds: Dataset) -> np.ndarray:
+    """(N,) bool: the rows that are rendered views (module doc)."""
+    from nvsaug.dataset import read_poses_csv
+
+    if ds.meta.kind == "camera":
+        return np.zeros(len(ds.poses), bool)
+    _, extra = read_poses_csv(ds.root / "poses.csv", keep_extra=True)
+    if "dataset_kind" in extra:
+        return np.asarray([k == "nvs" for k in extra["dataset_kind"]], bool)
+    return np.ones(len(ds.poses), bool)
 
 
 def load_samples(args: list[str | Path]) -> PoseSamples:
@@ -66,7 +86,8 @@ def load_samples(args: list[str | Path]) -> PoseSamples:
     return PoseSamples(
         [n for p in parts for n in p.names], [n for p in parts for n in p.images],
         [x for p in parts for x in p.paths], np.concatenate([p.t_ns for p in parts]),
-        np.concatenate([p.positions for p in parts]), np.concatenate([p.quats for p in parts]))
+        np.concatenate([p.positions for p in parts]), np.concatenate([p.quats for p in parts]),
+        np.concatenate([p.rendered_flags() for p in parts]))
 
 
 def input_mask(paths: list[Path], size: int) -> np.ndarray | None:
@@ -158,15 +179,18 @@ def to_input_tensor(images_u8: np.ndarray | torch.Tensor, colour: str, jitter=No
 
 
 class PoseTensorDataset(torch.utils.data.Dataset):
-    """In-memory images + targets; ``__getitem__`` returns (uint8 HWC image, p_metres, q)."""
+    """In-memory images + targets; ``__getitem__`` returns (uint8 HWC image, p_metres, q, rendered)."""
 
-    def __init__(self, images_u8: np.ndarray, positions: np.ndarray, quats: np.ndarray):
+    def __init__(self, images_u8: np.ndarray, positions: np.ndarray, quats: np.ndarray,
+                 rendered: np.ndarray | None = None):
         self.images = torch.from_numpy(images_u8)
         self.positions = torch.as_tensor(positions, dtype=torch.float32)
         self.quats = torch.as_tensor(quats, dtype=torch.float32)
+        flags = np.zeros(len(images_u8), bool) if rendered is None else np.asarray(rendered, bool)
+        self.rendered = torch.from_numpy(flags)
 
     def __len__(self) -> int:
         return len(self.images)
 
     def __getitem__(self, i):
-        return self.images[i], self.positions[i], self.quats[i]
+        return self.images[i], self.positions[i], self.quats[i], self.rendered[i]

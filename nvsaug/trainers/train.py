@@ -10,7 +10,8 @@ validation loss (a plateau schedule; the count restarts after each drop). The va
 
 Determinism: ``torch.manual_seed(seed)``, numpy seed, per-epoch shuffling generator seeded with
 ``seed·1000 + epoch`` and the torch RNG state saved in ``checkpoint_last.pt``, so ``--resume`` continues
-the same sequence of batches.
+the same sequence of batches. Training-time degradation (``degrade``) draws from a numpy generator seeded with
+``(seed, epoch)``, so a resumed epoch degrades as the first run did.
 """
 
 from __future__ import annotations
@@ -162,15 +163,31 @@ def _write_checkpoints(out: Path, conf: PoseTrainConfig, model, loss_fn, opt, no
                        "best_val": st.best_val, "wall_s": st.wall0 + time.perf_counter() - t_start}, out / LAST_FILE)
 
 
+def degradation_for(conf: PoseTrainConfig):
+    """The training-time degradation at the input size (``None`` without one): the stored model scaled from
+    ``degrade_width`` to ``image_size`` (:meth:`nvsaug.augment.degrade.Degradation.at_scale`)."""
+    if conf.degrade is None:
+        return None
+    from nvsaug.augment.degrade import Degradation
+
+    return Degradation.from_dict(conf.degrade).at_scale(conf.image_size / conf.degrade_width)
+
+
 def _train_epoch(model, loss_fn, opt, norm: PositionNormalizer, ds, conf: PoseTrainConfig, jitter, dev,
                  epoch: int) -> float:
     """One shuffled pass over ``ds`` (generator seeded ``seed·1000 + epoch``); returns the mean batch loss."""
+    from nvsaug.augment.degrade import degrade_batch
+
     model.train()
     gen = torch.Generator().manual_seed(conf.seed * 1000 + epoch)
     loader = torch.utils.data.DataLoader(ds, batch_size=conf.batch_size, shuffle=True, generator=gen,
                                          drop_last=len(ds) > conf.batch_size and len(ds) % conf.batch_size == 1)
+    degradation = degradation_for(conf)
+    rng = np.random.default_rng([conf.seed, epoch])
     tot, nb = 0.0, 0
-    for img, p, q in loader:
+    for img, p, q, rendered in loader:
+        if degradation is not None and bool(rendered.any()):
+            img = torch.from_numpy(degrade_batch(img.numpy(), rendered.numpy(), degradation, conf.degrade_prob, rng))
         x = to_input_tensor(img, conf.colour, jitter).to(dev)
         p, q = p.to(dev), q.to(dev)
         p_n, q_hat = model(x)
@@ -238,7 +255,7 @@ def train_one(conf: PoseTrainConfig, train: PoseSamples, val: PoseSamples | None
     va_img = _cached_images(cache, "val", val, conf, progress) if val is not None else None
 
     norm, model, loss_fn, opt, jitter = _build_model(conf, train, val, dev)
-    ds = PoseTensorDataset(tr_img, train.positions, train.quats)
+    ds = PoseTensorDataset(tr_img, train.positions, train.quats, train.rendered_flags())
 
     last = out / LAST_FILE
     st = _resume_state(last, conf, model, loss_fn, opt) if resume and last.is_file() else _TrainState()

@@ -1,5 +1,7 @@
 """The degradation model: fitted to a frame set with a known blur and noise, it recovers them."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -60,3 +62,53 @@ def test_jpeg_quality_is_read_from_the_file(tmp_path):
         p = write_image(tmp_path / f"f{q}.jpg", img, jpeg_quality=q)
         assert abs(jpeg_quality_of(p) - q) <= 3
     assert jpeg_quality_of(write_image(tmp_path / "f.png", img)) is None
+
+
+def test_training_time_degradation_touches_only_rendered_rows_at_the_asked_share():
+    from nvsaug.augment.degrade import degrade_batch
+
+    model = Degradation(gain=(1.2, 1.0, 0.8), offset=(5.0, 0.0, -5.0), blur_sigma=1.0, noise_sigma=6.0,
+                        jpeg_quality=70)
+    imgs = np.stack(frames(1, 24) * 2000)
+    flags = np.arange(2000) % 2 == 0                                    # every other row is a render
+    out = degrade_batch(imgs, flags, model, 0.3, np.random.default_rng(0))
+    changed = np.any(out != imgs, axis=(1, 2, 3))
+    assert not changed[~flags].any()                                    # camera frames are never touched
+    assert changed[flags].mean() == pytest.approx(0.3, abs=0.04)        # the asked share of the renders
+    assert np.array_equal(imgs, np.stack(frames(1, 24) * 2000))         # the input is not changed in place
+    # the strength is drawn per image: the mean absolute change spreads from ~0 to the full model's (without the
+    # codec, whose chroma subsampling changes a small image at any quality)
+    model = replace(model, jpeg_quality=None)
+    out = degrade_batch(imgs, flags, model, 1.0, np.random.default_rng(0))
+    full = np.abs(model.apply(imgs[0], np.random.default_rng(1)).astype(int) - imgs[0]).mean()
+    deltas = np.abs(out[flags].astype(int) - imgs[flags]).mean(axis=(1, 2, 3))
+    assert deltas.min() < 0.25 * full and deltas.max() > 0.75 * full
+
+
+def test_strength_and_scale_of_a_model():
+    m = Degradation(gain=(1.2, 1.0, 0.8), offset=(4.0, 0.0, -2.0), blur_sigma=1.0, noise_sigma=6.0, jpeg_quality=60)
+    assert m.at_strength(1.0) == m
+    zero = m.at_strength(0.0)
+    img = frames(1, 32)[0]
+    assert np.array_equal(zero.apply(img, np.random.default_rng(0)), img)   # strength 0: the image itself
+    half = m.at_strength(0.5)
+    assert half.gain == pytest.approx((1.1, 1.0, 0.9)) and half.jpeg_quality == 80 and half.noise_sigma == 3.0
+    assert m.at_scale(0.5).blur_sigma == 0.5 and m.at_scale(0.5).noise_sigma == 3.0
+
+
+def test_a_bad_degradation_file_names_the_file_and_the_field(tmp_path):
+    import json
+
+    from nvsaug.augment.degrade import load_model
+    from nvsaug.errors import ConfigError
+
+    p = tmp_path / "degradation.json"
+    p.write_text(json.dumps({"model": {"gain": [1, 1, 1], "offset": [0, 0, 0], "noise_sigma": 2.0}, "size": 96}))
+    with pytest.raises(ConfigError, match=r"degradation.json.*'blur_sigma'"):
+        load_model(p)
+    p.write_text("{not json")
+    with pytest.raises(ConfigError, match="degradation.json"):
+        load_model(p)
+    good = Degradation(blur_sigma=0.5, noise_sigma=2.0)
+    p.write_text(json.dumps({"model": good.to_dict(), "size": 96, "fitted_width": 160}))
+    assert load_model(p) == (good, 160)

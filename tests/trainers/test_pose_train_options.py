@@ -120,3 +120,54 @@ def test_static_overlay_mask_hides_the_clock_from_the_regressor(two_sets, tmp_pa
     visible[:, 20:, 20:] = 255 - visible[:, 20:, 20:]         # an unmasked change does move the prediction
     p2 = predict_arrays(model, mconf, norm, visible, 0, 8, torch.device("cpu"))[0]
     assert np.abs(p2 - p0).max() > 1e-4
+
+
+def test_degradation_at_training_time_reaches_rendered_rows_only(two_sets, tmp_path):
+    """``--degrade-model``: stored in the config; repeatable under a seed; it changes what a model learns only
+    through the rendered rows (camera-only training is the same with and without it). A bad file: exit 2, one line."""
+    import shutil
+
+    import numpy as np
+
+    from nvsaug.augment.degrade import Degradation
+    from nvsaug.cli import app
+    from nvsaug.trainers.data import load_samples
+
+    a, b = two_sets
+    nvs = tmp_path / "rendered"
+    shutil.copytree(b, nvs)
+    meta = json.loads((nvs / "dataset.json").read_text())
+    (nvs / "dataset.json").write_text(json.dumps({**meta, "kind": "nvs"}))
+    model = tmp_path / "degradation.json"
+    model.write_text(json.dumps({"model": Degradation(blur_sigma=1.0, noise_sigma=8.0).to_dict(), "size": 32,
+                                 "fitted_width": 48}))
+    s = load_samples([f"{a}:train", f"{nvs}:train"])
+    assert not s.rendered[:len(load_samples([f"{a}:train"]))].any() and s.rendered[-1]
+    merged = tmp_path / "merged"
+    assert CliRunner().invoke(app, ["merge", str(a), str(nvs), "--out", str(merged)]).exit_code == 0
+    m = load_samples([merged])
+    assert m.rendered.sum() == len(load_samples([nvs])) and len(m) == len(load_samples([a])) + len(load_samples([nvs]))
+
+    def train(out, sets, deg=True):
+        args = ["train-pose", *[x for d in sets for x in ("--train", f"{d}:train")], "--val", f"{a}:val",
+                "--config", "custom", "--arch", "cnn", "--backbone", "resnet18", "--image-size", "32", "--batch-size",
+                "8", "--epochs", "2", "--device", "cpu", "--threads", "1", "--out", str(out)]
+        r = CliRunner().invoke(app, args + (["--degrade-model", str(model), "--degrade-prob", "1"] if deg else []))
+        assert r.exit_code == 0, r.output
+        return torch.load(out / "model.pt", weights_only=True)["state_dict"]
+
+    def same(x, y):
+        return all(torch.equal(x[k], y[k]) for k in x)
+
+    w1, w2 = train(tmp_path / "d1", [a, nvs]), train(tmp_path / "d2", [a, nvs])
+    assert same(w1, w2)                                                   # seeded: the same degradations
+    assert not same(w1, train(tmp_path / "clean", [a, nvs], deg=False))   # the renders were degraded
+    assert same(train(tmp_path / "cam_d", [a]), train(tmp_path / "cam", [a], deg=False))  # camera rows: never
+    c = json.loads((tmp_path / "d1" / "train_summary.json").read_text())["config"]
+    assert c["degrade"]["noise_sigma"] == 8.0 and c["degrade_width"] == 48 and c["degrade_prob"] == 1.0
+    assert "degrade" not in json.loads((tmp_path / "clean" / "train_summary.json").read_text())["config"]
+    model.write_text(json.dumps({"model": {"gain": [1, 1, 1]}, "fitted_width": 48}))
+    r = CliRunner().invoke(app, ["train-pose", "--train", f"{nvs}:train", "--out", str(tmp_path / "bad"),
+                                 "--degrade-model", str(model)])
+    assert r.exit_code == 2 and str(model) in r.output and len(r.output.strip().splitlines()) == 1, r.output
+    del np
