@@ -17,7 +17,9 @@ pose regressor's input size, with the orientation policy ``--orientation`` (defa
 paper's rule); ``--d4-policies`` (default none; e.g. ``keep:0.5,aim:0.5``) renders one more set per policy (``D4keep05aim05``,
 …) from the same field. ``⌈o·N_4⌉`` poses are rendered (oversampling ``o``) and each set keeps ``N_4``
 of the views whose ``trust`` column is ``≥ --min-trust``; a shortfall is reported. ``D4deg`` is D4 through
-``nvsaug degrade --match D1`` (blur, noise, JPEG and colour of the mapping run's frames at the input size). The
+``nvsaug degrade --match D12`` (blur, noise, JPEG and colour of the frames of D1 + D2 at the input size); the
+"+D4+degrade" row trains on D4 with that model applied afresh each epoch (``train-pose --degrade-model``: half of the
+renders, each at a random strength; ``--degrade-mode copy`` trains on the degraded copy instead). The
 sea variant (``synth --turbidity sea``, recon ``--enhance clahe``) is the paper's D5 / D6 / D7 analogue: D5
 (train, −1.5 m, size of D1), D6 (test, −4 m, size of D3), D7 (rendered from D5 with ``--orientation``, size of D4)
 — those sizes are our choice, the paper's D5–D7 sizes are not used here.
@@ -132,7 +134,8 @@ class PaperConfig:
     # images of D1 and D2, so D4's poses 1–2 m deeper than D2's reach D3's depth; "D1": one mapping run alone
     field_runs: str = "D1,D2"
     degrade: bool = True             # the "+D4+degrade" row: D4 through `nvsaug degrade --match <degrade_match>`
-    degrade_match: str = "D1"        # the real frames the degradation is fitted to: D1, D2, or D12 (D1 + D2 merged)
+    # the real frames the degradation is fitted to: D1, D2, or D12 (D1 + D2 merged, the frames D4's field learnt from)
+    degrade_match: str = "D12"
     # how the row uses the fitted model: "train" (train-pose --degrade-model: D4's renders degraded afresh each
     # epoch, half of them, at a random strength) or "copy" (D4 replaced by the degraded copy that degrade writes)
     degrade_mode: str = "train"
