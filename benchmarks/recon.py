@@ -24,6 +24,14 @@ Cases
     fox                    the real instant-ngp fox images (50 present of 67 listed), aligned to the
                            centres of their transforms.json (imported with nvsaug.exports.import_transforms)
 
+Outcome cases (``--mapper-seeds N``: one recon per mapper seed 0 … N−1 of the same frames, features and matches
+reused; reported: the share that passes recon's own checks, the share within the issue's target of a median
+camera error ≤ 10 cm and a worst ≤ 25 cm, the median and worst of those errors, the time, and per seed the
+cause a failed one gave):
+    sea-forward            the paper benchmark's D5 held level: basin, sea turbidity, pitch 8°, −1.5 m, 87
+                           frames at 5 Hz (17.4 s), recon ``--enhance clahe`` as paper.py runs it
+    sea-forward-pillar     the same flight past the pillar scene (a second structure)
+
 Error against truth: synthetic cases use gt_camera_poses.csv (and show the USBL/compass poses' own error
 for reference, and the alignment floor ‖mean USBL error‖ over the registered frames); fox uses the
 transforms.json poses (so its "truth" is COLMAP's own earlier solution).
@@ -42,6 +50,8 @@ import shutil
 import time
 from pathlib import Path
 
+import numpy as np
+
 os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
 
 ROOT = Path(__file__).resolve().parent
@@ -50,6 +60,7 @@ FOX = ROOT.parent.parent / "shared" / "data" / "fox" / "transforms.json"
 CASES = ["basin-clear", "basin-clear-60s", "basin-clear-540", "basin-clear-2000", "basin-clear-540-global",
          "basin-clear-2000-global", "basin-overlay", "basin-overlay-nomask", "basin-sea", "basin-sea+clahe",
          "basin-sea+grayworld", "basin-fisheye", "basin-fisheye-auto", "basin-1080-overlay-barrel", "fox"]
+SEED_CASES = {"sea-forward": "basin", "sea-forward-pillar": "pillar"}
 
 
 def ros_camera_info_yaml(cam, path: Path) -> Path:
@@ -238,17 +249,119 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def forward_sea_dataset(scene: str) -> tuple[Path, Path]:
+    """(ingested dataset, gt_camera_poses.csv) of the turbid forward-looking run of ``scene`` (module doc)."""
+    from nvsaug.ingest import IngestConfig
+    from nvsaug.ingest import main as ingest
+    from nvsaug.synth import SynthConfig
+    from nvsaug.synth import main as synth
+
+    cache = OUT / "cache"
+    tag = f"{scene}_sea_pitch8_87"
+    run = synth(SynthConfig(scene=scene, seconds=17.4, turbidity="sea", depth=-1.5, seed=5, width=320, height=240,
+                            fps=10.0, format="ros1", pitch_deg=8.0), cache / f"{tag}_run", progress=False)
+    ds = ingest(IngestConfig(rate=5.0), run, cache / f"{tag}_ds", quiet=True, overwrite=True)
+    return Path(ds), Path(run) / "gt_camera_poses.csv"
+
+
+def parse_recon_opts(text: str) -> dict:
+    """``"max_tries=3,max_track_z=3"`` → ReconConfig overrides (numbers, ``inf``, ``none``, true / false)."""
+    from dataclasses import fields
+
+    from nvsaug.recon import ReconConfig
+
+    known = {f.name for f in fields(ReconConfig)}
+    out = {}
+    for item in filter(None, (x.strip() for x in text.split(","))):
+        key, _, val = item.partition("=")
+        if key not in known:
+            raise SystemExit(f"--recon-opts: unknown ReconConfig field {key!r}")
+        low = val.lower()
+        out[key] = (None if low == "none" else low == "true" if low in ("true", "false")
+                    else float(val) if any(c in low for c in ".e") or low == "inf" else int(val) if val.lstrip("-").isdigit()
+                    else val)
+    return out
+
+
+def run_seeds(name: str, n_seeds: int, threads: int, opts: dict | None = None, max_median_m: float = 0.10,
+              max_worst_m: float = 0.25) -> dict:
+    """One recon per mapper seed of an outcome case (module doc), with ReconConfig overrides ``opts``; → the case's
+    summary with a row per seed."""
+    from nvsaug.recon import ReconConfig, ReconError, main
+    from nvsaug.recon.evaluate import recon_errors
+
+    ds, truth = forward_sea_dataset(SEED_CASES[name])
+    work = OUT / "recon_runs" / name
+    shutil.rmtree(work, ignore_errors=True)
+    rows = []
+    for seed in range(n_seeds):
+        out = work / f"seed{seed}"
+        if seed:   # the same frames, features and matches: only the model is redone
+            shutil.copytree(work / "seed0" / "work", out / "work", ignore=shutil.ignore_patterns("sparse"))
+        conf = ReconConfig(**{"enhance": "clahe", "num_threads": threads, "seed": seed, **(opts or {})})
+        row = {"seed": seed}
+        t0 = time.perf_counter()
+        try:
+            main(conf, ds, out)
+            rep = json.loads((out / "report.json").read_text())
+            err = recon_errors(out, truth)["position_m"]
+            row.update(status="ok", registered_fraction=rep["registered_fraction"], median_m=err["median"],
+                       worst_m=err["max"], tries=rep.get("tries"), focal=rep.get("intrinsics_check"),
+                       track=rep.get("track_agreement"), reproj_px=rep["mean_reprojection_error_px"],
+                       obs_per_image=rep["mean_observations_per_image"])
+            row["within_target"] = err["median"] <= max_median_m and err["max"] <= max_worst_m
+        except ReconError as e:
+            row.update(status="failed", error=str(e).splitlines()[0][:400], within_target=False, cause=e.cause,
+                       numbers={k: v for k, v in e.numbers.items() if k != "tries"}, tries=e.numbers.get("tries"))
+            st = out / "work" / "state.json"
+            if st.is_file():
+                row["model_sizes"] = json.loads(st.read_text()).get("model", {}).get("model_sizes")
+        row["wall_s"] = round(time.perf_counter() - t0, 1)
+        print(f"   seed {seed}: {row['status']}" + (f", {100 * row['median_m']:.1f} / {100 * row['worst_m']:.1f} cm"
+                                                     if row["status"] == "ok" else f": {row['error'][:160]}"), flush=True)
+        rows.append(row)
+    ok = [r for r in rows if r["status"] == "ok"]
+    return {"case": name, "dataset": str(ds), "status": "seeds", "recon_opts": opts or {}, "seeds": rows, "n": len(rows),
+            "passed_checks": len(ok), "within_target": sum(r["within_target"] for r in rows),
+            "median_m": float(np.median([r["median_m"] for r in ok])) if ok else None,
+            "worst_m": max((r["worst_m"] for r in ok), default=None),
+            "wall_s_median": float(np.median([r["wall_s"] for r in rows])),
+            "target": {"median_m": max_median_m, "worst_m": max_worst_m}}
+
+
+def seeds_table(summary: dict) -> str:
+    def cm(x):
+        return "-" if x is None else f"{100 * x:.1f}"
+    lines = [f"{summary['case']}: {summary['passed_checks']}/{summary['n']} passed the checks, "
+             f"{summary['within_target']}/{summary['n']} within ≤ {cm(summary['target']['median_m'])} cm median and ≤ "
+             f"{cm(summary['target']['worst_m'])} cm worst; of the passed: median {cm(summary['median_m'])} cm, "
+             f"worst {cm(summary['worst_m'])} cm; {summary['wall_s_median']:.0f} s per seed (median)",
+             "| seed | status | median cm | worst cm | tries | s |", "|---|---|---|---|---|---|"]
+    for r in summary["seeds"]:
+        tries = len(r["tries"]) if r.get("tries") else 1
+        lines.append(f"| {r['seed']} | {r['status'] if r['status'] == 'ok' else r['error'][:90]} | "
+                     f"{cm(r.get('median_m'))} | {cm(r.get('worst_m'))} | {tries} | {r['wall_s']:.0f} |")
+    return "\n".join(lines)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", default=",".join(CASES))
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--keep", action="store_true", help="reuse earlier reconstructions (times then show skips)")
+    ap.add_argument("--mapper-seeds", type=int, default=10, help="outcome cases: recons, one per mapper seed")
+    ap.add_argument("--recon-opts", default="", help="outcome cases: ReconConfig overrides, e.g. "
+                    "max_tries=3,max_track_z=3 or intrinsics_tolerance=inf (every check's numbers, no focal failure)")
     a = ap.parse_args()
     rows = []
     for name in a.cases.split(","):
-        if name not in CASES:
-            raise SystemExit(f"unknown case {name!r}; cases: {', '.join(CASES)}")
+        if name not in CASES and name not in SEED_CASES:
+            raise SystemExit(f"unknown case {name!r}; cases: {', '.join(CASES + list(SEED_CASES))}")
         print(f"== {name}", flush=True)
+        if name in SEED_CASES:
+            rows.append(run_seeds(name, a.mapper_seeds, a.threads, parse_recon_opts(a.recon_opts)))
+            print(seeds_table(rows[-1]))
+            continue
         rows.append(run_case(name, a.threads, a.keep))
         if rows[-1]["status"] != "ok":
             print(f"   failed: {rows[-1]['error']}")
@@ -261,7 +374,7 @@ def main() -> None:
     atomic_write_json(OUT / "recon.json", {"cases": rows_all, "threads": a.threads,
                                            "note": "errors: position in metres (fox: transforms.json units), "
                                                    "orientation in degrees; times in seconds, wall clock"})
-    print(table(rows))
+    print(table([r for r in rows if r["status"] != "seeds"]))
     print(f"wrote {OUT / 'recon.json'}")
 
 

@@ -213,3 +213,20 @@ def align_centres(names: list[str], src: np.ndarray, tgt: np.ndarray, max_error:
     """Centres-only alignment (:func:`align_poses` without orientations, isotropic weights by default)."""
     return align_poses(names, src, tgt, None, None, max_error, sigma_pos, 1.0, min_inliers, min_inlier_fraction,
                        seed)
+
+
+def track_agreement(fitted: np.ndarray, target: np.ndarray,
+                    sigma: tuple[float, float, float] | np.ndarray) -> dict:
+    """How well the aligned model follows the vehicle's track, in the track's own sigmas.
+
+    Per image ``z_i = √(mean_a ((ĉ_ia − c̃_ia) / σ_ia)²)`` over the axes a = x, y, z (``ĉ`` the aligned model
+    centre, ``c̃`` the dataset's, σ per axis or per image and axis): ≈ 1 where the model is as right as the USBL and
+    altimeter, far above where its shape is not (a bent or stretched model). Returns ``median_z``, ``p90_z``,
+    ``max_z`` and the RMS residual per axis (target units)."""
+    r = np.asarray(fitted, np.float64) - np.asarray(target, np.float64)
+    if not len(r):
+        return {"median_z": None, "p90_z": None, "max_z": None, "rms_m": [None, None, None]}
+    z = np.sqrt(np.mean((r / np.asarray(sigma, np.float64)) ** 2, axis=-1))
+    return {"median_z": float(np.median(z)), "p90_z": float(np.percentile(z, 90)), "max_z": float(z.max()),
+            "rms_m": [float(v) for v in np.sqrt(np.mean(r ** 2, axis=0))]}
+

@@ -45,6 +45,12 @@ def recon(
     image_link: str = typer.Option("symlink", "--image-link", help="symlink | hardlink | copy for dataset/images"),
     threads: int = typer.Option(-1, "--threads", help="CPU threads (-1: all)"),
     seed: int = typer.Option(0, "--seed"),
+    max_tries: int = typer.Option(4, "--max-tries", help="a model that fails a check is mapped again with the next "
+                                  "mapper seed, up to this many tries; the error names the likely cause"),
+    try_budget: float = typer.Option(None, "--try-budget", help="seconds after which no new try starts"),
+    max_track_z: float = typer.Option(None, "--max-track-z", help="fail a model when a tenth of its aligned centres lie "
+                                      "more than this many USBL / altimeter sigmas from the track (default: report "
+                                      "only)"),
     verbose: bool = typer.Option(False, "--verbose", help="show COLMAP's log"),
     overwrite: bool = typer.Option(False, "--overwrite", help="use an --out made from other inputs/options (its "
                                    "cached steps are reused where they still apply)"),
@@ -59,7 +65,7 @@ def recon(
                        intrinsics_tolerance=intrinsics_tolerance,
                        align_max_error=align_max_error, align_orientations=align_orientations,
                        drop_bad_frames=drop_bad_frames, image_link=image_link, num_threads=threads, seed=seed,
-                       verbose=verbose)
+                       max_tries=max_tries, try_budget_s=try_budget, max_track_z=max_track_z, verbose=verbose)
     main(conf, dataset, out, overwrite=overwrite)  # errors: the one boundary in nvsaug.cli (one line, exit 2)
     r = load_report(out)
     a = r["alignment"]["residual_inliers"]

@@ -36,7 +36,7 @@ import os
 import shutil
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -47,10 +47,11 @@ from nvsaug.dataset import (Camera, Dataset, DatasetError, DatasetMeta, Poses, d
 from nvsaug.files import atomic_write_bytes, atomic_write_json, atomic_write_text, confined_path, file_digest
 from nvsaug.geometry import colmap_to_pose, matrix_to_quat, quat_angle_deg
 from nvsaug.camcheck import hfov_deg, problems
-from nvsaug.recon.align import AlignmentError, align_poses
+from nvsaug.recon.align import AlignmentError, align_poses, track_agreement
 from nvsaug.recon.checks import check_frames
 from nvsaug.recon.enhance import METHODS, enhance
 from nvsaug.recon.pairs import loop_pairs, sequential_pairs
+from nvsaug.recon.verdict import run_tries
 
 MATCHERS = ("sequential", "exhaustive", "auto")
 MAPPERS = ("incremental", "global", "auto")
@@ -60,7 +61,12 @@ STATE_VERSION = 1
 
 
 class ReconError(NvsaugError):
-    """The run cannot be registered or aligned; the message says why and what to try."""
+    """The run cannot be registered or aligned; the message says why and what to try. ``cause``: one of
+    :data:`nvsaug.recon.verdict.CAUSES` (what failed), ``numbers``: the figures behind it."""
+
+    def __init__(self, message: str, cause: str = "other", numbers: dict | None = None):
+        super().__init__(message)
+        self.cause, self.numbers = cause, numbers or {}
 
 
 @dataclass
@@ -128,6 +134,15 @@ class ReconConfig:
     image_link: str = "symlink"           # symlink | hardlink | copy (output dataset images)
     num_threads: int = -1
     seed: int = 0
+    # many tries, one verdict (nvsaug.recon.verdict): a model that fails a check is mapped again with mapper seed
+    # seed + 1, seed + 2, … up to max_tries, and after the first try only while try_budget_s has not passed. On the
+    # turbid forward-looking run of benchmarks/recon.py (sea-forward, 10 mapper seeds) 1 / 3 / 4 tries pass 4 / 9 /
+    # 10 of 10; a run that maps at once costs nothing more
+    max_tries: int = 4
+    try_budget_s: float | None = None
+    # reject a model when a tenth of its aligned camera centres lie more than this many sigmas from the track (the
+    # 90th percentile over the images, recon.align.track_agreement); None: reported, never a failure
+    max_track_z: float | None = None
     verbose: bool = False
 
     def validate(self) -> None:
@@ -159,6 +174,11 @@ class ReconConfig:
         if self.intrinsics_tolerance is not None and not self.intrinsics_tolerance > 0:
             raise ConfigError(f"--intrinsics-tolerance must be above 0 (inf: never fail on the focal check), "
                               f"got {self.intrinsics_tolerance}")
+        if self.max_tries < 1 or (self.try_budget_s is not None and self.try_budget_s < 0):
+            raise ConfigError(f"--max-tries must be at least 1 and --try-budget at least 0 s, got {self.max_tries}, "
+                              f"{self.try_budget_s}")
+        if self.max_track_z is not None and not self.max_track_z > 0:
+            raise ConfigError(f"--max-track-z must be above 0, got {self.max_track_z}")
         if not self.ba_global_ratio > 1.0:
             raise ConfigError(f"ba_global_ratio must be above 1 (the model's growth between global BAs), "
                               f"got {self.ba_global_ratio}")
@@ -510,7 +530,7 @@ def _step_model(conf: ReconConfig, ds: Dataset, names: list[str], work: Path, st
                   if conf.use_priors else None, conf.refine_intrinsics, conf.intrinsics, conf.seed, min_model,
                   conf.ba_global_ratio, conf.ba_global_max_iterations, conf.ba_global_max_refinements])
     sparse = work / "sparse"
-    if state.done("model", fp):
+    if state.done("model", fp) and all((sparse / k / "images.bin").is_file() for k in state.get("model")["dirs"]):
         models = [pycolmap.Reconstruction(str(sparse / k)) for k in state.get("model")["dirs"]]
         return models, {"skipped": True}
     state.invalidate_from("model")
@@ -572,7 +592,7 @@ def _check_mapped(models: list, names: list[str], ds: Dataset, diag: str = "") -
         raise ReconError(
             f"{ds.root}: the mapper found no initial image pair among {len(names)} images (too few verified matches "
             f"or too little parallax{diag}). Causes: low texture or turbidity, too little overlap, wrong "
-            "intrinsics; " + _ADVICE)
+            "intrinsics; " + _ADVICE, "few_matches", {"registered": 0})
 
 
 def _check_coverage(conf: ReconConfig, models: list, names: list[str], ds: Dataset) -> None:
@@ -590,12 +610,14 @@ def _check_coverage(conf: ReconConfig, models: list, names: list[str], ds: Datas
             f"{ds.root}: the reconstruction split into {1 + len(others)} models: "
             + "; ".join(span(s) for s in [main_names, *others][:5])
             + ". The run has a gap without overlap (turn, turbidity, blank frames) between them; " + _ADVICE
-            + ", or pass --allow-split to keep only the largest model")
+            + ", or pass --allow-split to keep only the largest model", "split",
+            {"model_sizes": [len(main_names), *[len(o) for o in others]]})
     frac = len(main_names) / n
     if frac < conf.min_registered:
         raise ReconError(
             f"{ds.root}: only {len(main_names)}/{n} images ({100 * frac:.0f} %) registered in the largest model, "
-            f"below --min-registered {conf.min_registered:g}; " + _ADVICE)
+            f"below --min-registered {conf.min_registered:g}; " + _ADVICE, "few_matches",
+            {"registered": len(main_names), "registered_fraction": frac})
 
 
 def _check_reprojection(conf: ReconConfig, rec, ds: Dataset) -> None:
@@ -606,7 +628,7 @@ def _check_reprojection(conf: ReconConfig, rec, ds: Dataset) -> None:
         raise ReconError(
             f"{ds.root}: mean reprojection error {err:.2f} px is above {conf.max_reproj_error_px:g} px, which "
             "usually means wrong intrinsics (fx, fy, cx, cy or distortion in dataset.json do not match the "
-            "images); fix them, or rerun with --refine-intrinsics")
+            "images); fix them, or rerun with --refine-intrinsics", "reprojection", {"reproj_px": float(err)})
 
 
 def focal_check(rec) -> dict:
@@ -660,7 +682,9 @@ def _check_intrinsics(conf: ReconConfig, rec, ds: Dataset) -> dict | None:
             f"({rec.compute_mean_observations_per_reg_image():.0f} observations per image: features on haze, marine "
             "snow or fish, or too little parallax) and lets a true fx drift for a small gain (-1 % to -6 % on a "
             "forward-looking run in turbid water): " + _ADVICE_SFM + "; if dataset.json holds a real calibration "
-            "of this camera, keep it with --intrinsics-tolerance inf")
+            "of this camera, keep it with --intrinsics-tolerance inf", "focal",
+            {k: fc[k] for k in ("ratio", "reproj_gain")} | {"obs_per_image": float(
+                rec.compute_mean_observations_per_reg_image())})
     return fc
 
 
@@ -776,6 +800,7 @@ class _Alignment:
     ali: object
     ang: np.ndarray
     weights_from: object
+    track: dict
 
 
 def _is_up_to_date(out: Path, report_path: Path, final_fp: str | None) -> bool:
@@ -821,7 +846,7 @@ def _align_model(conf: ReconConfig, ds: Dataset, rec, names: list[str]) -> _Alig
         ali = align_poses(reg, src, tgt, qs, qt, conf.align_max_error, sigma,
                           conf.orientation_std_deg, 3, conf.min_align_inlier_fraction, conf.seed)
     except AlignmentError as e:
-        raise ReconError(f"{ds.root}: alignment to poses.csv failed: {e}") from None
+        raise ReconError(f"{ds.root}: alignment to poses.csv failed: {e}", "track") from None
     import pycolmap
 
     S = ali.sim
@@ -833,7 +858,16 @@ def _align_model(conf: ReconConfig, ds: Dataset, rec, names: list[str]) -> _Alig
     if not np.allclose(check, S.apply(src), atol=1e-6 * max(1.0, S.scale * np.abs(src).max())):
         raise ReconError("internal: transformed model does not match the alignment (pycolmap Sim3d convention)")
     ang = quat_angle_deg(np.array([wpose[n][1] for n in reg]), ds.poses.quats[[idx[n] for n in reg]])
-    return _Alignment(reg, idx, mpose, wpose, ali, ang, weights_from)
+    track = track_agreement(check, tgt, sigma)
+    if conf.max_track_z is not None and track["p90_z"] > conf.max_track_z:
+        raise ReconError(
+            f"{ds.root}: the model's shape disagrees with the vehicle's track: aligned to poses.csv, a tenth of its "
+            f"camera centres lie more than {track['p90_z']:.1f} σ from the track (90th percentile over {len(reg)} "
+            f"images; median {track['median_z']:.1f} σ; RMS x / y / z {', '.join(f'{v:.2f}' for v in track['rms_m'])} "
+            f"m; limit --max-track-z {conf.max_track_z:g}). A distorted model (weak geometry in haze or too little "
+            "parallax), "
+            "or a wrong lever arm or USBL sigma: " + _ADVICE_SFM, "track", track)
+    return _Alignment(reg, idx, mpose, wpose, ali, ang, weights_from, track)
 
 
 def _orientation_warnings(conf: ReconConfig, ang: np.ndarray) -> list[str]:
@@ -916,6 +950,7 @@ def _recon_report(conf: ReconConfig, ds: Dataset, names: list[str], models: list
         "intrinsics_check": fcheck,
         "intrinsics": intr,
         "alignment_weights": al.weights_from,
+        "track_agreement": al.track,
         "warnings": warnings,
         "matcher": steps["matches"].get("matcher", _resolve_matcher(conf, len(names))),
         "num_pairs": steps["matches"].get("num_pairs"),
@@ -1002,26 +1037,37 @@ def main(conf: ReconConfig, dataset: Path, out: Path, overwrite: bool = False) -
     feat_fp, steps["features"] = timed("features", _step_features, conf, ds, names, work, state, ds.meta.camera)
     match_fp, steps["matches"] = timed("matches", _step_matches, conf, ds, names, work, state, feat_fp)
     img_dir = _feature_image_dir(conf, ds, work)
-    models, steps["model"] = timed("model", _step_model, conf, ds, names, work, state, match_fp, img_dir)
 
+    def attempt(k: int):
+        c = replace(conf, seed=conf.seed + k)
+        if k:
+            _say(conf, f"[bold]recon[/] try {k + 1} of {conf.max_tries}: mapper seed {c.seed}")
+        models, info = timed("model" if k == 0 else f"model_try{k + 1}", _step_model, c, ds, names, work, state,
+                             match_fp, img_dir)
+        fcheck = _check_model(c, state, models, names, ds, times)
+        al = timed("align", _align_model, c, ds, models[0], names)
+        return models, info, fcheck, al
+
+    def describe(res) -> dict:
+        models, _, fcheck, al = res
+        return {"registered": len(al.reg), "reproj_px": float(models[0].compute_mean_reprojection_error()),
+                "focal": None if fcheck is None else {k: fcheck[k] for k in ("ratio", "reproj_gain")},
+                "track": al.track}
+
+    (models, steps["model"], fcheck, al), tries = run_tries(attempt, conf.max_tries, conf.try_budget_s, conf.seed,
+                                                            describe, ReconError)
+    rec = models[0]
     final_fp = _digest(["final", state.get("model").get("fp"), _poses_digest(ds), asdict(conf) | {"verbose": None}])
     report_path = out / "report.json"
     if _is_up_to_date(out, report_path, final_fp):
         _say(conf, f"[bold]recon[/] {out} is up to date")
         stage.mark(out, "recon", fp, config, inputs)
         return out
-
-    fcheck = _check_model(conf, state, models, names, ds, times)
-    rec = models[0]
-
-    # -- align
-    t0 = time.perf_counter()
-    al = _align_model(conf, ds, rec, names)
-    times["align"] = round(time.perf_counter() - t0, 3)
     warnings = _orientation_warnings(conf, al.ang)
 
     intr, report, ajson = _export(conf, ds, rec, al, names, out, lambda intr, ajson: _recon_report(
-        conf, ds, names, models, al, intr, ajson, fcheck, warnings, steps, times, final_fp), times)
+        conf, ds, names, models, al, intr, ajson, fcheck, warnings, steps, times, final_fp) | {"tries": tries},
+        times)
     stage.mark(out, "recon", fp, config, inputs)
     _say_summary(conf, out, intr, report, ajson, al, len(names))
     return out

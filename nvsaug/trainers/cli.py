@@ -8,6 +8,16 @@ from typing import Optional
 import typer
 
 
+def _degradation(path: Path | None) -> tuple[dict | None, int | None]:
+    """``(model fields as JSON stores them, fitted width)`` of a ``degradation.json``; ``(None, None)`` without one."""
+    if path is None:
+        return None, None
+    from nvsaug.augment.degrade import load_model
+
+    model, width = load_model(path)
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in model.to_dict().items()}, width
+
+
 def train_pose(
     train: list[str] = typer.Option(..., "--train", help="training dataset(s): PATH or PATH:SPLIT (repeatable)"),
     val: Optional[list[str]] = typer.Option(None, "--val", help="validation dataset PATH or PATH:SPLIT (early "
@@ -68,12 +78,7 @@ def train_pose(
 
     if threads:
         torch.set_num_threads(threads)
-    deg, deg_width = None, None
-    if degrade_model is not None:
-        from nvsaug.augment.degrade import load_model
-
-        model, deg_width = load_model(degrade_model)
-        deg = {k: list(v) if isinstance(v, tuple) else v for k, v in model.to_dict().items()}  # as JSON stores it
+    deg, deg_width = _degradation(degrade_model)
     conf = named_config(config, arch=arch, backbone=backbone, colour=colour, loss=loss, beta=beta, d=d,
                         approx_angle=approx_angle, epochs=epochs, batch_size=batch_size, image_size=image_size,
                         lr=lr, weight_decay=weight_decay, optimizer=optimizer, dropout=dropout,

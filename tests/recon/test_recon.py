@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from nvsaug.dataset import (DatasetMeta, read_dataset, read_poses_csv, write_dataset_files,
-                            write_image)
+                            write_image, write_poses_csv)
 from nvsaug.recon import ReconConfig, ReconError, main, read_points_ply
 from nvsaug.recon.evaluate import pose_errors, recon_errors, usbl_mean_error
 
@@ -256,15 +256,24 @@ def test_wrong_focal_length_is_detected(recon_basin_dataset, tmp_path):
     cam = replace(src.meta.camera, fx=src.meta.camera.fx * 1.5, fy=src.meta.camera.fy * 1.5)
     ds = _derived(recon_basin_dataset, tmp_path / "d", src.poses.images, camera=cam)
     with pytest.raises(ReconError) as e:
-        main(ReconConfig(max_images=16, num_threads=2), ds, tmp_path / "out")
+        main(ReconConfig(max_images=16, num_threads=2, max_tries=1), ds, tmp_path / "out")
     m = re.search(r"camera.fx = .* does not fit the images: .* moves it to (\d+\.\d) px .* and the mean reprojection "
                   r"error from (\d+\.\d+) to (\d+\.\d+) px \(-\d+ %\)\. Either the intrinsics are wrong .*"
                   r"--refine-intrinsics or --intrinsics auto\. Or the model is weak \(\d+ observations per image.*"
-                  r"--use-priors; .*--intrinsics-tolerance inf$", str(e.value))
+                  r"--use-priors; .*--intrinsics-tolerance inf \[1 mapper try \(seeds 0–0\) failed: focal; likely "
+                  r"cause: ambiguous focal \(one try cannot tell .*--max-tries 3 or more\)\]$", str(e.value))
     assert m, str(e.value)
     assert float(m.group(1)) == pytest.approx(src.meta.camera.fx, rel=0.05)  # back to the true focal length
     assert 1 - float(m.group(3)) / float(m.group(2)) > 0.05  # and a clearly better fit (measured: -9 %)
     assert not (tmp_path / "out" / "report.json").exists()
+    # three mapper tries: each free focal length goes back to the same value, so the verdict is the calibration
+    with pytest.raises(ReconError) as e3:
+        main(ReconConfig(max_images=16, num_threads=2, max_tries=3), ds, tmp_path / "out")
+    v = e3.value.numbers["verdict"]
+    assert e3.value.cause == v["cause"] == "wrong_calibration", v
+    assert len(v["numbers"]["focal_ratios"]) == 3 and v["numbers"]["focal_ratio_spread"] <= 0.05
+    assert v["numbers"]["fx_estimate_ratio"] == pytest.approx(1 / 1.5, rel=0.05)
+    assert "3 mapper tries (seeds 0–2) failed: focal, focal, focal; likely cause: wrong calibration" in str(e3.value)
     # the user who trusts this calibration turns the check off: the run completes with the given fx, and the report
     # still says how far a free focal length would move
     res = CliRunner().invoke(app, ["recon", str(ds), "--out", str(tmp_path / "kept"), "--max-images", "16",
@@ -282,3 +291,32 @@ def test_true_focal_length_gains_little_when_freed(recon_basin, recon_basin_data
     assert abs(fc["ratio"] - 1) < 0.05 and 0 <= fc["reproj_gain"] < 0.02, fc
     with pytest.raises(ValueError, match="intrinsics-tolerance must be above 0"):
         main(ReconConfig(intrinsics_tolerance=0.0), recon_basin_dataset, tmp_path / "o2")
+
+
+def test_model_that_disagrees_with_the_track_is_rejected_and_every_try_reported(recon_basin, recon_basin_dataset,
+                                                                                tmp_path):
+    """The track bent by up to 0.6 m in depth (a shape no similarity maps the model onto): with --max-track-z the
+    model is rejected on each try, the error counts the tries and names a distorted model; the straight run passes
+    on its first try, and its report lists that try and the track agreement (about 1 σ)."""
+    from nvsaug.dataset import Poses
+
+    rep = json.loads((recon_basin / "report.json").read_text())
+    assert [t["passed"] for t in rep["tries"]] == [True] and rep["tries"][0]["seed"] == 0
+    assert rep["track_agreement"]["median_z"] < 3.0, rep["track_agreement"]
+
+    src = read_dataset(recon_basin_dataset)
+    names = src.poses.images[:16]
+    ds = _derived(recon_basin_dataset, tmp_path / "d", names)
+    p = read_poses_csv(ds / "poses.csv")
+    x = p.positions[:, 0]
+    u = (x - x.min()) / max(np.ptp(x), 1e-9)
+    bent = p.positions.copy()
+    bent[:, 2] += 2.4 * u * (1 - u)                                   # 0.6 m at the middle of the track
+    write_poses_csv(ds / "poses.csv", Poses(p.images, p.t_ns, bent, p.quats))
+    with pytest.raises(ReconError) as e:
+        main(ReconConfig(max_images=16, num_threads=2, max_tries=2, max_track_z=3.0), ds, tmp_path / "out")
+    v = e.value.numbers["verdict"]
+    assert v["cause"] == "distorted_model" and v["numbers"]["causes"] == ["track", "track"], v
+    assert [t["seed"] for t in e.value.numbers["tries"]] == [0, 1]
+    assert "2 mapper tries (seeds 0–1) failed: track, track; likely cause: distorted model" in str(e.value)
+    assert not (tmp_path / "out" / "report.json").exists()

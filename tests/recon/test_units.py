@@ -229,3 +229,35 @@ def test_global_options_keep_a_surveys_long_tracks():
     assert opts.mapper.skip_retriangulation and opts.mapper.bundle_adjustment.ceres.auto_select_solver_type
     assert not opts.mapper.bundle_adjustment.refine_focal_length and opts.num_threads == 2
     assert not _global_options(ReconConfig(global_retriangulation=True), 10, refine=True).mapper.skip_retriangulation
+
+
+def test_track_agreement_counts_residuals_in_the_tracks_sigmas():
+    from nvsaug.recon.align import track_agreement
+
+    rng = np.random.default_rng(0)
+    target = rng.uniform(-5, 5, (4000, 3))
+    sigma = np.array([0.3, 0.3, 0.05])
+    good = track_agreement(target + rng.standard_normal(target.shape) * sigma, target, sigma)
+    # z² = mean of three squared standard normals: median 0.79² (χ²₃ median 2.37 / 3), 90th percentile 1.44²
+    assert good["median_z"] == pytest.approx(np.sqrt(2.366 / 3), rel=0.05)
+    assert good["p90_z"] == pytest.approx(np.sqrt(6.251 / 3), rel=0.05)
+    assert good["rms_m"] == pytest.approx(list(sigma), rel=0.05)
+    bent = target.copy()
+    bent[:, 2] += 0.5 * np.abs(target[:, 0]) / 5          # up to 0.5 m = 10 altimeter sigmas off
+    assert track_agreement(bent, target, sigma)["p90_z"] > 4.0
+
+
+def test_verdict_names_the_cause_from_the_tries():
+    from nvsaug.recon.verdict import verdict
+
+    def focal(r, g):
+        return {"cause": "focal", "numbers": {"ratio": r, "reproj_gain": g}}
+
+    same = verdict([focal(0.667, 0.09), focal(0.671, 0.10), focal(0.664, 0.09)])
+    assert same["cause"] == "wrong_calibration" and same["numbers"]["fx_estimate_ratio"] == pytest.approx(0.667)
+    drift = verdict([focal(1.22, 0.06), focal(1.54, 0.05), focal(1.04, 0.02)])   # each seed takes fx elsewhere
+    assert drift["cause"] == "distorted_model" and drift["numbers"]["focal_ratio_spread"] > 0.4
+    assert verdict([focal(1.3, 0.06)])["cause"] == "ambiguous_focal"         # one try cannot tell
+    few = {"cause": "few_matches", "numbers": {"registered": 3}}
+    assert verdict([few, few, focal(1.2, 0.04)])["cause"] == "few_matches"
+    assert verdict([{"cause": "track", "numbers": {}}, focal(1.2, 0.04)])["cause"] == "distorted_model"
