@@ -31,6 +31,8 @@ cause a failed one gave):
     sea-forward            the paper benchmark's D5 held level: basin, sea turbidity, pitch 8°, −1.5 m, 87
                            frames at 5 Hz (17.4 s), recon ``--enhance clahe`` as paper.py runs it
     sea-forward-pillar     the same flight past the pillar scene (a second structure)
+    sea-forward-fx1.5      sea-forward with dataset.json's fx, fy 1.5× too long (a wrong calibration: the verdict
+                           should name it)
 
 Error against truth: synthetic cases use gt_camera_poses.csv (and show the USBL/compass poses' own error
 for reference, and the alignment floor ‖mean USBL error‖ over the registered frames); fox uses the
@@ -60,7 +62,7 @@ FOX = ROOT.parent.parent / "shared" / "data" / "fox" / "transforms.json"
 CASES = ["basin-clear", "basin-clear-60s", "basin-clear-540", "basin-clear-2000", "basin-clear-540-global",
          "basin-clear-2000-global", "basin-overlay", "basin-overlay-nomask", "basin-sea", "basin-sea+clahe",
          "basin-sea+grayworld", "basin-fisheye", "basin-fisheye-auto", "basin-1080-overlay-barrel", "fox"]
-SEED_CASES = {"sea-forward": "basin", "sea-forward-pillar": "pillar"}
+SEED_CASES = {"sea-forward": "basin", "sea-forward-pillar": "pillar", "sea-forward-fx1.5": "basin"}
 
 
 def ros_camera_info_yaml(cam, path: Path) -> Path:
@@ -264,6 +266,23 @@ def forward_sea_dataset(scene: str) -> tuple[Path, Path]:
     return Path(ds), Path(run) / "gt_camera_poses.csv"
 
 
+def scaled_focal_dataset(ds: Path, factor: float) -> Path:
+    """A copy of dataset ``ds`` (images linked) whose dataset.json says fx, fy ``factor`` × too long."""
+    out = ds.parent / f"{ds.name}_fx{factor:g}"
+    shutil.rmtree(out, ignore_errors=True)
+    out.mkdir(parents=True)
+    for f in ds.iterdir():
+        if f.name == "images":
+            (out / "images").symlink_to(f.resolve())
+        elif f.is_file():
+            shutil.copy2(f, out / f.name)
+    meta = json.loads((ds / "dataset.json").read_text())
+    meta["camera"]["fx"] *= factor
+    meta["camera"]["fy"] *= factor
+    (out / "dataset.json").write_text(json.dumps(meta))
+    return out
+
+
 def parse_recon_opts(text: str) -> dict:
     """``"max_tries=3,max_track_z=3"`` → ReconConfig overrides (numbers, ``inf``, ``none``, true / false)."""
     from dataclasses import fields
@@ -291,6 +310,8 @@ def run_seeds(name: str, n_seeds: int, threads: int, opts: dict | None = None, m
     from nvsaug.recon.evaluate import recon_errors
 
     ds, truth = forward_sea_dataset(SEED_CASES[name])
+    if name.endswith("-fx1.5"):
+        ds = scaled_focal_dataset(ds, 1.5)
     work = OUT / "recon_runs" / name
     shutil.rmtree(work, ignore_errors=True)
     rows = []
@@ -312,6 +333,7 @@ def run_seeds(name: str, n_seeds: int, threads: int, opts: dict | None = None, m
             row["within_target"] = err["median"] <= max_median_m and err["max"] <= max_worst_m
         except ReconError as e:
             row.update(status="failed", error=str(e).splitlines()[0][:400], within_target=False, cause=e.cause,
+                       verdict=e.numbers.get("verdict", {}).get("cause"),
                        numbers={k: v for k, v in e.numbers.items() if k != "tries"}, tries=e.numbers.get("tries"))
             st = out / "work" / "state.json"
             if st.is_file():
@@ -339,7 +361,8 @@ def seeds_table(summary: dict) -> str:
              "| seed | status | median cm | worst cm | tries | s |", "|---|---|---|---|---|---|"]
     for r in summary["seeds"]:
         tries = len(r["tries"]) if r.get("tries") else 1
-        lines.append(f"| {r['seed']} | {r['status'] if r['status'] == 'ok' else r['error'][:90]} | "
+        why = r["status"] if r["status"] == "ok" else f"failed: {r['cause']}, verdict {r.get('verdict')}"
+        lines.append(f"| {r['seed']} | {why} | "
                      f"{cm(r.get('median_m'))} | {cm(r.get('worst_m'))} | {tries} | {r['wall_s']:.0f} |")
     return "\n".join(lines)
 

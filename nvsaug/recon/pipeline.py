@@ -870,12 +870,21 @@ def _align_model(conf: ReconConfig, ds: Dataset, rec, names: list[str]) -> _Alig
     return _Alignment(reg, idx, mpose, wpose, ali, ang, weights_from, track)
 
 
-def _orientation_warnings(conf: ReconConfig, ang: np.ndarray) -> list[str]:
-    """Warn (and print) when the aligned orientations differ from ``poses.csv`` by more than 5° (median)."""
+def _orientation_warnings(conf: ReconConfig, ang: np.ndarray, tries: list[dict] | None = None) -> list[str]:
+    """Warn (and print) when the aligned orientations differ from ``poses.csv`` by more than 5° (median), and when
+    an earlier try failed the focal check: the run then constrains the focal length weakly, so the check that the
+    kept model passed cannot vouch for the calibration (benchmarks/recon.py sea-forward-fx1.5: with fx 1.5× too
+    long, 4 of 10 first tries pass it, and the free focal length moves up, not back to the true one)."""
     warnings = []
     if float(np.median(ang)) > 5.0:
         warnings.append(f"aligned SfM orientations differ from poses.csv by {float(np.median(ang)):.1f} deg (median): "
                         "check T_body_camera / compass in the dataset, or the intrinsics")
+    focal = [t for t in tries or [] if t.get("cause") == "focal"]
+    if focal:
+        ratios = ", ".join(f"{t['numbers']['ratio']:.2f}" for t in focal)
+        warnings.append(f"{len(focal)} of {len(tries)} mapper tries failed the focal check (free fx / given: {ratios}): "
+                        "this run constrains the focal length weakly, so the kept model cannot confirm the "
+                        "calibration; make sure dataset.json holds a real calibration of this camera")
     for w in warnings:
         _say(conf, f"[yellow]warning:[/] {w}")
     return warnings
@@ -1063,7 +1072,7 @@ def main(conf: ReconConfig, dataset: Path, out: Path, overwrite: bool = False) -
         _say(conf, f"[bold]recon[/] {out} is up to date")
         stage.mark(out, "recon", fp, config, inputs)
         return out
-    warnings = _orientation_warnings(conf, al.ang)
+    warnings = _orientation_warnings(conf, al.ang, tries)
 
     intr, report, ajson = _export(conf, ds, rec, al, names, out, lambda intr, ajson: _recon_report(
         conf, ds, names, models, al, intr, ajson, fcheck, warnings, steps, times, final_fp) | {"tries": tries},

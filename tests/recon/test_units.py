@@ -261,3 +261,14 @@ def test_verdict_names_the_cause_from_the_tries():
     few = {"cause": "few_matches", "numbers": {"registered": 3}}
     assert verdict([few, few, focal(1.2, 0.04)])["cause"] == "few_matches"
     assert verdict([{"cause": "track", "numbers": {}}, focal(1.2, 0.04)])["cause"] == "distorted_model"
+
+
+def test_a_kept_model_after_a_failed_focal_check_warns_about_the_calibration():
+    from nvsaug.recon import ReconConfig
+    from nvsaug.recon.pipeline import _orientation_warnings
+
+    tries = [{"cause": "focal", "numbers": {"ratio": 1.31, "reproj_gain": 0.012}, "passed": False},
+             {"passed": True}]
+    w = _orientation_warnings(ReconConfig(verbose=False), np.zeros(5), tries)
+    assert len(w) == 1 and "1 of 2 mapper tries failed the focal check (free fx / given: 1.31)" in w[0]
+    assert _orientation_warnings(ReconConfig(), np.zeros(5), [{"passed": True}]) == []
