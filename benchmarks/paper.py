@@ -705,6 +705,16 @@ def general_steps(rows: tuple[Row, ...]) -> tuple:
     return tuple(steps)
 
 
+def table_steps(table: str, rows: tuple[Row, ...], conf: PaperConfig) -> tuple:
+    """The (from, to, paper's change) steps of one table: general (:func:`general_steps`), sea or jitter."""
+    if table == "general":
+        return general_steps(rows)
+    if table == "sea":
+        return SEA_STEPS
+    return tuple(("none", lv, PAPER["jitter"] if lv == "measured" else None) for lv in conf.jitter_list()
+                 if lv != "none")
+
+
 SEA_ROWS = (Row("D5", ("D5",), "measured"), Row("D5+D7", ("D5", "D7"), "measured"),
             Row("D5+D7+EKF", base="D5+D7", ekf=True))
 SEA_STEPS = (("D5", "D5+D7", None), ("D5+D7", "D5+D7+EKF", None))
@@ -1356,10 +1366,7 @@ def run(conf: PaperConfig, cache: Path, out_dir: Path, quick: bool) -> dict:
         recs.update(rc)
         failed.update(fl)
         for t, rows in rest.items():
-            steps = {"general": general_steps(rows), "sea": SEA_STEPS,
-                     "jitter": tuple(("none", lv, PAPER["jitter"] if lv == "measured" else None)
-                                     for lv in conf.jitter_list() if lv != "none")}[t]
-            built[t] = build_table(t, rows, where, recs, conf.seeds, steps)
+            built[t] = build_table(t, rows, where, recs, conf.seeds, table_steps(t, rows, conf))
     res["tables"] = built
     d4 = conf.d4_default()
     res["jitter_ranges"] = {lv: jitter_level(lv, gaps[d4]["jitter_measured"]) for lv in conf.jitter_list()} \
