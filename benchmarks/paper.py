@@ -705,7 +705,7 @@ def general_steps(rows: tuple[Row, ...]) -> tuple:
     return tuple(steps)
 
 
-def table_steps(table: str, rows: tuple[Row, ...], conf: PaperConfig) -> tuple:
+def steps_of_table(table: str, rows: tuple[Row, ...], conf: PaperConfig) -> tuple:
     """The (from, to, paper's change) steps of one table: general (:func:`general_steps`), sea or jitter."""
     if table == "general":
         return general_steps(rows)
@@ -1366,7 +1366,7 @@ def run(conf: PaperConfig, cache: Path, out_dir: Path, quick: bool) -> dict:
         recs.update(rc)
         failed.update(fl)
         for t, rows in rest.items():
-            built[t] = build_table(t, rows, where, recs, conf.seeds, table_steps(t, rows, conf))
+            built[t] = build_table(t, rows, where, recs, conf.seeds, steps_of_table(t, rows, conf))
     res["tables"] = built
     d4 = conf.d4_default()
     res["jitter_ranges"] = {lv: jitter_level(lv, gaps[d4]["jitter_measured"]) for lv in conf.jitter_list()} \

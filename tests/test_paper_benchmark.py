@@ -79,10 +79,10 @@ def test_general_rows_follow_the_config():
     steps = paper.general_steps(paper.general_rows(conf))
     assert ("D1+D2", "+D4 aim", paper.PAPER["d4"]) in steps and ("+D4", "+D4+EKF", paper.PAPER["ekf"]) in steps
     # each table's steps from its own rows (the default run has the general and the sea table side by side)
-    assert paper.table_steps("general", paper.general_rows(conf), conf) == steps
-    assert paper.table_steps("sea", paper.SEA_ROWS, conf) == paper.SEA_STEPS
+    assert paper.steps_of_table("general", paper.general_rows(conf), conf) == steps
+    assert paper.steps_of_table("sea", paper.SEA_ROWS, conf) == paper.SEA_STEPS
     jit = paper.PaperConfig(jitter_levels="none,measured")
-    assert paper.table_steps("jitter", paper.jitter_rows(["none", "measured"]), jit) == (
+    assert paper.steps_of_table("jitter", paper.jitter_rows(["none", "measured"]), jit) == (
         ("none", "measured", paper.PAPER["jitter"]),)
     # the kinds of run: their pitch, and the config / sea tables on the first kind only
     full = paper.PaperConfig(tables="config,general,sea")
