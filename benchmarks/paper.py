@@ -139,6 +139,7 @@ class PaperConfig:
     # how the row uses the fitted model: "train" (train-pose --degrade-model: D4's renders degraded afresh each
     # epoch, half of them, at a random strength) or "copy" (D4 replaced by the degraded copy that degrade writes)
     degrade_mode: str = "train"
+    degrade_prob: float = 0.5        # train mode: the share of D4's renders degraded in each epoch
     min_trust: float = 0.5           # D4 keeps renders with trust ≥ this (README: 0.5 keeps the ≥ 20 dB views)
     trust_oversample: float = 2.0    # poses rendered per D4 view kept (when min_trust > 0)
     supersample: int = 1             # render-views --supersample of D4 / D7 (s×s rays per pixel, averaged)
@@ -684,7 +685,8 @@ def general_rows(conf: PaperConfig) -> tuple[Row, ...]:
         if conf.degrade_mode == "copy":
             rows.append(Row("+D4+degrade", ("D1", "D2", deg)))
         elif conf.degrade_mode == "train":
-            rows.append(Row("+D4+degrade", ("D1", "D2", conf.d4_default()), degrade=deg))
+            tag = deg if conf.degrade_prob == 0.5 else f"{deg}_p{conf.degrade_prob:g}".replace(".", "")
+            rows.append(Row("+D4+degrade", ("D1", "D2", conf.d4_default()), degrade=tag))
         else:
             raise SystemExit(f"--degrade-mode: train or copy, got {conf.degrade_mode!r}")
         last = "+D4+degrade"
@@ -788,7 +790,7 @@ def plan_models(conf: PaperConfig, data: dict, gaps: dict, tables: dict[str, tup
                 if name not in models:
                     n_tr = sum(len(read_split(sets[p], "train")) for p in src.parts)
                     n_va = sum(len(read_split(sets[p], "val")) for p in src.parts)
-                    deg = Path(data["rendered"][src.degrade]["degradation_file"]) if src.degrade else None
+                    deg = Path(data["rendered"][src.degrade.split("_p")[0]]["degradation_file"]) if src.degrade else None
                     models[name] = Model(name, c, src.parts, jit, s, test, deg, n_train=n_tr, n_val=n_va)
                 models[name].fuse |= rw.ekf
                 where[(table, rw.label, s)] = name
@@ -813,7 +815,7 @@ def run_model(r: Runner, conf: PaperConfig, data: dict, m: Model, cache: Path) -
         f"{m.jitter['contrast']:.4f}", "--jitter-saturation", f"{m.jitter['saturation']:.4f}", "--jitter-hue",
         f"{m.jitter['hue']:.4f}"]
     th = ["--threads", conf.threads]
-    deg = [] if m.degrade is None else ["--degrade-model", m.degrade]
+    deg = [] if m.degrade is None else ["--degrade-model", m.degrade, "--degrade-prob", conf.degrade_prob]
     test_dir = Path(m.test.rsplit(":", 1)[0] if m.test.endswith(":test") else m.test)
     key = {p: dataset_digest(sets[p]) for p in m.parts}
     if m.degrade is not None:
