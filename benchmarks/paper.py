@@ -685,8 +685,7 @@ def general_rows(conf: PaperConfig) -> tuple[Row, ...]:
         if conf.degrade_mode == "copy":
             rows.append(Row("+D4+degrade", ("D1", "D2", deg)))
         elif conf.degrade_mode == "train":
-            tag = deg if conf.degrade_prob == 0.5 else f"{deg}_p{conf.degrade_prob:g}".replace(".", "")
-            rows.append(Row("+D4+degrade", ("D1", "D2", conf.d4_default()), degrade=tag))
+            rows.append(Row("+D4+degrade", ("D1", "D2", conf.d4_default()), degrade=deg))
         else:
             raise SystemExit(f"--degrade-mode: train or copy, got {conf.degrade_mode!r}")
         last = "+D4+degrade"
@@ -763,8 +762,9 @@ class Model:
 
 
 def model_name(table: str, config: str, parts: tuple[str, ...], jitter: str, seed: int,
-               degrade: str | None = None) -> str:
-    deg = f"_trdeg{degrade.removeprefix('D4deg')}" if degrade else ""
+               degrade: str | None = None, degrade_prob: float = 0.5) -> str:
+    prob = "" if degrade_prob == 0.5 else f"_p{degrade_prob:g}".replace(".", "")  # the default keeps earlier names
+    deg = f"_trdeg{degrade.removeprefix('D4deg')}{prob}" if degrade else ""
     return f"{'cfg' if table == 'config' else 'gen'}_{config}_{'_'.join(parts)}_{jitter}{deg}_s{seed}"
 
 
@@ -786,11 +786,11 @@ def plan_models(conf: PaperConfig, data: dict, gaps: dict, tables: dict[str, tup
             test = f"{sets['D1_cfg_truth']}:test" if table == "config" else str(
                 sets["D6_truth" if table == "sea" else "D3_truth"])
             for s in range(conf.seeds):
-                name = model_name(table, c, src.parts, src.jitter, s, src.degrade)
+                name = model_name(table, c, src.parts, src.jitter, s, src.degrade, conf.degrade_prob)
                 if name not in models:
                     n_tr = sum(len(read_split(sets[p], "train")) for p in src.parts)
                     n_va = sum(len(read_split(sets[p], "val")) for p in src.parts)
-                    deg = Path(data["rendered"][src.degrade.split("_p")[0]]["degradation_file"]) if src.degrade else None
+                    deg = Path(data["rendered"][src.degrade]["degradation_file"]) if src.degrade else None
                     models[name] = Model(name, c, src.parts, jit, s, test, deg, n_train=n_tr, n_val=n_va)
                 models[name].fuse |= rw.ekf
                 where[(table, rw.label, s)] = name

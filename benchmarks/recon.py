@@ -295,11 +295,21 @@ def parse_recon_opts(text: str) -> dict:
         key, _, val = item.partition("=")
         if key not in known:
             raise SystemExit(f"--recon-opts: unknown ReconConfig field {key!r}")
-        low = val.lower()
-        out[key] = (None if low == "none" else low == "true" if low in ("true", "false")
-                    else float(val) if any(c in low for c in ".e") or low == "inf" else int(val) if val.lstrip("-").isdigit()
-                    else val)
+        out[key] = _option_value(val)
     return out
+
+
+def _option_value(val: str):
+    """``none`` → None, ``true`` / ``false`` → bool, else int, float (``inf`` too) or the text itself."""
+    low = val.lower()
+    if low in ("none", "true", "false"):
+        return None if low == "none" else low == "true"
+    for kind in (int, float):
+        try:
+            return kind(val)
+        except ValueError:
+            pass
+    return val
 
 
 def run_seeds(name: str, n_seeds: int, threads: int, opts: dict | None = None, max_median_m: float = 0.10,

@@ -870,7 +870,7 @@ def _align_model(conf: ReconConfig, ds: Dataset, rec, names: list[str]) -> _Alig
     return _Alignment(reg, idx, mpose, wpose, ali, ang, weights_from, track)
 
 
-def _orientation_warnings(conf: ReconConfig, ang: np.ndarray, tries: list[dict] | None = None) -> list[str]:
+def _model_warnings(conf: ReconConfig, ang: np.ndarray, tries: list[dict] | None = None) -> list[str]:
     """Warn (and print) when the aligned orientations differ from ``poses.csv`` by more than 5° (median), and when
     an earlier try failed the focal check: the run then constrains the focal length weakly, so the check that the
     kept model passed cannot vouch for the calibration (benchmarks/recon.py sea-forward-fx1.5: with fx 1.5× too
@@ -1072,7 +1072,7 @@ def main(conf: ReconConfig, dataset: Path, out: Path, overwrite: bool = False) -
         _say(conf, f"[bold]recon[/] {out} is up to date")
         stage.mark(out, "recon", fp, config, inputs)
         return out
-    warnings = _orientation_warnings(conf, al.ang, tries)
+    warnings = _model_warnings(conf, al.ang, tries)
 
     intr, report, ajson = _export(conf, ds, rec, al, names, out, lambda intr, ajson: _recon_report(
         conf, ds, names, models, al, intr, ajson, fcheck, warnings, steps, times, final_fp) | {"tries": tries},

@@ -181,13 +181,11 @@ def to_input_tensor(images_u8: np.ndarray | torch.Tensor, colour: str, jitter=No
 class PoseTensorDataset(torch.utils.data.Dataset):
     """In-memory images + targets; ``__getitem__`` returns (uint8 HWC image, p_metres, q, rendered)."""
 
-    def __init__(self, images_u8: np.ndarray, positions: np.ndarray, quats: np.ndarray,
-                 rendered: np.ndarray | None = None):
+    def __init__(self, images_u8: np.ndarray, positions: np.ndarray, quats: np.ndarray, rendered: np.ndarray):
         self.images = torch.from_numpy(images_u8)
         self.positions = torch.as_tensor(positions, dtype=torch.float32)
         self.quats = torch.as_tensor(quats, dtype=torch.float32)
-        flags = np.zeros(len(images_u8), bool) if rendered is None else np.asarray(rendered, bool)
-        self.rendered = torch.from_numpy(flags)
+        self.rendered = torch.from_numpy(np.asarray(rendered, bool))
 
     def __len__(self) -> int:
         return len(self.images)

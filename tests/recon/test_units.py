@@ -265,10 +265,10 @@ def test_verdict_names_the_cause_from_the_tries():
 
 def test_a_kept_model_after_a_failed_focal_check_warns_about_the_calibration():
     from nvsaug.recon import ReconConfig
-    from nvsaug.recon.pipeline import _orientation_warnings
+    from nvsaug.recon.pipeline import _model_warnings
 
     tries = [{"cause": "focal", "numbers": {"ratio": 1.31, "reproj_gain": 0.012}, "passed": False},
              {"passed": True}]
-    w = _orientation_warnings(ReconConfig(verbose=False), np.zeros(5), tries)
+    w = _model_warnings(ReconConfig(verbose=False), np.zeros(5), tries)
     assert len(w) == 1 and "1 of 2 mapper tries failed the focal check (free fx / given: 1.31)" in w[0]
-    assert _orientation_warnings(ReconConfig(), np.zeros(5), [{"passed": True}]) == []
+    assert _model_warnings(ReconConfig(), np.zeros(5), [{"passed": True}]) == []
