@@ -140,6 +140,10 @@ class PaperConfig:
     # epoch, half of them, at a random strength) or "copy" (D4 replaced by the degraded copy that degrade writes)
     degrade_mode: str = "train"
     degrade_prob: float = 0.5        # train mode: the share of D4's renders degraded in each epoch
+    # the "+D4 truth" rows: D4's kept poses seen by the true scene instead of the field — noise-free at the render
+    # size (clean: a perfect field), and as the runs' camera records them (camera: the render gap closed). They bound
+    # what any better field or degradation model could give
+    oracle: bool = False
     min_trust: float = 0.5           # D4 keeps renders with trust ≥ this (README: 0.5 keeps the ≥ 20 dB views)
     trust_oversample: float = 2.0    # poses rendered per D4 view kept (when min_trust > 0)
     supersample: int = 1             # render-views --supersample of D4 / D7 (s×s rays per pixel, averaged)
@@ -555,6 +559,10 @@ def prepare_data(r: Runner, conf: PaperConfig, cache: Path, tables: list[str]) -
                   f"{sel['trusted']} of {sel['rendered']} rendered)")
         tv(key, all_dir, names)
         data["rendered"][key] = {**info, "selection": sel, "orientation": pol}
+        if key == conf.d4_default() and conf.oracle:
+            for variant in ("clean", "cam"):
+                tkey = f"D4true{variant}{conf.d4_tag()}"
+                sets[tkey] = true_views(conf, cache, all_dir, names, variant, tkey)
         if key == conf.d4_default() and conf.degrade:  # the degraded copy of the same views
             dkey = f"D4deg{conf.d4_tag()}"
             deg = cache / f"{dkey}_all"
@@ -572,6 +580,45 @@ def prepare_data(r: Runner, conf: PaperConfig, cache: Path, tables: list[str]) -
                                          "degradation_file": str(deg / "degradation.json")}
     data["counts"] = {k: count(v) for k, v in sets.items()}
     return data
+
+
+def true_views(conf: PaperConfig, cache: Path, all_dir: Path, names: list[str], variant: str, key: str) -> Path:
+    """``<key>_tv``: the rendered views ``names`` of ``all_dir`` replaced by the true scene at the same poses and
+    labels (cached). ``clean``: noise-free truths area-resampled to the render size (what a perfect field gives);
+    ``cam``: the frames the runs' camera would record there (``width × height``, drift, noise, JPEG; synth's
+    defaults), with the runs' camera in ``dataset.json``."""
+    from nvsaug.dataset import read_dataset, write_dataset_files, write_image
+    from nvsaug.files import staging_dir
+    from nvsaug.metrics import resize
+    from nvsaug.synth import render_true_views
+    from nvsaug.synth.config import SynthConfig
+
+    out = cache / f"{key}_tv"
+    ck = {"src": dataset_digest(all_dir), "rows": hashlib.sha256("\n".join(names).encode()).hexdigest(),
+          "variant": variant, "size": [conf.width, conf.height], "v": conf.val_fraction, "seed": conf.seed}
+
+    def build() -> None:
+        ds = read_dataset(all_dir)
+        idx = ds.poses.index()
+        poses = ds.poses.subset([idx[n] for n in names])
+        cam = SynthConfig(seed=conf.seed, fps=conf.fps) if variant == "cam" else None
+        turb = RUNS[conf.field_run_list()[0]][2]
+        imgs = render_true_views("basin", poses.matrices(), conf.width, conf.height, turbidity=turb, camera=cam)
+        meta = ds.meta
+        meta.name = out.name
+        meta.provenance = {**meta.provenance, "stage": f"benchmark-truth-{variant}", "poses_from": str(all_dir)}
+        if variant == "cam":
+            meta.camera = read_dataset(cache / "D1", check_images=False).meta.camera
+        with staging_dir(out) as tmp:
+            for n, img in zip(names, imgs):
+                write_image(tmp / "images" / n, img if variant == "cam" else resize(img, ds.meta.camera.width,
+                                                                                    ds.meta.camera.height))
+            from nvsaug.dataset import write_splits
+
+            write_splits(tmp, train_val_split(names, conf.val_fraction, conf.seed))
+            write_dataset_files(tmp, meta, poses)
+
+    return _derived(cache, f"{key}_tv", ck, out, build)
 
 
 def measure_gaps(conf: PaperConfig, data: dict, cache: Path, tables: list[str]) -> dict:
@@ -679,6 +726,8 @@ def general_rows(conf: PaperConfig) -> tuple[Row, ...]:
     rows = [Row("D1", ("D1",)), Row("D1+D2", ("D1", "D2")), Row("D1+D2+EKF", base="D1+D2", ekf=True)]
     rows += [Row(f"+D4 {pol}", ("D1", "D2", k)) for k, pol in conf.d4_keys().items() if k != conf.d4_default()]
     rows.append(Row("+D4", ("D1", "D2", conf.d4_default())))
+    if conf.oracle:
+        rows += [Row(f"+D4 truth {v}", ("D1", "D2", f"D4true{v}{conf.d4_tag()}")) for v in ("clean", "cam")]
     last = "+D4"
     if conf.degrade:
         deg = f"D4deg{conf.d4_tag()}"
@@ -698,7 +747,8 @@ def general_steps(rows: tuple[Row, ...]) -> tuple:
     labels = [r.label for r in rows]
     steps = [("D1", "D1+D2", None), ("D1+D2", "D1+D2+EKF", None)]
     steps += [("D1+D2", lb, PAPER["d4"]) for lb in labels if lb.startswith("+D4") and "degrade" not in lb
-              and not lb.endswith("EKF")]
+              and "truth" not in lb and not lb.endswith("EKF")]
+    steps += [("+D4", lb, None) for lb in labels if lb.startswith("+D4 truth")]
     if "+D4+degrade" in labels:
         steps.append(("+D4", "+D4+degrade", None))
     ekf = next(lb for lb in labels if lb.startswith("+D4") and lb.endswith("+EKF"))

@@ -306,18 +306,34 @@ def _msgtypes() -> dict[str, str]:
 
 
 def render_true_views(scene_name: str, T_wc: np.ndarray, width: int, height: int, turbidity: str = "clear",
-                      hfov_deg: float = 70.0, lamp: float | None = None) -> np.ndarray:
-    """Noise-free underwater renders (N, H, W, 3) uint8 of a built-in scene from camera-to-world poses
-    (OpenCV axes), with the camera of :func:`nvsaug.synth.render.default_camera` — ground truth for QA.
-    ``lamp``: the lamp's intensity as in :class:`~nvsaug.synth.config.SynthConfig`."""
+                      hfov_deg: float = 70.0, lamp: float | None = None,
+                      camera: SynthConfig | None = None) -> np.ndarray:
+    """Underwater renders (N, H, W, 3) uint8 of a built-in scene from camera-to-world poses (OpenCV axes), with the
+    camera of :func:`nvsaug.synth.render.default_camera` — ground truth for QA. ``lamp``: the lamp's intensity as in
+    :class:`~nvsaug.synth.config.SynthConfig`.
+
+    ``camera`` None: noise-free. Else the frames a run with that config would record at these poses: its brightness
+    drift (over the views in order, at ``camera.fps``), marine snow, sensor noise and JPEG quality, seeded by
+    ``camera.seed``."""
+    import cv2
+
     from nvsaug.synth.render import Renderer, default_camera
     from nvsaug.synth.scene import build_scene
 
     scene = build_scene(scene_name)
     water = get_water(turbidity)
+    T_all = np.asarray(T_wc, dtype=np.float64).reshape(-1, 4, 4)
+    rng = np.random.default_rng([camera.seed, 23]) if camera is not None else None
+    gains = (brightness_drift(np.arange(len(T_all)) / camera.fps, camera.drift, rng) if camera is not None
+             else np.ones(len(T_all)))
     imgs = []
     with Renderer(scene, default_camera(width, height, hfov_deg), water_Kd=water.Kd, lamp_intensity=lamp) as r:
-        for T in np.asarray(T_wc, dtype=np.float64).reshape(-1, 4, 4):
+        for T, g in zip(T_all, gains):
             J, z = r.render(T)
-            imgs.append(form_image(J, z, water, 1.0, 0.0, None))
+            if camera is None:
+                imgs.append(form_image(J, z, water, 1.0, 0.0, None))
+                continue
+            rgb = form_image(J, z, water, float(g), camera.noise_sigma, rng)
+            buf = np.frombuffer(encode_jpeg(rgb, camera.jpeg_quality), np.uint8)
+            imgs.append(cv2.cvtColor(cv2.imdecode(buf, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB))
     return np.stack(imgs)
