@@ -717,6 +717,10 @@ def score_views(r, poses: np.ndarray, camera, truth: np.ndarray, truth_depth: np
         out = r.render(T, camera)
         conf = image_confidence(out)
         tr = r.trust(T, camera, out)
+        if r.training_views() is not None:  # the same render's trust under other parameters (trust_grid.py)
+            from trust_grid import grid_trust
+
+            tr["trust_grid"] = grid_trust(r.training_views(), T, camera, out)
         hit = gd > 0
         true_med = float(np.median(gd[hit])) if hit.any() else float("nan")
         op = out.accumulation > 0.5
