@@ -665,7 +665,7 @@ def footprint_bound(truth: np.ndarray, truth_depth: np.ndarray, run_depth: float
         return float("inf")
     H, W = truth.shape[:2]
     lo = cv2.resize(truth.astype(np.float32), (max(1, int(W / f)), max(1, int(H / f))), interpolation=cv2.INTER_AREA)
-    return _psnr(cv2.resize(lo, (W, H), interpolation=cv2.INTER_LINEAR)[None], truth[None])
+    return _psnr(cv2.resize(lo, (W, H), interpolation=cv2.INTER_LINEAR), truth)
 
 
 def _spearman(a, b) -> float:
