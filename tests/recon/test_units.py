@@ -272,3 +272,41 @@ def test_a_kept_model_after_a_failed_focal_check_warns_about_the_calibration():
     w = _model_warnings(ReconConfig(verbose=False), np.zeros(5), tries)
     assert len(w) == 1 and "1 of 2 mapper tries failed the focal check (free fx / given: 1.31)" in w[0]
     assert _model_warnings(ReconConfig(), np.zeros(5), [{"passed": True}]) == []
+
+
+def test_alignment_with_a_known_lever_arm_and_usbl_noise():
+    """A lawnmower survey (two legs, heading 0 and π) with the camera 0.5 m ahead of and 0.2 m above the USBL
+    transponder. The labels are built as ingest builds them (USBL fix of the transponder + compass, through
+    ``T_body_camera`` with the lever arm), the USBL noisy (σ 0.15 m horizontal, altimeter 0.05 m); the SfM model
+    is the true camera track under an unknown similarity. The sigma-weighted fit recovers the camera track to a
+    fraction of the USBL noise; labels that ignore the lever arm leave most of the 0.5 m flip between the legs."""
+    from nvsaug.geometry import DEFAULT_T_BODY_CAMERA, body_to_camera_pose, make_T, pose_to_T, yaw_pitch_roll_to_quat
+    from nvsaug.recon.align import align_poses
+
+    rng = np.random.default_rng(3)
+    n = 80
+    leg = np.linspace(0.0, 8.0, n // 2)
+    p_body = np.vstack([np.column_stack([leg, np.zeros_like(leg), np.full_like(leg, -3.0)]),
+                        np.column_stack([leg[::-1], np.full_like(leg, 1.5), np.full_like(leg, -3.0)])])
+    yaw = np.r_[np.zeros(n // 2), np.full(n // 2, np.pi)] + rng.normal(0, 0.02, n)
+    q_body = yaw_pitch_roll_to_quat(yaw, np.full(n, 0.3), np.zeros(n))
+    T_bc = make_T(DEFAULT_T_BODY_CAMERA[:3, :3], np.array([0.5, 0.0, 0.2]))     # lever arm (FLU), m
+    T_true = np.stack([body_to_camera_pose(pose_to_T(p, q), T_bc) for p, q in zip(p_body, q_body)])
+    sig = np.array([0.15, 0.15, 0.05])
+    p_usbl = p_body + rng.normal(size=(n, 3)) * sig
+    names = [f"{i:03d}.jpg" for i in range(n)]
+    S = Sim3(0.37, quat_to_matrix(quat_from_axis_angle(np.array([0.3, -0.5, 0.8]), 1.1)), np.array([2.0, -1.0, 0.5]))
+    inv = S.inverse()
+    c_model = inv.apply(T_true[:, :3, 3])
+    q_model = T_to_pose(make_T(np.einsum("ij,njk->nik", inv.R, T_true[:, :3, :3]), c_model))[1]
+    err = {}
+    for key, arm in (("lever arm", T_bc), ("ignored", make_T(T_bc[:3, :3], np.zeros(3)))):
+        labels = np.stack([body_to_camera_pose(pose_to_T(p, q), arm) for p, q in zip(p_usbl, q_body)])
+        c_lab, q_lab = T_to_pose(labels)
+        ali = align_poses(names, c_model, c_lab, q_model, q_lab, max_error=2.0, sigma_pos=tuple(sig),
+                          min_inlier_fraction=0.5)
+        e = np.linalg.norm(ali.sim.apply(c_model) - T_true[:, :3, 3], axis=1)
+        err[key] = (float(np.median(e)), float(e.max()))
+    assert err["lever arm"][0] < 0.05 and err["lever arm"][1] < 0.10, err    # USBL σ 0.15 m, averaged over 80 fixes
+    # the 0.5 m arm flips with the heading: no similarity absorbs it (±0.25 m about the legs' mean)
+    assert err["ignored"][0] > 0.15 and err["ignored"][0] > 5 * err["lever arm"][0], err
