@@ -124,3 +124,26 @@ def test_lamp_off_leaves_only_daylight():
     assert lit[centre].mean() > dark[centre].mean() + 40             # the lamp is the pillar's main light up close
     with pytest.raises(ConfigError, match="lamp"):
         SynthConfig(scene="pillar", lamp=-1.0)
+
+
+def test_true_views_through_the_runs_camera():
+    """``render_true_views(camera=SynthConfig)``: the frames a run would record at those poses — the noise-free
+    truth plus the config's sensor noise (σ 0.012·√(0.5 + I) of full scale: ≈ 3–4 grey levels), its brightness drift
+    and JPEG; the same seed gives the same frames, another seed other noise."""
+    from nvsaug.synth import SynthConfig, render_true_views
+
+    T = np.stack([look_at([0.0, -3.0 + 0.1 * k, -2.0], [0.0, 0.0, -3.5]) for k in range(4)])
+    clean = render_true_views("basin", T, 96, 72).astype(float)
+    cam = SynthConfig(noise_sigma=0.012, drift=0.0, jpeg_quality=95)
+    a = render_true_views("basin", T, 96, 72, camera=cam).astype(float)
+    b = render_true_views("basin", T, 96, 72, camera=cam).astype(float)
+    c = render_true_views("basin", T, 96, 72, camera=SynthConfig(noise_sigma=0.012, drift=0.0, jpeg_quality=95,
+                                                                   seed=1)).astype(float)
+    resid = (a - clean).std()
+    assert 2.0 < resid < 6.0, resid
+    assert abs((a - clean).mean()) < 0.5                     # no drift asked: no gain change
+    np.testing.assert_array_equal(a, b)
+    assert np.abs(a - c).mean() > 1.0
+    drift = render_true_views("basin", T, 96, 72, camera=SynthConfig(noise_sigma=0.0, drift=0.3, jpeg_quality=95))
+    gains = drift.reshape(4, -1).mean(1) / clean.reshape(4, -1).mean(1)
+    assert np.ptp(gains) > 0.05, gains                       # the brightness changes from frame to frame
