@@ -40,8 +40,11 @@ size: GoogLeNet stays (C1, C2, C3, C5), ResNet50 becomes ``--backbone`` (ResNet1
 ``--general-config`` (C6, or ``best``: the lowest mean L of the config table).
 
 **General table rows:** D1, D1+D2, D1+D2+EKF, one ``+D4 <policy>`` row per ``--d4-policies``, +D4 (the default
-policy, keep: the paper's method), +D4+degrade, and the EKF on the last. Models are trained seed by seed, so a run cut
-short has whole seeds.
+policy, keep: the paper's method), +D4+degrade, and the EKF on the last. ``--oracle`` adds two bounds: "+D4 truth
+clean" (D4's kept poses and labels with the true scene's noise-free views at the render size: a perfect field) and
+"+D4 truth cam" (the frames the runs' camera would record there, 320×240 with its noise, drift and JPEG: a perfect
+field with the render-vs-real gap closed), each against +D4. Models are trained seed by seed, so a run cut short has
+whole seeds.
 
 **Metrics** (docs/conventions.md): per test frame ``L_p = ‖p − p̂‖₂`` and the exact angle ``θ``; a cell is
 ``L = median L_p + d·median θ`` (θ in rad, d = 3 m, eval-pose's ``L_m``), ``L_p`` = median L_p, ``L_θ`` = median θ
