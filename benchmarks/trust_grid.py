@@ -14,7 +14,7 @@ For every configuration and case it prints the precision (share of kept views �
 every case of the ``--fit`` sources, scored on the other sources (held out).
 
 Usage: ``python benchmarks/trust_grid.py --field benchmarks/out/field.json --paper full38 [--fit field]``;
-writes ``benchmarks/out/trust_grid.json``.
+writes ``benchmarks/out/trust_grid.json`` (with every scored case: ``--cases-from`` reads them back).
 """
 
 from __future__ import annotations
@@ -128,19 +128,46 @@ def table(cases: list[dict]) -> dict:
     return res
 
 
+def tiers(cases: list[dict], key: str) -> dict:
+    """Pooled over ``cases`` under configuration ``key``: the share below 20 dB per trust bin, and per candidate flag
+    threshold (the QA report's ``FlagConfig.min_trust``) the share flagged and the share of the bad views flagged."""
+    t = np.concatenate([np.asarray(c["grid"][key], float) for c in cases])
+    bad = np.concatenate([np.asarray(c["psnr"], float) for c in cases]) < 20.0
+    edges = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.7, 1.0 + 1e-9)
+    bins = [{"bin": f"{a:g}–{b:g}", "n": int(((t >= a) & (t < b)).sum()),
+             "below_20": float(bad[(t >= a) & (t < b)].mean()) if ((t >= a) & (t < b)).any() else None}
+            for a, b in zip(edges[:-1], edges[1:])]
+    flags = [{"threshold": th, "flagged": float((t < th).mean()), "bad_flagged": float((t < th)[bad].mean())
+              if bad.any() else None, "flagged_bad": float(bad[t < th].mean()) if (t < th).any() else None}
+             for th in (0.1, 0.15, 0.2, 0.25, 0.3, 0.4)]
+    print(f"\n{key}, pooled over {len(t)} views ({int(bad.sum())} below 20 dB): share below 20 dB per trust bin")
+    print(" | ".join(f"{b['bin']}: {b['n']} / " + ("–" if b["below_20"] is None else f"{100 * b['below_20']:.0f} %")
+                     for b in bins))
+    def pct(x):
+        return "–" if x is None else f"{100 * x:.0f} %"
+
+    print("flag below: " + " | ".join(f"{f['threshold']:g}: {pct(f['flagged'])} flagged, {pct(f['flagged_bad'])} "
+                                     f"of them bad, {pct(f['bad_flagged'])} of the bad" for f in flags))
+    return {"bins": bins, "flags": flags}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--field", nargs="*", type=Path, default=[])
     ap.add_argument("--paper", nargs="*", default=[])
     ap.add_argument("--paper-cache", type=Path, default=None, help="the paper run's cache (default out/NAME_cache)")
+    ap.add_argument("--cases-from", nargs="*", type=Path, default=[],
+                    help="the scored cases of an earlier trust_grid.json (a paper run's rescoring is minutes)")
+    ap.add_argument("--out", type=Path, default=OUT / "trust_grid.json")
     ap.add_argument("--fit", choices=("field", "paper"), default="field",
                     help="the sources the configuration is chosen on; the others are held out")
     a = ap.parse_args()
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     from nvsaug.files import atomic_write_json
 
-    cases = [c for f in a.field for c in field_cases(f)]
+    cases = list({c["case"]: c for f in a.field for c in field_cases(f)}.values())  # field.py merges into its JSON
     cases += [c for n in a.paper for c in paper_cases(n, a.paper_cache)]
+    cases += [c for f in a.cases_from for c in json.loads(f.read_text())["cases"]]
     if not cases:
         raise SystemExit("no scored views with a trust grid (--field FILE from field.py, or --paper NAME)")
     for c in cases:
@@ -156,9 +183,12 @@ def main() -> None:
     print(f"\nconfigurations meeting ≥ 95 % / ≥ 75 % on every {a.fit} case: "
           f"{[k for k, v in fit.items() if v] or 'none'}; of them, also on the held-out cases: "
           f"{[k for k, v in fit.items() if v and held[k]] or 'none'}")
-    path = atomic_write_json(OUT / "trust_grid.json", {"cases": [{k: c[k] for k in ("case", "source")} for c in cases],
+    chosen = [k for k, v in fit.items() if v and held[k]]
+    pooled = {k: tiers(cases, k) for k in [grid_key(R_GRID[0], U_GRID[0])] + chosen}
+    path = atomic_write_json(a.out, {"cases": cases,
                                                         "at_cut": CUT, "table": res, "fit_on": a.fit,
-                                                        "meets_fit": fit, "meets_held_out": held})
+                                                        "meets_fit": fit, "meets_held_out": held,
+                                                        "pooled": pooled})
     print(f"→ {path}")
 
 

@@ -22,10 +22,10 @@ def render_views(
     min_confidence: float = typer.Option(0.0, "--min-confidence", help="renders below are dropped or flagged"),
     min_trust: float = typer.Option(0.0, "--min-trust", help="renders whose trust (0-1: how much of the view the "
                                     "training views confirm, with pixels as fine as the render's) is below are "
-                                    "dropped or flagged. 0.5 kept only views >= 20 dB, and all of them, on the "
-                                    "paper benchmark's D4 sets (672 renders at 96x96); on views at the frames' own "
-                                    "size moved +-0.75 m it kept none below 20 dB and 62-100 % of the good ones "
-                                    "(benchmarks/trust_tiers.py, docs/results.md)"),
+                                    "dropped or flagged. At 0.5, 97-100 % of the kept views were >= 20 dB against "
+                                    "true renders, and 78-100 % of the >= 20 dB views were kept, on the paper "
+                                    "benchmark's D4 sets (672 renders at 96x96) and on views moved +-0.75 m at the "
+                                    "frames' own size (benchmarks/trust_grid.py, docs/results.md)"),
     low_confidence: str = typer.Option("drop", "--low-confidence", help="drop | flag"),
     workers: int = typer.Option(1, "--workers", help="local worker processes (or Ray actors with --ray)"),
     ray: str = typer.Option(None, "--ray", help="auto | local | ADDRESS: shard over Ray actors"),

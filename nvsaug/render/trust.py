@@ -12,7 +12,7 @@ Cues of one render (depth ``d`` along the optical axis, accumulation ``a``, dept
   floater is not seen), from within ``θ_max`` of the judged ray (``∠(X − c, X − c_j) ≤ θ_max``). Its *nearness*
   ``ρ`` is the ``min_views``-th smallest range ratio ``‖X − c_j‖ / ‖X − c‖`` over the views that saw it (∞ when
   fewer did), and its unconfirmed weight is ``w = clip((ρ − 1)/(r − 1), 0, 1)``: 0 when two training views were at
-  least as near, 1 when the judged view is ``r``× (1.5) nearer than the second-nearest of them or they did not see
+  least as near, 1 when the judged view is ``r``× (2.5) nearer than the second-nearest of them or they did not see
   it. The ranges are counted in pixel footprints when the render is coarser than the training frames: ρ is multiplied
   by ``min(1, f / f_train)`` (``f = √(f_x f_y)`` in pixels of the judged render, ``f_train`` of the frames), since a
   pixel of the judged view covers ``‖X − c‖ / f`` and one of view j ``‖X − c_j‖ / f_train``; a nearer view rendered
@@ -35,8 +35,12 @@ Cues of one render (depth ``d`` along the optical axis, accumulation ``a``, dept
   lies everywhere in space that a training view saw through (in front of its rendered surface, or where it
   rendered none) and crosses no surface that ``min_views`` training views saw (a render that misses a surface).
 * ``trust`` = ``2^(−u / u_half) · min(1, o / o_min)``: 1 for a fully confirmed view, 0.5 where ``u_half`` (0.2) of
-  the image is unconfirmed surface, 0.25 at 0.4; never flat, so bad views stay ranked too. ``u_half`` was chosen by
-  measurement on the moved-* cases of benchmarks/field.py (numbers in the README). The factor ``o / o_min``
+  the image is unconfirmed surface, 0.25 at 0.4; never flat, so bad views stay ranked too. ``r`` and ``u_half`` were
+  chosen so that one cut, ``trust ≥ 0.5``, keeps ≥ 95 % good views (≥ 20 dB against true renders) and ≥ 75 % of
+  the good views (benchmarks/trust_grid.py, numbers in docs/results.md). On benchmarks/field.py's moved pillar (two
+  field seeds; the fit) r = 1.5 kept 100 % good views but only 65–68 % of them, r = 2.5 keeps 97 % and 78–81 %.
+  Held out: the paper benchmark's D4 of both kinds (672 renders at 96²) and the turbid and basin moved cases, 100 %
+  and 100 %. A larger ``u_half`` (0.3) keeps more pillar views but lets all 9 bad D4 views of the aimed run pass. The factor ``o / o_min``
   (``o_min`` = 0.1) scales down a view that sees almost nothing the training views saw, e.g. open water that no
   training view looked into: an empty render there cannot be confirmed. Transparent pixels do not enter ``u``:
   unobserved water renders as medium colour and is right there (basin: 20–30 % of the pixels of good moved views,
@@ -69,11 +73,10 @@ class TrustConfig:
     min_accumulation: float = 0.5    #: a_min: a pixel carries a surface
     spread_rel: float = 0.1          #: ρ of ``confidence``
     occlusion_tol: float = 0.12      #: τ: relative depth tolerance of the on-the-surface test
-    # r of the unconfirmed weight w = clip((ρ − 1)/(r − 1), 0, 1). Measured on benchmarks/field.py's moved-* cases
-    # (40 views each, 10-min fields; pillar: 5 views < 20 dB): r = 1.3 / 1.5 / 1.75 with u_half 0.2 keep 55 / 60 /
-    # 70 % of the pillar views with 0 / 0 / 1 below 20 dB, and 90 / 100 / 100 % of basin's, 85 / 95 / 100 % of
-    # turbid's, 90 / 100 / 100 % of transients' (all ≥ 28 dB)
-    max_distance_ratio: float = 1.5
+    # r of the unconfirmed weight w = clip((ρ − 1)/(r − 1), 0, 1), chosen with u_half by benchmarks/trust_grid.py
+    # (module doc): at trust ≥ 0.5 on the moved pillar (40 views, 3 below 20 dB, two field seeds), precision / recall
+    # with u_half 0.2: r 1.5 100 / 65–68 %, r 1.75 96 / 70–73 %, r 2 96–97 / 73–76 %, r 2.5 97 / 78–81 %
+    max_distance_ratio: float = 2.5
     max_angle_deg: float = 40.0      #: θ_max
     min_views: int = 2
     min_opaque: float = 0.5          #: support's denominator is at least this share of the sampled pixels
@@ -156,7 +159,7 @@ class TrainingViews:
         """``ρ`` of each world point ``X`` (P,3) seen from the judged camera centre ``c_new``: the ``min_views``-th
         smallest range ratio ``‖X − c_j‖ / ‖X − c_new‖`` over the training views j that saw X unoccluded (on their
         surface) from within ``θ_max`` of the judged ray. ρ ≤ 1: ``min_views`` training views were at least as near
-        as the judged one; ρ = 1.5: the judged view is 1.5× nearer than the second-nearest of them; ``inf``: fewer
+        as the judged one; ρ = 2.5: the judged view is 2.5× nearer than the second-nearest of them; ``inf``: fewer
         than ``min_views`` views saw X."""
         conf = self.conf
         C = self.T_wc[:, :3, 3]

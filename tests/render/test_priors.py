@@ -172,11 +172,14 @@ def test_trust_of_exact_renders_keeps_the_seen_wall_and_rejects_blank_unseen_and
     near = view_trust(views, close, cam, Wall().render(close, cam))
     assert near["unsupported"] > 0.95 and near["trust"] < 0.05, near
     # graded nearness: 1.6 m from the wall, 1.25× nearer than the views on the axis (less off it), a surface point
-    # weighs at most w = (1.25 − 1)/(1.5 − 1) = 0.5 as unconfirmed: 0.35 < u ≤ 0.5, trust ≥ 2^(−0.5/0.2) = 0.18
+    # weighs at most w = (1.25 − 1)/(r − 1) = 1/6 as unconfirmed (r = 2.5): 0.11 < u ≤ 1/6, trust ≥ 2^(−(1/6)/0.2)
     closer = np.eye(4)
     closer[2, 3] = 0.4
     half = view_trust(views, closer, cam, Wall().render(closer, cam))
-    assert 0.35 < half["unsupported"] <= 0.5 and 0.17 < half["trust"] < 0.3, half
+    assert 0.11 < half["unsupported"] <= 1 / 6 and 0.56 <= half["trust"] < 0.7, half
+    strict = TrainingViews(Wall(), T, cam, TrustConfig(max_distance_ratio=1.5))   # the same view, r = 1.5: w ≤ 0.5
+    assert 3 * half["unsupported"] == pytest.approx(view_trust(strict, closer, cam, Wall().render(closer, cam))
+                                                    ["unsupported"], rel=1e-6)
     # a strip of wall (x < −0.7 m) beside open water that every training view saw through: the water is confirmed,
     # so the view is trusted though only a fifth of it is surface (the multi-view support alone gives 0.41)
     class Strip:
@@ -209,8 +212,8 @@ def test_trust_counts_nearness_in_pixel_footprints_of_the_render():
 
     assert views.footprint_scale(frames.scaled(16, 12)) == pytest.approx(0.25)
     assert judged(frames.scaled(16, 12), close)["trust"] == pytest.approx(1.0, abs=0.02)
-    half = judged(frames.scaled(32, 24), close)
-    assert half["unsupported"] > 0.95 and half["trust"] < 0.05, half
+    half = judged(frames.scaled(32, 24), close)     # ρ·s = 2 on the axis, less off it: w ≤ (2 − 1)/(2.5 − 1)
+    assert 0.5 < half["unsupported"] <= 2 / 3 and half["trust"] < 0.2, half
     assert judged(frames, close)["trust"] < 0.05
     # finer than the frames: judged as at their size, so a neighbour of the training views stays trusted
     near_training = np.eye(4)
