@@ -84,6 +84,14 @@ def test_general_rows_follow_the_config():
     jit = paper.PaperConfig(jitter_levels="none,measured")
     assert paper.steps_of_table("jitter", paper.jitter_rows(["none", "measured"]), jit) == (
         ("none", "measured", paper.PAPER["jitter"]),)
+    # --oracle: the true views at D4's kept poses, compared with +D4 (not with the paper's −30 %)
+    orc = paper.PaperConfig(oracle=True)
+    by = {r.label: r for r in paper.general_rows(orc)}
+    assert by["+D4 truth clean"].parts == ("D1", "D2", "D4truecleanf12")
+    assert by["+D4 truth cam"].parts == ("D1", "D2", "D4truecamf12")
+    steps = paper.general_steps(paper.general_rows(orc))
+    assert ("+D4", "+D4 truth cam", None) in steps and ("+D4", "+D4 truth clean", None) in steps
+    assert not [s for s in steps if s[0] == "D1+D2" and "truth" in s[1]]
     # the kinds of run: their pitch, and the config / sea tables on the first kind only
     full = paper.PaperConfig(tables="config,general,sea")
     assert full.run_kinds() == ["aimed", "level"]
