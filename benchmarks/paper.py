@@ -43,8 +43,9 @@ size: GoogLeNet stays (C1, C2, C3, C5), ResNet50 becomes ``--backbone`` (ResNet1
 policy, keep: the paper's method), +D4+degrade, and the EKF on the last. ``--oracle`` adds two bounds: "+D4 truth
 clean" (D4's kept poses and labels with the true scene's noise-free views at the render size: a perfect field) and
 "+D4 truth cam" (the frames the runs' camera would record there, 320×240 with its noise, drift and JPEG: a perfect
-field with the render-vs-real gap closed), each against +D4. Models are trained seed by seed, so a run cut short has
-whole seeds.
+field with the render-vs-real gap closed), each against +D4; ``--recon-labels`` adds "+D4 recon labels" (D1 and D2
+labelled by D4's recon: SfM poses aligned to the track, instead of ingest's). Models are trained seed by seed, so a
+run cut short has whole seeds.
 
 **Metrics** (docs/conventions.md): per test frame ``L_p = ‖p − p̂‖₂`` and the exact angle ``θ``; a cell is
 ``L = median L_p + d·median θ`` (θ in rad, d = 3 m, eval-pose's ``L_m``), ``L_p`` = median L_p, ``L_θ`` = median θ
@@ -147,6 +148,9 @@ class PaperConfig:
     # size (clean: a perfect field), and as the runs' camera records them (camera: the render gap closed). They bound
     # what any better field or degradation model could give
     oracle: bool = False
+    # the "+D4 recon labels" row: D1 and D2 labelled with the poses of D4's recon (SfM aligned to the track, as
+    # recon's dataset/ holds them) instead of ingest's USBL / altimeter / compass labels; D4 and the splits unchanged
+    recon_labels: bool = False
     min_trust: float = 0.5           # D4 keeps renders with trust ≥ this (README: 0.5 keeps the ≥ 20 dB views)
     trust_oversample: float = 2.0    # poses rendered per D4 view kept (when min_trust > 0)
     supersample: int = 1             # render-views --supersample of D4 / D7 (s×s rays per pixel, averaged)
@@ -562,6 +566,9 @@ def prepare_data(r: Runner, conf: PaperConfig, cache: Path, tables: list[str]) -
                   f"{sel['trusted']} of {sel['rendered']} rendered)")
         tv(key, all_dir, names)
         data["rendered"][key] = {**info, "selection": sel, "orientation": pol}
+        if key == conf.d4_default() and conf.recon_labels:
+            for k in conf.field_run_list():
+                sets[f"{k}rl"] = recon_labelled(conf, cache, k, cache / f"recon_{field_source(r, conf, cache, key)}")
         if key == conf.d4_default() and conf.oracle:
             for variant in ("clean", "cam"):
                 tkey = f"D4true{variant}{conf.d4_tag()}"
@@ -622,6 +629,32 @@ def true_views(conf: PaperConfig, cache: Path, all_dir: Path, names: list[str], 
             write_dataset_files(tmp, meta, poses)
 
     return _derived(cache, f"{key}_tv", ck, out, build)
+
+
+def recon_labelled(conf: PaperConfig, cache: Path, run: str, recon: Path) -> Path:
+    """``<run>rl_tv``: ``<run>_tv``'s registered frames and splits with the labels of ``recon``'s aligned poses
+    (its ``dataset/poses.csv``; a merged recon names the frames ``<run>__<image>``); cached."""
+    from nvsaug.dataset import Poses, read_dataset, read_poses_csv, read_split, write_poses_csv
+
+    out = cache / f"{run}rl_tv"
+    rec_csv = recon / "dataset" / "poses.csv"
+    ck = {"src": dataset_digest(cache / f"{run}_tv"), "recon": file_digest(rec_csv)}
+
+    def build() -> None:
+        rec = read_poses_csv(rec_csv)
+        idx = rec.index()
+        names = read_dataset(cache / f"{run}_tv").poses.images
+        name_of = {n: (f"{run}__{n}" if f"{run}__{n}" in idx else n) for n in names}
+        keep = [n for n, m in name_of.items() if m in idx]
+        sub = rec.subset([idx[name_of[n]] for n in keep])
+        tmp_csv = cache / f".{run}rl_poses.csv"
+        write_poses_csv(tmp_csv, Poses(keep, sub.t_ns, sub.positions, sub.quats))
+        splits = {w: [n for n in read_split(cache / f"{run}_tv", w) if n in set(keep)] for w in ("train", "val")}
+        linked_dataset(cache / f"{run}_tv", out, images=keep, poses_csv=tmp_csv, splits=splits,
+                       stage="benchmark-recon-labels")
+        tmp_csv.unlink()
+
+    return _derived(cache, f"{run}rl_tv", ck, out, build)
 
 
 def measure_gaps(conf: PaperConfig, data: dict, cache: Path, tables: list[str]) -> dict:
@@ -731,6 +764,8 @@ def general_rows(conf: PaperConfig) -> tuple[Row, ...]:
     rows.append(Row("+D4", ("D1", "D2", conf.d4_default())))
     if conf.oracle:
         rows += [Row(f"+D4 truth {v}", ("D1", "D2", f"D4true{v}{conf.d4_tag()}")) for v in ("clean", "cam")]
+    if conf.recon_labels:
+        rows.append(Row("+D4 recon labels", (*(f"{k}rl" for k in conf.field_run_list()), conf.d4_default())))
     last = "+D4"
     if conf.degrade:
         deg = f"D4deg{conf.d4_tag()}"
@@ -750,8 +785,8 @@ def general_steps(rows: tuple[Row, ...]) -> tuple:
     labels = [r.label for r in rows]
     steps = [("D1", "D1+D2", None), ("D1+D2", "D1+D2+EKF", None)]
     steps += [("D1+D2", lb, PAPER["d4"]) for lb in labels if lb.startswith("+D4") and "degrade" not in lb
-              and "truth" not in lb and not lb.endswith("EKF")]
-    steps += [("+D4", lb, None) for lb in labels if lb.startswith("+D4 truth")]
+              and "truth" not in lb and "recon labels" not in lb and not lb.endswith("EKF")]
+    steps += [("+D4", lb, None) for lb in labels if lb.startswith(("+D4 truth", "+D4 recon labels"))]
     if "+D4+degrade" in labels:
         steps.append(("+D4", "+D4+degrade", None))
     ekf = next(lb for lb in labels if lb.startswith("+D4") and lb.endswith("+EKF"))

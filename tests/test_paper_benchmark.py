@@ -92,6 +92,9 @@ def test_general_rows_follow_the_config():
     steps = paper.general_steps(paper.general_rows(orc))
     assert ("+D4", "+D4 truth cam", None) in steps and ("+D4", "+D4 truth clean", None) in steps
     assert not [s for s in steps if s[0] == "D1+D2" and "truth" in s[1]]
+    rl = {r.label: r for r in paper.general_rows(paper.PaperConfig(recon_labels=True))}
+    assert rl["+D4 recon labels"].parts == ("D1rl", "D2rl", "D4f12")
+    assert ("+D4", "+D4 recon labels", None) in paper.general_steps(tuple(rl.values()))
     # the kinds of run: their pitch, and the config / sea tables on the first kind only
     full = paper.PaperConfig(tables="config,general,sea")
     assert full.run_kinds() == ["aimed", "level"]
