@@ -95,13 +95,13 @@ def _top_ops(prof, n: int, top: int = 10) -> dict[str, float]:
     return {ev.key: ev.self_cpu_time_total / 1e3 / n for ev in ops}
 
 
-def profile_training(recon: Path, preset_name: str, steps: int, warmup: int) -> dict:
+def profile_training(recon: Path, preset_name: str, steps: int, warmup: int, train_dtype: str = "auto") -> dict:
     import torch
 
     from nvsaug.render.config import preset
     from nvsaug.render.trainer import Trainer, load_data
 
-    conf = preset(preset_name, max_iters=warmup + steps)
+    conf = preset(preset_name, max_iters=warmup + steps, train_dtype=train_dtype)
     device = torch.device("cpu")
     data = load_data(recon, conf, device)
     tr = Trainer(conf, data, device)
@@ -121,7 +121,7 @@ def profile_training(recon: Path, preset_name: str, steps: int, warmup: int) -> 
             "steps_per_s": steps / wall, "fine_per_step": fine / steps, "coarse_per_step": coarse / steps,
             "fine_samples_per_s": fine / wall, "coarse_samples_per_s": coarse / wall,
             "samples_per_s": (fine + coarse) / wall, "ranges_ms": ranges, "top_ops_ms": _top_ops(prof, steps),
-            "preset": preset_name, "max_resolution": tr.conf.max_resolution}
+            "preset": preset_name, "train_dtype": train_dtype, "max_resolution": tr.conf.max_resolution}
 
 
 def _step_with_ranges(tr) -> dict:
@@ -200,6 +200,7 @@ def main() -> None:
     ap.add_argument("--renders", type=int, default=4)
     ap.add_argument("--size", type=int, default=224)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--train-dtype", default="auto", help="FieldConfig.train_dtype: auto | float32 | bfloat16")
     a = ap.parse_args()
     import torch
 
@@ -210,7 +211,7 @@ def main() -> None:
     labels = instrument()
     res = {"recon": str(recon), "threads": a.threads, "instrumented": labels, "cpu_count": os.cpu_count(),
            "loadavg_start": os.getloadavg()}
-    res["training"] = profile_training(recon, a.preset, a.steps, a.warmup)
+    res["training"] = profile_training(recon, a.preset, a.steps, a.warmup, a.train_dtype)
     fld = a.field
     if fld is None and a.renders > 0:
         from nvsaug.render.api import train_field

@@ -126,6 +126,9 @@ class FieldConfig:
     holdout_every: int = 8           # without splits/val.txt: every n-th image is held out
     device: str = "auto"
     inference_dtype: str = "auto"    # MLPs without gradients: auto (bf16 where the hardware has it) | float32
+    # MLPs with gradients (training): auto (bf16 autocast on a CPU with native bf16; fp32 elsewhere, CUDA included)
+    # | float32 | bfloat16. Parameters, Adam and the hash grid stay fp32 (nvsaug.render.field)
+    train_dtype: str = "auto"
     use_fused: bool = True           # the C++/OpenMP hash-grid kernel on CPU (falls back to torch)
     threads: int = 2
     preset: str = "cpu-fast"

@@ -5,6 +5,7 @@ import torch
 
 from nvsaug.render.field import _mkldnn_bf16_available, inference_mode, mlp, run_mlp
 from nvsaug.render.sampler import block_directions, pixel_blocks, shared_coarse
+from nvsaug.errors import ConfigError
 
 
 def test_pixel_blocks_and_block_directions_cover_partial_blocks():
@@ -81,10 +82,17 @@ def test_blocked_fp32_mlp_matches_eager_and_auto_mode_follows_the_cpu(monkeypatc
             assert inference_mode(cpu, "auto") == want
             assert inference_mode(cpu, "float32") == "blocked"
             assert inference_mode(cpu, "bfloat16") == "onednn"
-        assert inference_mode(cpu, "auto") == "fp32"          # with gradients
-        for forced, mode in (("bf16", "onednn"), ("fp32", "blocked")):
+        # with gradients (training): bf16 autocast only where the CPU has native bf16, unless asked
+        assert inference_mode(cpu, "auto") == "fp32"          # train_dtype float32 (the argument's default)
+        assert inference_mode(cpu, "auto", "auto") == ("autocast" if want == "onednn" else "fp32")
+        assert inference_mode(cpu, "auto", "bfloat16") == "autocast"
+        assert inference_mode(torch.device("cuda"), "auto", "auto") == "fp32"
+        for forced, mode, train in (("bf16", "onednn", "autocast"), ("fp32", "blocked", "fp32")):
             monkeypatch.setenv(fld.PRECISION_ENV, forced)
             with torch.no_grad():
                 assert inference_mode(cpu, "auto") == inference_mode(cpu, "float32") == mode
+            assert inference_mode(cpu, "auto", "auto") == inference_mode(cpu, "auto", "float32") == train
             monkeypatch.delenv(fld.PRECISION_ENV)
+    with pytest.raises(ConfigError, match="train_dtype"):
+        inference_mode(cpu, "auto", "fp16")
     fld._cpu_has_fast_bf16.cache_clear()
