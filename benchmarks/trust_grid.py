@@ -55,16 +55,15 @@ def grid_trust(views, T_wc: np.ndarray, camera, out) -> dict[str, float]:
 
 def field_cases(path: Path) -> list[dict]:
     """One case per (field.py case, variant, snapshot, field seed) whose moved views carry ``trust_grid``."""
-    d = json.loads(path.read_text())
+    from trust_tiers import field_views
+
     cases = []
-    for q in d.get("quality", []):
-        for variant, v in (q.get("variants") or {}).items():
-            for at, a in (v.get("at") or {}).items():
-                mv = [x for x in (a.get("moved_views") or []) if "trust_grid" in x]
-                if mv:
-                    cases.append({"case": f"{q['case']}:{variant}@{at}", "source": "field",
-                                  "psnr": [x["psnr"] for x in mv], "trust": [x["trust"] for x in mv],
-                                  "grid": {k: [x["trust_grid"][k] for x in mv] for k in mv[0]["trust_grid"]}})
+    for r in field_views(path):
+        mv = [x for x in r["views"] if "trust_grid" in x]
+        if mv:
+            cases.append({"case": f"{r['case']}:{r['variant']}@{r['at']}", "source": "field",
+                          "psnr": [x["psnr"] for x in mv], "trust": [x["trust"] for x in mv],
+                          "grid": {k: [x["trust_grid"][k] for x in mv] for k in mv[0]["trust_grid"]}})
     return cases
 
 

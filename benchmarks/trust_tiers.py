@@ -44,9 +44,9 @@ def field_views(path: Path) -> list[dict]:
             for at, a in (v.get("at") or {}).items():
                 mv = a.get("moved_views")
                 if mv:
-                    runs.append({"case": q["case"], "run": f"{path.name}:{variant}@{at}",
-                                 "trust": [x["trust"] for x in mv], "psnr": [x["psnr"] for x in mv],
-                                 "floater": [x.get("floater", float("nan")) for x in mv]})
+                    runs.append({"case": q["case"], "run": f"{path.name}:{variant}@{at}", "variant": variant,
+                                 "at": at, "trust": [x["trust"] for x in mv], "psnr": [x["psnr"] for x in mv],
+                                 "floater": [x.get("floater", float("nan")) for x in mv], "views": mv})
     return runs
 
 
