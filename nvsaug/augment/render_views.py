@@ -396,6 +396,8 @@ def main(conf: RenderViewsConfig, out: Path, renderer: RendererSpec | Renderer, 
     records = _done_records(state / "done", plan.images, args_hash)
     T = plan.matrices()
     params = conf.result_params()
+    if len(records) < len(plan) and conf.workers <= 1 and not conf.ray and hasattr(local, "training_views"):
+        local.training_views()  # trust's depth maps of the training views: built once, before the render clock
     run = _Run(conf, out, spec or local, local, cam_out, params, args_hash, records, progress, len(plan))
     order = _render_order(len(plan), conf)
     _render_missing(conf, run, order, plan, T, records)
