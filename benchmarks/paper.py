@@ -92,6 +92,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from nvsaug.posegen.orientation import DEFAULT_ORIENTATION, policy_tag  # noqa: E402
+from nvsaug.render.config import preset as field_preset  # noqa: E402
+from nvsaug.render.trust import TrustConfig  # noqa: E402
 from _steps import (ROOT, add_config_options, apply_overrides, Runner, StepFailed, code_state, count, dataset_digest, file_digest,  # noqa: E402
                     linked_dataset, pick_metrics, read_json)
 
@@ -434,11 +436,14 @@ def make_rendered(r: Runner, conf: PaperConfig, cache: Path, key: str, n_views: 
                                *(["--matcher", "exhaustive"] if src not in RUNS else [])], [recon],
               key=dataset_digest(cache / src))
         budget = ["--minutes", conf.field_minutes] if conf.field_minutes else ["--iters", conf.field_iters]
+        # the keys hold the field's and the trust score's defaults, so that a change to either redoes these steps
         r.run(f"train_field_{src}", ["train-field", recon, "--out", fld, *budget, "--seed", conf.seed, "--threads",
-                                     conf.field_threads, "--quiet"], [fld], key=dataset_digest(recon / "dataset"))
+                                     conf.field_threads, "--quiet"], [fld],
+              key={"data": dataset_digest(recon / "dataset"), "field": field_preset("cpu-fast").to_dict()})
         r.run(f"render_{key}", ["render-views", "--field", fld, "--from", recon / "dataset", "--points",
                                 recon / "points3D.ply", *posegen, "--min-trust", conf.min_trust, "--low-confidence",
-                                "flag", "--device", conf.device, "--out", out], [out], key=file_digest(fld / "field.pt"))
+                                "flag", "--device", conf.device, "--out", out], [out],
+              key={"field": file_digest(fld / "field.pt"), "trust": asdict(TrustConfig())})
         source = f"field trained on {src}'s recon"
     except StepFailed as e:
         first = str(e).splitlines()
