@@ -137,11 +137,13 @@ class Runner:
 
 
 def linked_dataset(ds_dir: Path, out: Path, images: list[str] | None = None, poses_csv: Path | None = None,
-                   splits: dict[str, list[str]] | None = None, stage: str = "benchmark-subset") -> Path:
+                   splits: dict[str, list[str]] | None = None, stage: str = "benchmark-subset",
+                   poses=None) -> Path:
     """A dataset at ``out`` sharing ``ds_dir``'s images (hard links, copies across file systems).
 
     ``images``: the rows kept (default all, in ``ds_dir``'s order); ``poses_csv``: take each kept image's
-    pose from this CSV instead (e.g. ``gt_camera_poses.csv``: the truth); ``splits``: written as
+    pose from this CSV instead (e.g. ``gt_camera_poses.csv``: the truth), or from ``poses`` (a ``Poses``, by
+    image name); ``splits``: written as
     ``splits/{train,val,test}.txt``. ``sensors.csv`` is copied when present. Returns ``out`` (kept as is
     when its ``dataset.json`` exists).
     """
@@ -152,7 +154,7 @@ def linked_dataset(ds_dir: Path, out: Path, images: list[str] | None = None, pos
         return out
     ds = read_dataset(ds_dir)
     names = list(ds.poses.images) if images is None else list(images)
-    src = read_poses_csv(poses_csv) if poses_csv is not None else ds.poses
+    src = poses if poses is not None else read_poses_csv(poses_csv) if poses_csv is not None else ds.poses
     idx = src.index()
     poses = src.subset([idx[n] for n in names])
     meta = ds.meta

@@ -572,8 +572,9 @@ def prepare_data(r: Runner, conf: PaperConfig, cache: Path, tables: list[str]) -
         tv(key, all_dir, names)
         data["rendered"][key] = {**info, "selection": sel, "orientation": pol}
         if key == conf.d4_default() and conf.recon_labels:
+            recon = cache / f"recon_{field_source(r, conf, cache, key)}"
             for k in conf.field_run_list():
-                sets[f"{k}rl"] = recon_labelled(conf, cache, k, cache / f"recon_{field_source(r, conf, cache, key)}")
+                sets[f"{k}rl"] = recon_labelled(cache, k, recon)
         if key == conf.d4_default() and conf.oracle:
             for variant in ("clean", "cam"):
                 tkey = f"D4true{variant}{conf.d4_tag()}"
@@ -602,7 +603,7 @@ def true_views(conf: PaperConfig, cache: Path, all_dir: Path, names: list[str], 
     labels (cached). ``clean``: noise-free truths area-resampled to the render size (what a perfect field gives);
     ``cam``: the frames the runs' camera would record there (``width × height``, drift, noise, JPEG; synth's
     defaults), with the runs' camera in ``dataset.json``."""
-    from nvsaug.dataset import read_dataset, write_dataset_files, write_image
+    from nvsaug.dataset import read_dataset, write_dataset_files, write_image, write_splits
     from nvsaug.files import staging_dir
     from nvsaug.metrics import resize
     from nvsaug.synth import render_true_views
@@ -628,18 +629,16 @@ def true_views(conf: PaperConfig, cache: Path, all_dir: Path, names: list[str], 
             for n, img in zip(names, imgs):
                 write_image(tmp / "images" / n, img if variant == "cam" else resize(img, ds.meta.camera.width,
                                                                                     ds.meta.camera.height))
-            from nvsaug.dataset import write_splits
-
             write_splits(tmp, train_val_split(names, conf.val_fraction, conf.seed))
             write_dataset_files(tmp, meta, poses)
 
     return _derived(cache, f"{key}_tv", ck, out, build)
 
 
-def recon_labelled(conf: PaperConfig, cache: Path, run: str, recon: Path) -> Path:
+def recon_labelled(cache: Path, run: str, recon: Path) -> Path:
     """``<run>rl_tv``: ``<run>_tv``'s registered frames and splits with the labels of ``recon``'s aligned poses
     (its ``dataset/poses.csv``; a merged recon names the frames ``<run>__<image>``); cached."""
-    from nvsaug.dataset import Poses, read_dataset, read_poses_csv, read_split, write_poses_csv
+    from nvsaug.dataset import Poses, read_dataset, read_poses_csv, read_split
 
     out = cache / f"{run}rl_tv"
     rec_csv = recon / "dataset" / "poses.csv"
@@ -652,12 +651,10 @@ def recon_labelled(conf: PaperConfig, cache: Path, run: str, recon: Path) -> Pat
         name_of = {n: (f"{run}__{n}" if f"{run}__{n}" in idx else n) for n in names}
         keep = [n for n, m in name_of.items() if m in idx]
         sub = rec.subset([idx[name_of[n]] for n in keep])
-        tmp_csv = cache / f".{run}rl_poses.csv"
-        write_poses_csv(tmp_csv, Poses(keep, sub.t_ns, sub.positions, sub.quats))
-        splits = {w: [n for n in read_split(cache / f"{run}_tv", w) if n in set(keep)] for w in ("train", "val")}
-        linked_dataset(cache / f"{run}_tv", out, images=keep, poses_csv=tmp_csv, splits=splits,
-                       stage="benchmark-recon-labels")
-        tmp_csv.unlink()
+        kept = set(keep)
+        splits = {w: [n for n in read_split(cache / f"{run}_tv", w) if n in kept] for w in ("train", "val")}
+        linked_dataset(cache / f"{run}_tv", out, images=keep, splits=splits, stage="benchmark-recon-labels",
+                       poses=Poses(keep, sub.t_ns, sub.positions, sub.quats))
 
     return _derived(cache, f"{run}rl_tv", ck, out, build)
 
