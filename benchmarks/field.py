@@ -67,7 +67,7 @@ CACHE = OUT / "field_cache"
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 FOX = DATA / "fox" / "transforms.json"
 CASES = ["throughput", "basin", "fox", "moved-basin", "moved-pillar", "moved-turbid", "moved-transients", "moved-daylight",
-         "seeds"]
+         "moved-basin-daylight", "seeds"]
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -521,6 +521,8 @@ MOVED_SCENES = {
     "moved-transients": dict(scene="basin", turbidity="clear", enhance="none", transients=True),
     # the pillar with the lamps off (a shallow daylight survey): a lamp model must not brighten what no lamp lights
     "moved-daylight": dict(scene="pillar", turbidity="clear", enhance="none", lamp=0.0),
+    # the basin with the lamps off: a second lamp-less case, held out from what the daylight pillar set
+    "moved-basin-daylight": dict(scene="basin", turbidity="clear", enhance="none", lamp=0.0),
 }
 #: the photometric choices of the 2026-12-17 defaults: RGB exposure gains and an 8-d appearance code
 _S12_GAINS = dict(water_medium=True, lamp=True, exposure_colour=True, appearance_dim=8)

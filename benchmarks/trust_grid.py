@@ -30,7 +30,7 @@ from types import SimpleNamespace
 import numpy as np
 
 OUT = Path(__file__).resolve().parent / "out"
-R_GRID = (1.5, 1.75, 2.0, 2.5)
+R_GRID = (1.5, 1.75, 2.0, 2.5, 3.0, 4.0, 6.0, 10.0)
 U_GRID = (0.2, 0.3)
 CUT = 0.5
 
