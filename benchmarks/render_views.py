@@ -2,7 +2,7 @@
 
 A timed subset of new poses is rendered in each mode; the time for the paper's 4,193-image D4 is
 extrapolated as ``startup + 4193 / (images/s of the render phase)``, where startup is the measured wall time
-outside the render phase (loading the field, starting workers / Ray). Target: the D4 in under 45 minutes.
+outside the render phase (loading the field, starting workers / Ray). Target: the D4 in under 20 minutes (≥ 3.5 images/s).
 
     PYOPENGL_PLATFORM=osmesa .venv/bin/python benchmarks/render_views.py [--field FIELD] [--subset 8]
 
@@ -29,7 +29,7 @@ from nvsaug.augment.render_views import RendererSpec, RenderViewsConfig, main  #
 from nvsaug.dataset import Poses, read_dataset, write_poses_csv  # noqa: E402
 
 D4_IMAGES = 4193
-TARGET_MIN = 45.0
+TARGET_MIN = 20.0
 
 
 def build_field(root: Path, iters: int) -> tuple[Path, Path]:
@@ -113,7 +113,7 @@ def main_cli() -> None:
     load = os.getloadavg()
     print(f"render-views, {args.size}x{args.size}, subset of {args.subset} poses, {os.cpu_count()} CPUs, "
           f"load average {load[0]:.1f} (field {'given' if args.field else f'trained {args.iters} it in {t_field:.0f} s'})")
-    hdr = f"{'mode':8s} {'samples':>7s} {'workers':>7s} {'img/s':>8s} {'startup s':>9s} {'D4 (4193) min':>14s} {'< 45 min':>8s}"
+    hdr = f"{'mode':8s} {'samples':>7s} {'workers':>7s} {'img/s':>8s} {'startup s':>9s} {'D4 (4193) min':>14s} {f'< {TARGET_MIN:g} min':>8s}"
     print(hdr)
     print("-" * len(hdr))
     for r in rows:

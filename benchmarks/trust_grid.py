@@ -33,6 +33,7 @@ OUT = Path(__file__).resolve().parent / "out"
 R_GRID = (1.5, 1.75, 2.0, 2.5, 3.0, 4.0, 6.0, 10.0)
 U_GRID = (0.2, 0.3)
 CUT = 0.5
+DEFAULT_KEY = "default"
 
 
 def grid_key(r: float, u: float) -> str:
@@ -40,13 +41,15 @@ def grid_key(r: float, u: float) -> str:
 
 
 def grid_trust(views, T_wc: np.ndarray, camera, out) -> dict[str, float]:
-    """``trust`` of one render under every (r, u_half) of the grid, the other trust parameters as ``views.conf``."""
+    """``trust`` of one render under every (r, u_half) of the grid (r fixed, whatever the field's lamp share), the
+    other trust parameters as ``views.conf``, and under ``views.conf`` itself (``DEFAULT_KEY``: the nearness limit
+    that follows the lamp share, :func:`nvsaug.render.trust.nearness_limit`)."""
     from nvsaug.render.trust import trust_score, view_trust
 
-    res = {}
+    res = {DEFAULT_KEY: view_trust(views, T_wc, camera, out)["trust"]}
     for r in R_GRID:
         v = copy.copy(views)
-        v.conf = replace(views.conf, max_distance_ratio=r)
+        v.conf = replace(views.conf, max_distance_ratio=r, lit_share=0.0)     # lit_share 0: every field at r
         s = view_trust(v, T_wc, camera, out)
         for u in U_GRID:
             res[grid_key(r, u)] = trust_score(s["unsupported"], s["observed"], replace(v.conf, unsupported_half=u))
@@ -115,15 +118,15 @@ def meets(pr: tuple, min_precision: float = 0.95, min_recall: float = 0.75) -> b
 
 
 def table(cases: list[dict]) -> dict:
-    keys = list(cases[0]["grid"])
-    res = {k: {c["case"]: precision_recall(c["grid"][k], c["psnr"]) for c in cases} for k in keys}
+    keys = list(dict.fromkeys(k for c in cases for k in c["grid"]))      # a case scored before a key lacks it
+    res = {k: {c["case"]: precision_recall(c["grid"][k], c["psnr"]) for c in cases if k in c["grid"]} for k in keys}
     print("\ntrust ≥ 0.5: precision / recall (%) per case\n")
     print("| config | " + " | ".join(c["case"] for c in cases) + " |")
     print("|---|" + "---|" * len(cases))
     for k, row in res.items():
         print(f"| {k} | " + " | ".join(
             ("–" if p is None else f"{100 * p:.0f}") + " / " + ("–" if r is None else f"{100 * r:.0f}")
-            for p, r, _ in row.values()) + " |")
+            for p, r, _ in (row.get(c["case"], (None, None, 0)) for c in cases)) + " |")
     return res
 
 
@@ -169,8 +172,12 @@ def main() -> None:
     cases += [c for f in a.cases_from for c in json.loads(f.read_text())["cases"]]
     if not cases:
         raise SystemExit("no scored views with a trust grid (--field FILE from field.py, or --paper NAME)")
+    from nvsaug.render.trust import TrustConfig
+
+    default = (DEFAULT_KEY if all(DEFAULT_KEY in c["grid"] for c in cases)   # cases scored before it: fixed r
+               else grid_key(TrustConfig().max_distance_ratio, TrustConfig().unsupported_half))
     for c in cases:
-        base = np.asarray(c["grid"].get(grid_key(1.5, 0.2), []), float)
+        base = np.asarray(c["grid"].get(default, []), float)
         if len(base) and c["source"] == "paper":
             print(f"{c['case']}: the default configuration reproduces trust within "
                   f"{np.max(np.abs(base - np.asarray(c['trust']))):.2e}")
@@ -183,7 +190,7 @@ def main() -> None:
           f"{[k for k, v in fit.items() if v] or 'none'}; of them, also on the held-out cases: "
           f"{[k for k, v in fit.items() if v and held[k]] or 'none'}")
     chosen = [k for k, v in fit.items() if v and held[k]]
-    pooled = {k: tiers(cases, k) for k in [grid_key(R_GRID[0], U_GRID[0])] + chosen}
+    pooled = {k: tiers([c for c in cases if k in c["grid"]], k) for k in [default] + chosen}
     path = atomic_write_json(a.out, {"cases": cases,
                                                         "at_cut": CUT, "table": res, "fit_on": a.fit,
                                                         "meets_fit": fit, "meets_held_out": held,

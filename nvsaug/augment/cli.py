@@ -32,7 +32,7 @@ def render_views(
     batch: int = typer.Option(4, "--batch", help="poses per task"),
     device: str = typer.Option("auto", "--device", help="field device: auto | cpu | cuda"),
     appearance: int = typer.Option(None, "--appearance", help="appearance embedding index (default: mean)"),
-    fine_samples: int = typer.Option(24, "--fine-samples", help="field: samples per ray (0 = the field's "
+    fine_samples: int = typer.Option(16, "--fine-samples", help="field: samples per ray (0 = the field's "
                                      "training value)"),
     coarse_stride: int = typer.Option(0, "--coarse-stride", help="field: one coarse ray per s×s pixels "
                                       "(0 = auto: 2 from 128 px up)"),

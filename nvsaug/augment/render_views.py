@@ -81,9 +81,10 @@ class RenderViewsConfig:
     spread_rel: float = 0.1               #: ρ: a pixel is sharp when depth_std ≤ ρ · depth
     depth_min_accumulation: float = 0.5   #: a_min: opaque enough to carry a depth
     appearance: int | None = None         #: appearance embedding index (None: the field's default)
-    #: field renders: samples per ray (None: the field's training value). 24 renders the demo field's held-out
-    #: views within 0.01 dB of 32 (0.3 % depth change) at 1.4× the speed (the D4 render budget)
-    fine_samples: int | None = 24
+    #: field renders: samples per ray (None: the field's training value). 16 renders the paper benchmark's D4 (both
+    #: kinds of run, 48 views against the true views) within 0.03 dB mean and 0.08 dB worst of 24, and 0.05 / 0.16 dB
+    #: of 32, at 1.3× the speed of 24 (the D4 render budget); 12 loses 0.09 / 0.24 dB against 32
+    fine_samples: int | None = 16
     coarse_stride: int | None = None      #: field renders: shared coarse pass s×s (None: the field's auto rule)
     workers: int = 1
     ray: str | None = None                #: None | "local" | "auto" | "ray://host:port" / "host:port"

@@ -32,11 +32,11 @@ class Thresholds:
 class FlagConfig:
     """Per-image flag rules (each flag in the report carries its rule and value)."""
 
-    min_trust: float = 0.3               # generated: per-image trust column below → low_trust, "likely below 20 dB":
-                                         #   of 912 scored views (benchmarks/trust_grid.py: field.py's six moved
-                                         #   cases, paper.py's D4 of both kinds), 4 of the 14 below 0.3 were
-                                         #   < 20 dB and 2 of the 867 at ≥ 0.5 (the former score flagged 15 below
-                                         #   0.15, 2 of them bad, on the same renders)
+    min_trust: float = 0.45              # generated: per-image trust column below → low_trust, "likely below 20 dB":
+                                         #   of 952 scored views (benchmarks/trust_grid.py: field.py's seven moved
+                                         #   cases, the pillar with two field seeds, paper.py's D4 of both kinds),
+                                         #   12 of the 19 below 0.45 were < 20 dB (none of the 4 below 0.35) and 2
+                                         #   of the 928 at ≥ 0.5
     unconfirmed_trust: float = 0.5       # generated: trust below this (and ≥ min_trust) is counted as unconfirmed,
                                          #   not flagged: what render-views --min-trust 0.5 leaves out
     min_confidence: float = 0.3          # generated: per-image confidence column below → low confidence

@@ -1,4 +1,5 @@
-"""JIT build of the fused C++/OpenMP hash-grid kernel (``csrc/hashgrid.cpp``).
+"""JIT build of the fused C++/OpenMP kernels: the hash-grid encoding and occupancy marching (``csrc/hashgrid.cpp``)
+and the gradient-free volume compositing (``csrc/composite.cpp``).
 
 Built once with :func:`torch.utils.cpp_extension.load` (ninja) into
 ``$NVSAUG_EXT_DIR`` or ``~/.cache/nvsaug/torch_ext/<torch version>/``; later imports reuse the cached
@@ -43,7 +44,8 @@ def load_hashgrid_ext(verbose: bool = False):
             from torch.utils.cpp_extension import load
 
             flags = ["-O3", "-fopenmp", "-march=native", "-ffp-contract=off"]
-            _EXT = load(name="nvsaug_hashgrid", sources=[str(CSRC / "hashgrid.cpp")], extra_cflags=flags,
+            sources = [str(CSRC / "hashgrid.cpp"), str(CSRC / "composite.cpp")]
+            _EXT = load(name="nvsaug_hashgrid", sources=sources, extra_cflags=flags,
                         extra_ldflags=["-fopenmp"], build_directory=str(ext_build_dir()), verbose=verbose)
         except Exception as e:  # noqa: BLE001 - any build failure means: fall back to torch
             _ERROR = f"{type(e).__name__}: {e}"

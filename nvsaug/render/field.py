@@ -109,6 +109,7 @@ def _bf16_params(lin: nn.Linear) -> tuple[torch.Tensor, torch.Tensor]:
 
 _ROW_BUCKET = 4096      # oneDNN builds a primitive per shape: bucketed row counts keep its cache warm
 _ROW_BLOCK = 16384      # rows per pass through all layers (hidden activations stay in cache: ≈ 3× here)
+COLOUR_MIN_WEIGHT = 1e-5  # renders: samples with a compositing weight at most this get no colour (Field.render_forward)
 
 
 def _onednn_chain(linears: list[nn.Linear], h: torch.Tensor) -> torch.Tensor:
@@ -287,6 +288,37 @@ class Field(nn.Module):
             inp = torch.cat([geo.reshape(n, K, -1), per_ray_in[r0:r1, None, :].expand(n, K, -1)], dim=-1)
             rgb[r0:r1] = torch.sigmoid(run_mlp(self.colour_mlp, inp.reshape(n * K, -1), mode).float()).reshape(n, K, 3)
         return sigma, rgb, delta
+
+    def render_forward(self, x: torch.Tensor, d: torch.Tensor, app: torch.Tensor, weights_of
+                       ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None] | None:
+        """:meth:`forward` for renders on the CPU without gradients, with the colour MLP run only where a sample
+        contributes: ``weights_of(σ)`` (R,K) gives the compositing weights, and samples with ``w ≤ COLOUR_MIN_WEIGHT``
+        keep colour 0 (their share of a pixel is at most K·1e-5, against 1/255 for one 8-bit step). None where this
+        path does not apply (gradients, another device: use :meth:`forward`)."""
+        mode = inference_mode(x.device, self.conf.inference_dtype, self.conf.train_dtype)
+        if mode not in ("onednn", "blocked"):
+            return None
+        R, K = x.shape[:2]
+        per_ray_in = torch.cat([sh_encode(d, self.sh_degree), app], dim=-1)
+        per_ray_in = per_ray_in.to(torch.bfloat16 if mode == "onednn" else torch.float32)
+        sigma = torch.empty(R, K, device=x.device)
+        geo = None
+        step = max(1, _ROW_BLOCK // K)
+        for r0 in range(0, R, step):
+            r1 = min(R, r0 + step)
+            sig, g = self.density_head(self.encode(x[r0:r1].reshape((r1 - r0) * K, 3)), mode)
+            if geo is None:
+                geo = torch.empty(R * K, g.shape[-1], dtype=g.dtype, device=x.device)
+            sigma[r0:r1] = sig.reshape(r1 - r0, K)
+            geo[r0 * K:r1 * K] = g
+        need = torch.nonzero((weights_of(sigma) > COLOUR_MIN_WEIGHT).reshape(-1)).squeeze(1)
+        rgb = torch.zeros(R * K, 3, device=x.device)
+        for a in range(0, need.numel(), _ROW_BLOCK):
+            idx = need[a:a + _ROW_BLOCK]
+            inp = torch.cat([geo[idx], per_ray_in[idx // K]], dim=-1)
+            rgb[idx] = torch.sigmoid(run_mlp(self.colour_mlp, inp, mode).float())
+        delta = None if self.lamp_head is None else self.lamp_logit(geo).reshape(R, K)
+        return sigma, rgb.reshape(R, K, 3), delta
 
     def exposure_gain(self, image_idx: torch.Tensor | None) -> torch.Tensor | None:
         """Per-ray gain ``exp(e_j)`` (R,3) of the rays' images, or None (no exposure model / no image)."""

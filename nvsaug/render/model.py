@@ -9,7 +9,8 @@ import torch
 from nvsaug.render.config import FieldConfig
 from nvsaug.render.field import Field
 from nvsaug.render.renderer import RayBundle, coarse_pass, render_rays
-from nvsaug.render.sampler import OccupancyGrid, block_directions, candidate_edges, pixel_blocks, shared_coarse
+from nvsaug.render.sampler import (OccupancyGrid, block_directions, candidate_edges, pixel_blocks, resample,
+                                   shared_coarse)
 from nvsaug.render.scene import SceneBox
 
 
@@ -65,7 +66,8 @@ class FieldModel(torch.nn.Module):
                      fine_samples: int | None = None) -> dict:
         """Full image (H,W) from camera-frame unit directions; returns tensors rgb/depth/acc/depth_std.
 
-        ``coarse_stride`` s > 1 runs the coarse pass once per s×s pixel block (see :mod:`nvsaug.render.sampler`);
+        ``coarse_stride`` s > 1 runs the coarse pass and the resampling once per s×s pixel block (see
+        :mod:`nvsaug.render.sampler`);
         ``fine_samples`` overrides ``conf.fine_samples``.
         """
         H, W = dirs_cam.shape[:2]
@@ -81,20 +83,25 @@ class FieldModel(torch.nn.Module):
             ob = centre_n[None].expand(db.shape[0], 3).contiguous()
             parts = [coarse_pass(self.field, self.grid, ob[s:s + chunk], db[s:s + chunk], self.edges, c.termination_T)
                      for s in range(0, db.shape[0], chunk)]
-            shared = shared_coarse(torch.cat([p[0] for p in parts]), torch.cat([p[1] for p in parts]), hb, wb)
+            w_b, m_b = shared_coarse(torch.cat([p[0] for p in parts]), torch.cat([p[1] for p in parts]), hb, wb)
+            # rendering resamples deterministically, so every pixel of a block draws the same intervals from the
+            # block's shared weights: resample once per block (s² fewer rows, and no per-pixel copy of the weights)
+            k = fine_samples or c.fine_samples
+            iv = [resample(self.edges, w_b[s:s + chunk], m_b[s:s + chunk], k, None) for s in range(0, w_b.shape[0], chunk)]
+            shared = (torch.cat([t[0] for t in iv]), torch.cat([t[1] for t in iv]))
             block_of = pixel_blocks(H, W, coarse_stride, d.device)
         outs = {k: [] for k in ("rgb", "depth", "acc", "depth_std")}
         gain = self.gain_for(image_idx)
         for s in range(0, d.shape[0], chunk):
             n = min(chunk, d.shape[0] - s)
             app = self.appearance_for(image_idx, n)
-            coarse = None
+            intervals = None
             if shared is not None:
                 b = block_of[s:s + n]
-                coarse = (shared[0][b], shared[1][b])
+                intervals = (shared[0][b], shared[1][b])
             r = render_rays(self.field, self.grid, RayBundle(o[s:s + n].contiguous(), d[s:s + n], zs[s:s + n], None),
                             self.edges, self.box.scale, fine_samples or c.fine_samples, c.termination_T, None, app,
-                            coarse, gain)
+                            gain=gain, intervals=intervals, image=True)
             for k in outs:
                 outs[k].append(r[k])
         return {k: torch.cat(v).reshape(H, W, -1).squeeze(-1) for k, v in outs.items()}

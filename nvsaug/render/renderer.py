@@ -71,6 +71,43 @@ def composite(sigma, rgb, t0, t1, scale, medium=None, background=None, lamp=None
     return out, w, acc, s_mid
 
 
+def interval_weights(sigma: torch.Tensor, dt: torch.Tensor) -> torch.Tensor:
+    """``w_i = T_i (1 − e^{−σ_i Δt_i})``, ``T_i = e^{−Σ_{j<i} σ_j Δt_j}`` (R,K) for normalised interval lengths."""
+    sd = sigma * dt
+    logT = torch.cumsum(sd, dim=1)
+    return torch.exp(sd - logT) * -torch.expm1(-sd)
+
+
+def fused_composite_ext(field: Field, sigma: torch.Tensor):
+    """The compiled module when :func:`composite_fused` can replace :func:`composite` here (CPU, no gradients,
+    float32), else None (training, CUDA, no compiler: the torch path)."""
+    if torch.is_grad_enabled() or sigma.device.type != "cpu" or sigma.dtype != torch.float32:
+        return None
+    ext = field.grid._ext if field.grid.fused_active else None
+    return ext if ext is not None and hasattr(ext, "composite") else None
+
+
+def composite_fused(ext, field: Field, sigma, rgb, t0, t1, scale, z_scale, lamp_logit, gain):
+    """:func:`composite`, the exposure ``gain`` and render_rays' depth statistics in one C++ pass per ray
+    (``csrc/composite.cpp``, no gradients, no per-sample weights): rgb (R,3), acc, depth, depth_std (R,)."""
+    sp = torch.nn.functional.softplus
+    empty = torch.empty(0)
+    med = field.medium()
+    medium = empty if med is None else torch.cat([m.detach().float().reshape(3) for m in med])
+    bg = torch.sigmoid(field.background.detach().float())
+    lamp = empty
+    if field.lamp is not None:
+        L = field.lamp
+        knots = torch.cat([torch.ones(1), sp(L.spot_knots.detach().float())])
+        lamp = torch.cat([sp(L.ambient.detach().float()), sp(L.power.detach().float()), knots,
+                          L.ref_m.detach().float().reshape(1), torch.tensor([L.inv_gamma], dtype=torch.float32)])
+    g = empty if gain is None else gain.detach().float().reshape(-1, 3).contiguous()
+    ll = empty if lamp_logit is None else lamp_logit.float().contiguous()
+    out, acc, depth, std = ext.composite(sigma.contiguous(), rgb.contiguous(), t0.contiguous(), t1.contiguous(),
+                                         z_scale.float().contiguous(), float(scale), medium, bg, lamp, ll, g)
+    return out, acc, depth, std
+
+
 def coarse_pass(field: Field, grid: OccupancyGrid, origins: torch.Tensor, dirs: torch.Tensor, edges: torch.Tensor,
                 termination_T: float) -> tuple[torch.Tensor, torch.Tensor]:
     """Coarse weights and mask (R,S) of the candidate bins (:func:`nvsaug.render.sampler.coarse_weights`)."""
@@ -81,29 +118,47 @@ def coarse_pass(field: Field, grid: OccupancyGrid, origins: torch.Tensor, dirs: 
 def render_rays(field: Field, grid: OccupancyGrid, rays: RayBundle, edges: torch.Tensor, scale: float,
                 fine_samples: int, termination_T: float, gen: torch.Generator | None = None,
                 app: torch.Tensor | None = None,
-                coarse: tuple[torch.Tensor, torch.Tensor] | None = None, gain: torch.Tensor | None = None) -> dict:
+                coarse: tuple[torch.Tensor, torch.Tensor] | None = None, gain: torch.Tensor | None = None,
+                intervals: tuple[torch.Tensor, torch.Tensor] | None = None, image: bool = False) -> dict:
     """Render a bundle: coarse pass (no grad) → resampled intervals → field → composite.
 
     ``app`` (R,A) overrides the per-ray appearance codes (else ``field.appearance(rays.image_idx)``).
     ``gen`` jitters the resampling (training); ``None`` = deterministic midpoints (rendering).
     ``coarse`` = precomputed (weights, mask) (R,S) to resample from (shared coarse pass of an image).
     ``gain`` (R,3) or (1,3) overrides the per-ray exposure (else ``field.exposure_gain(rays.image_idx)``; none without
-    an image).
+    an image). ``intervals`` = precomputed (t_start, t_end) (R,K) skip the coarse pass and the resampling.
+    ``image``: a render of pixels only (rgb, acc, depth, depth_std): on the CPU without gradients the colour MLP runs
+    where a sample contributes (:meth:`Field.render_forward`) and the composite in C++ (:func:`composite_fused`);
+    ``weights`` is then None.
     """
-    if coarse is None:
-        coarse = coarse_pass(field, grid, rays.origins, rays.dirs, edges, termination_T)
-    w_c, mask = coarse
-    t0, t1 = resample(edges, w_c, mask, fine_samples, gen)
+    n_coarse = 0
+    if intervals is not None:
+        t0, t1 = intervals
+    else:
+        if coarse is None:
+            coarse = coarse_pass(field, grid, rays.origins, rays.dirs, edges, termination_T)
+        w_c, mask = coarse
+        n_coarse = int(mask.sum())
+        t0, t1 = resample(edges, w_c, mask, fine_samples, gen)
     tm = 0.5 * (t0 + t1)
     R, K = tm.shape
     x = rays.origins[:, None, :] + rays.dirs[:, None, :] * tm[..., None]
     if app is None:
         app = field.appearance_code(rays.image_idx, R, x.device)
-    sigma, rgb, lamp_logit = field(x, rays.dirs, app)
-    out, w, acc, s_mid = composite(sigma, rgb, t0, t1, scale, field.medium(), field.background, field.lamp,
-                                   rays.z_scale, lamp_logit)
+    ext = fused_composite_ext(field, tm) if image else None
+    fwd = None
+    if ext is not None:
+        dt = t1 - t0                                   # σ is per normalised unit
+        fwd = field.render_forward(x, rays.dirs, app, lambda sig: interval_weights(sig, dt))
+    sigma, rgb, lamp_logit = fwd if fwd is not None else field(x, rays.dirs, app)
     if gain is None:
         gain = field.exposure_gain(rays.image_idx)
+    if ext is not None:
+        out, acc, depth, std = composite_fused(ext, field, sigma, rgb, t0, t1, scale, rays.z_scale, lamp_logit, gain)
+        return {"rgb": out, "acc": acc, "depth": depth, "depth_std": std, "weights": None, "t0": t0, "t1": t1,
+                "n_coarse": n_coarse, "n_fine": R * K, "lamp_logit": lamp_logit}
+    out, w, acc, s_mid = composite(sigma, rgb, t0, t1, scale, field.medium(), field.background, field.lamp,
+                                   rays.z_scale, lamp_logit)
     if gain is not None:
         out = out * gain
     z = rays.z_scale[:, None] * s_mid
@@ -112,6 +167,6 @@ def render_rays(field: Field, grid: OccupancyGrid, rays: RayBundle, edges: torch
     var = (w * (z - depth[:, None]) ** 2).sum(1) / accc
     return {"rgb": out, "acc": acc, "depth": depth, "depth_std": var.clamp_min(0).sqrt(), "weights": w,
             "t0": t0, "t1": t1,
-            "n_coarse": int(mask.sum()), "n_fine": R * K,
+            "n_coarse": n_coarse, "n_fine": R * K,
             "lamp_logit": lamp_logit}
 

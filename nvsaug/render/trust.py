@@ -12,8 +12,13 @@ Cues of one render (depth ``d`` along the optical axis, accumulation ``a``, dept
   floater is not seen), from within ``θ_max`` of the judged ray (``∠(X − c, X − c_j) ≤ θ_max``). Its *nearness*
   ``ρ`` is the ``min_views``-th smallest range ratio ``‖X − c_j‖ / ‖X − c‖`` over the views that saw it (∞ when
   fewer did), and its unconfirmed weight is ``w = clip((ρ − 1)/(r − 1), 0, 1)``: 0 when two training views were at
-  least as near, 1 when the judged view is ``r``× (2.5) nearer than the second-nearest of them or they did not see
-  it. The ranges are counted in pixel footprints when the render is coarser than the training frames: ρ is multiplied
+  least as near, 1 when the judged view is ``r``× nearer than the second-nearest of them or they did not see
+  it. The nearness limit ``r`` depends on the field's learned lamp share ``m`` (the mean over the channels of
+  ``b/(a+b)``, :mod:`nvsaug.render.lamp`; a field without a lamp model counts as lit): a nearer view of a lamp-lit
+  surface is brighter than any training view saw it, by ``≈ m(ρ² − 1)`` of its light, while without a lamp it only
+  needs finer detail. So ``r = r_lit`` (4) for ``m ≥ m_lit`` (0.45; the lit fields here learn 0.50–0.52), and below
+  it the ratio at which the unseen light equals the lit case's, ``√(1 + (r_lit² − 1)·m_lit/m)``, capped at
+  ``r_unlit`` (6), the detail limit. The ranges are counted in pixel footprints when the render is coarser than the training frames: ρ is multiplied
   by ``min(1, f / f_train)`` (``f = √(f_x f_y)`` in pixels of the judged render, ``f_train`` of the frames), since a
   pixel of the judged view covers ``‖X − c‖ / f`` and one of view j ``‖X − c_j‖ / f_train``; a nearer view rendered
   at a coarser size needs no finer detail than the frames recorded (a render finer than the frames counts as at
@@ -38,9 +43,11 @@ Cues of one render (depth ``d`` along the optical axis, accumulation ``a``, dept
   the image is unconfirmed surface, 0.25 at 0.4; never flat, so bad views stay ranked too. ``r`` and ``u_half`` were
   chosen so that one cut, ``trust ≥ 0.5``, keeps ≥ 95 % good views (≥ 20 dB against true renders) and ≥ 75 % of
   the good views (benchmarks/trust_grid.py, numbers in docs/results.md). On benchmarks/field.py's moved pillar (two
-  field seeds; the fit) r = 1.5 kept 100 % good views but only 65–68 % of them, r = 2.5 keeps 97 % and 78–81 %.
-  Held out: the paper benchmark's D4 of both kinds (672 renders at 96²) and the turbid and basin moved cases, 100 %
-  and 100 %. A larger ``u_half`` (0.3) keeps more pillar views but lets all 9 bad D4 views of the aimed run pass. The factor ``o / o_min``
+  field seeds; the fit) r = 2.5 kept 97 % good views but only 78–81 % of them, r_lit = 4 keeps 97 % and 95 %; r = 6
+  keeps 95 % and r = 10 92–95 % (the light a nearer view needs and the runs never saw). With ``r_lit`` alone the pillar
+  with the lamps off kept 75 % of its views (all of them good), with ``r_unlit`` 82 %. Held out: the paper
+  benchmark's D4 of both kinds (672 renders at 96²), the turbid, basin, transients and lamp-less basin moved cases,
+  100 % and 100 %. A larger ``u_half`` (0.3) keeps more pillar views but lets all 9 bad D4 views of the aimed run pass. The factor ``o / o_min``
   (``o_min`` = 0.1) scales down a view that sees almost nothing the training views saw, e.g. open water that no
   training view looked into: an empty render there cannot be confirmed. Transparent pixels do not enter ``u``:
   unobserved water renders as medium colour and is right there (basin: 20–30 % of the pixels of good moved views,
@@ -73,10 +80,17 @@ class TrustConfig:
     min_accumulation: float = 0.5    #: a_min: a pixel carries a surface
     spread_rel: float = 0.1          #: ρ of ``confidence``
     occlusion_tol: float = 0.12      #: τ: relative depth tolerance of the on-the-surface test
-    # r of the unconfirmed weight w = clip((ρ − 1)/(r − 1), 0, 1), chosen with u_half by benchmarks/trust_grid.py
-    # (module doc): at trust ≥ 0.5 on the moved pillar (40 views, 3 below 20 dB, two field seeds), precision / recall
-    # with u_half 0.2: r 1.5 100 / 65–68 %, r 1.75 96 / 70–73 %, r 2 96–97 / 73–76 %, r 2.5 97 / 78–81 %
-    max_distance_ratio: float = 2.5
+    # r_lit, the nearness limit of a lamp-lit field in the unconfirmed weight w = clip((ρ − 1)/(r − 1), 0, 1), chosen
+    # with u_half by benchmarks/trust_grid.py (module doc): at trust ≥ 0.5 on the moved pillar (40 views, 3 below
+    # 20 dB), precision / recall with u_half 0.2: r 1.5 100 / 68 %, r 2.5 97 / 78 %, r 3 97 / 86 %, r 4 97 / 95 %,
+    # r 6 95 / 97 %, r 10 95 / 97 %
+    max_distance_ratio: float = 4.0
+    #: r_unlit: the nearness limit without a lamp (detail only). The lit pillar holds 95 % precision up to r = 6 with
+    #: its light error added, so detail alone is safe there; on the lamp-less pillar (no view below 20 dB) recall is
+    #: 75 % at r 4, 82 % at 6, 85 % at 10
+    unlit_distance_ratio: float = 6.0
+    #: m_lit: a field whose learned lamp share is at least this counts as lamp-lit (r = r_lit)
+    lit_share: float = 0.45
     max_angle_deg: float = 40.0      #: θ_max
     min_views: int = 2
     min_opaque: float = 0.5          #: support's denominator is at least this share of the sampled pixels
@@ -101,6 +115,24 @@ def image_confidence(out, min_accumulation: float = 0.5, spread_rel: float = 0.1
             "neg_depth_spread": -spread if np.isfinite(spread) else float("nan")}
 
 
+def nearness_limit(conf: TrustConfig, lamp_share: float | None) -> float:
+    """``r`` for a field with learned lamp share ``m`` (module doc): ``r_lit`` when ``m ≥ m_lit`` or unknown (None),
+    else ``min(r_unlit, √(1 + (r_lit² − 1)·m_lit/m))``, never below ``r_lit``."""
+    r = conf.max_distance_ratio
+    if lamp_share is None or not np.isfinite(lamp_share) or lamp_share >= conf.lit_share:
+        return r
+    light = np.sqrt(1.0 + (r * r - 1.0) * conf.lit_share / max(float(lamp_share), 1e-9))
+    return float(max(r, min(conf.unlit_distance_ratio, light)))
+
+
+def lamp_share(renderer) -> float | None:
+    """The learned lamp share ``b/(a+b)`` of a field renderer (mean over the channels), or None (no lamp model)."""
+    lamp = getattr(getattr(getattr(renderer, "model", None), "field", None), "lamp", None)
+    if lamp is None:
+        return None
+    return float(np.mean(lamp.summary()["lamp_share"]))
+
+
 def _focal_px(camera: Camera) -> float:
     """``√(f_x f_y)``: a camera's focal length in pixels, the angular size of its pixel (footprint scale)."""
     return float(np.sqrt(camera.fx * camera.fy))
@@ -121,11 +153,16 @@ class TrainingViews:
         self.conf = conf
         #: f_train: the focal length (px) of the frames the field was trained at (default: ``camera``'s)
         self.focal_px = _focal_px(train_camera or camera)
+        #: the field's learned lamp share (None: no lamp model), which sets the nearness limit (:func:`nearness_limit`)
+        self.lamp_share = lamp_share(renderer)
         w = min(conf.train_width, camera.width)
         h = max(1, int(round(camera.height * w / camera.width)))
         self.camera = camera.scaled(w, h)
         T_wc = np.asarray(T_wc, np.float64).reshape(-1, 4, 4)
         self.T_wc = T_wc[np.unique(np.linspace(0, len(T_wc) - 1, min(len(T_wc), conf.max_views)).round().astype(int))]
+        R = self.T_wc[:, :3, :3]
+        self._R_rows = R.transpose(1, 0, 2).reshape(3, -1)                            # [j, 3n + i] = R_n[j, i]
+        self._C_rows = np.einsum("nj,nji->ni", self.T_wc[:, :3, 3], R)                # c_n·R_n
         depths = []
         for T in self.T_wc:
             r = renderer.render(T, self.camera)
@@ -141,9 +178,10 @@ class TrainingViews:
         and whether they lie on the surface it saw there (``|z − D| ≤ τ·D``): not behind it (occluded) and not in
         front of it (in the free space that view saw through, where a floater or a haze blob of a render sits)."""
         cam = self.camera
-        R = self.T_wc[:, :3, :3]
         C = self.T_wc[:, :3, 3]
-        xc = np.einsum("nji,npj->npi", R, X[None, :, :] - C[:, None, :])        # Rᵀ(X − c_j): (N,P,3)
+        N = len(C)
+        # Rᵀ(X − c_j) = X·R_j − c_j·R_j for row vectors, as one (P,3)·(3,3N) product: (N,P,3)
+        xc = (X @ self._R_rows).reshape(len(X), N, 3).transpose(1, 0, 2) - self._C_rows[:, None, :]
         z = xc[..., 2]
         with np.errstate(divide="ignore", invalid="ignore"):
             zs = np.where(z > 1e-3, z, 1.0)
@@ -170,7 +208,7 @@ class TrainingViews:
         r_new = np.linalg.norm(X - c_new, axis=-1)                                # (P,)
         to_j = X[None] - C[:, None]                                               # (N,P,3)
         r_j = np.linalg.norm(to_j, axis=-1)
-        cosang = np.einsum("npi,pi->np", to_j, X - c_new) / np.maximum(r_j * r_new[None], 1e-12)
+        cosang = (to_j * (X - c_new)[None]).sum(-1) / np.maximum(r_j * r_new[None], 1e-12)
         seen = visible & (cosang >= np.cos(np.radians(conf.max_angle_deg)))
         ratio = np.where(seen, r_j / np.maximum(r_new, 1e-9)[None], np.inf)
         return np.partition(ratio, k - 1, axis=0)[k - 1]
@@ -181,10 +219,10 @@ class TrainingViews:
         return min(1.0, _focal_px(camera) / self.focal_px)
 
     def unconfirmed(self, X: np.ndarray, c_new: np.ndarray, footprint_scale: float = 1.0) -> np.ndarray:
-        """Weight ``w = clip((s·ρ − 1)/(r − 1), 0, 1)`` (``r`` = ``max_distance_ratio``, ``s`` =
+        """Weight ``w = clip((s·ρ − 1)/(r − 1), 0, 1)`` (``r`` = :func:`nearness_limit`, ``s`` =
         ``footprint_scale``) of each surface point: 0 when ``min_views`` training views saw it with pixels as fine as
         the judged view's, 1 when it needs ``r``× finer ones than they had or fewer saw it."""
-        r = self.conf.max_distance_ratio
+        r = nearness_limit(self.conf, self.lamp_share)
         rho = self.nearness(X, c_new) * footprint_scale
         return np.where(np.isfinite(rho), np.clip((rho - 1.0) / (r - 1.0), 0.0, 1.0), 1.0)
 

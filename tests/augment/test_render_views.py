@@ -72,14 +72,14 @@ def test_field_render_dataset_validates(baseline, toy_field, field_poses):
     trust = np.array(extra["trust"], float)
     assert np.all((trust >= 0) & (trust <= 1))
     T3 = ds.poses.matrices()[3]
-    o3 = r.render(T3, r.camera.scaled(W, H), fine_samples=24)
+    o3 = r.render(T3, r.camera.scaled(W, H), fine_samples=RenderViewsConfig().fine_samples)
     t3 = r.trust(T3, r.camera.scaled(W, H), o3)
     assert trust[3] == pytest.approx(t3["trust"], abs=0.05)
     floater = np.array(extra["floater"], float)                         # near ∧ unsupported share, in [0, 1]
     assert np.all((floater >= 0) & (floater <= 1)) and floater[3] == pytest.approx(t3["floater"], abs=0.05)
     # the stored depth is the field's depth in mm where opaque (rendered with render-views' settings)
     rc = RenderViewsConfig(width=W, height=H)
-    assert prov["render"]["fine_samples"] == rc.fine_samples == 24
+    assert prov["render"]["fine_samples"] == rc.fine_samples == 16
     out = r.render(ds.poses.matrices()[3], cam, fine_samples=rc.fine_samples, coarse_stride=rc.coarse_stride)
     d = cv2.imread(str(baseline / "depth" / "000003.png"), cv2.IMREAD_UNCHANGED)
     assert d.dtype == np.uint16 and d.shape == (H, W)

@@ -128,9 +128,14 @@ def test_trust_low_for_unobserved_view(tiny_field):
     assert t_near["unsupported"] < t_away["unsupported"] - 0.2
 
 
-def _wall_views():
+#: the wall tests below count nearness against this limit (the formula, whatever the default r)
+WALL_R = 2.5
+
+
+def _wall_views(lamp_share: float | None = None):
     """A wall 2 m ahead of three training views 10 cm apart (64×48, f 50 px): (the wall renderer class, their
-    camera, their poses, their TrainingViews)."""
+    camera, their poses, their TrainingViews with nearness limit ``WALL_R`` for a lit field). ``lamp_share``: the
+    renderer carries a field whose learned lamp share is this (None: no lamp model)."""
     from types import SimpleNamespace
 
     from nvsaug.dataset import Camera
@@ -144,7 +149,11 @@ def _wall_views():
     cam = Camera(64, 48, 50.0, 50.0, 31.5, 23.5)
     T = np.stack([np.eye(4)] * 3)
     T[:, 0, 3] = [-0.1, 0.0, 0.1]
-    return Wall, cam, T, TrainingViews(Wall(), T, cam, TrustConfig())
+    renderer = Wall()
+    if lamp_share is not None:
+        lamp = SimpleNamespace(summary=lambda: {"lamp_share": [lamp_share] * 3})
+        renderer.model = SimpleNamespace(field=SimpleNamespace(lamp=lamp))
+    return Wall, cam, T, TrainingViews(renderer, T, cam, TrustConfig(max_distance_ratio=WALL_R))
 
 
 def test_trust_of_exact_renders_keeps_the_seen_wall_and_rejects_blank_unseen_and_near_views():
@@ -172,7 +181,7 @@ def test_trust_of_exact_renders_keeps_the_seen_wall_and_rejects_blank_unseen_and
     near = view_trust(views, close, cam, Wall().render(close, cam))
     assert near["unsupported"] > 0.95 and near["trust"] < 0.05, near
     # graded nearness: 1.6 m from the wall, 1.25× nearer than the views on the axis (less off it), a surface point
-    # weighs at most w = (1.25 − 1)/(r − 1) = 1/6 as unconfirmed (r = 2.5): 0.11 < u ≤ 1/6, trust ≥ 2^(−(1/6)/0.2)
+    # weighs at most w = (1.25 − 1)/(r − 1) = 1/6 as unconfirmed (r = WALL_R = 2.5): 0.11 < u ≤ 1/6, trust ≥ 2^(−(1/6)/0.2)
     closer = np.eye(4)
     closer[2, 3] = 0.4
     half = view_trust(views, closer, cam, Wall().render(closer, cam))
@@ -188,7 +197,7 @@ def test_trust_of_exact_renders_keeps_the_seen_wall_and_rejects_blank_unseen_and
             wall = x < -0.7
             return SimpleNamespace(depth=np.where(wall, 2.0, 0.0), accumulation=wall.astype(float))
 
-    strip_views = TrainingViews(Strip(), T, cam, TrustConfig())
+    strip_views = TrainingViews(Strip(), T, cam, TrustConfig(max_distance_ratio=WALL_R))
     strip = view_trust(strip_views, judged, cam, Strip().render(judged, cam))
     assert 0.15 < strip["opaque_share"] < 0.25 and strip["support"] < 0.5, strip
     assert strip["observed"] > 0.95 and strip["trust"] == pytest.approx(1.0, abs=0.02), strip
@@ -221,8 +230,37 @@ def test_trust_counts_nearness_in_pixel_footprints_of_the_render():
     assert views.footprint_scale(frames.scaled(128, 96)) == 1.0
     assert judged(frames.scaled(128, 96), near_training)["trust"] == pytest.approx(1.0, abs=0.02)
     # the frames the field was trained at set the scale, not the camera the views are rendered with
-    coarse_field = TrainingViews(Wall(), T, frames, TrustConfig(), train_camera=frames.scaled(16, 12))
+    coarse_field = TrainingViews(Wall(), T, frames, TrustConfig(max_distance_ratio=WALL_R),
+                                 train_camera=frames.scaled(16, 12))
     assert coarse_field.footprint_scale(frames.scaled(16, 12)) == 1.0
+
+
+def test_nearness_limit_follows_the_learned_lamp_share():
+    """A lamp-lit field (or one without a lamp model) is judged with r_lit; with a weaker lamp the unseen light of a
+    nearer view is smaller, so the limit grows as √(1 + (r_lit² − 1)·m_lit/m), up to r_unlit without a lamp. The
+    same view 4× nearer to the wall than the training views is then partly confirmed instead of not at all."""
+    from nvsaug.render.trust import TrustConfig, nearness_limit, view_trust
+
+    conf = TrustConfig()
+    r, r_unlit, m_lit = conf.max_distance_ratio, conf.unlit_distance_ratio, conf.lit_share
+    assert r_unlit > r
+    assert nearness_limit(conf, None) == r and nearness_limit(conf, m_lit) == r and nearness_limit(conf, 0.9) == r
+    assert nearness_limit(conf, 0.0) == r_unlit and nearness_limit(conf, 0.02) == r_unlit
+    m = 0.3
+    assert nearness_limit(conf, m) == pytest.approx(min(r_unlit, np.sqrt(1 + (r * r - 1) * m_lit / m)))
+    limits = [nearness_limit(conf, x) for x in (0.44, 0.3, 0.2, 0.1, 0.05)]
+    assert all(a <= b for a, b in zip(limits, limits[1:])) and r < limits[1] < r_unlit
+
+    close = np.eye(4)
+    close[2, 3] = 1.5                                                  # 0.5 m from the wall, the views 2 m
+    u = {}
+    for share in (None, 0.5, 0.02):
+        Wall, cam, T, views = _wall_views(share)
+        assert views.lamp_share == share
+        u[share] = view_trust(views, close, cam, Wall().render(close, cam))["unsupported"]
+    assert u[None] == u[0.5] > 0.95                                    # lit: (ρ − 1)/(r − 1) ≥ 1 nearly everywhere
+    # unlit: r = r_unlit caps the wall test's r: w ≈ (4 − 1)/(r_unlit − 1) on the axis and less off it
+    assert 0.3 < u[0.02] <= min(1.0, 3.0 / (r_unlit - 1.0)) + 1e-9, u
 
 
 def test_trust_support_needs_the_surface_a_training_view_saw():
