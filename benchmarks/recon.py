@@ -19,6 +19,9 @@ Cases
                            (synth --overlay) through a barrel lens (synth --lens barrel: k1 −0.30), whose
                            calibration is given only as a ROS camera_info YAML (plumb_bob); SIFT on frames downscaled
                            to 1600 px (``ReconConfig.max_image_size``), the overlay masked as detected by ingest
+    basin-720-220          a 1280x720 run of 220 frames (44 s at 5 Hz), the size of a real pool sequence (target:
+                           ≤ 6 min on 2 cores), recon defaults
+    basin-720-220-small    the same frames, SIFT on frames downscaled to 960 px with 4,096 features
     basin-fisheye-auto     the same frames without a calibration: ingest --intrinsics auto, recon --intrinsics auto
                            --camera-model OPENCV_FISHEYE (k1..k4 estimated in bundle adjustment)
     fox                    the real instant-ngp fox images (50 present of 67 listed), aligned to the
@@ -61,7 +64,10 @@ OUT = ROOT / "out"
 FOX = ROOT.parent.parent / "shared" / "data" / "fox" / "transforms.json"
 CASES = ["basin-clear", "basin-clear-60s", "basin-clear-540", "basin-clear-2000", "basin-clear-540-global",
          "basin-clear-2000-global", "basin-overlay", "basin-overlay-nomask", "basin-sea", "basin-sea+clahe",
-         "basin-sea+grayworld", "basin-fisheye", "basin-fisheye-auto", "basin-1080-overlay-barrel", "fox"]
+         "basin-sea+grayworld", "basin-fisheye", "basin-fisheye-auto", "basin-1080-overlay-barrel", "basin-720-220",
+         "basin-720-220-small", "fox"]
+#: recon settings of the 720p cases besides the defaults (SIFT on the full 1280×720 frames, 8,192 features)
+SMALL_720 = dict(max_image_size=960, max_num_features=4096)
 SEED_CASES = {"sea-forward": "basin", "sea-forward-pillar": "pillar", "sea-forward-fx1.5": "basin"}
 
 
@@ -159,16 +165,19 @@ def run_case(name: str, threads: int, keep: bool) -> dict:
         fisheye = "fisheye" in name
         auto = name.endswith("-auto")
         seconds = {"-60s": 60.0, "-540": 108.0, "-2000": 400.0}.get(base[base.rfind("-"):], 20.0)
+        seconds = 44.0 if "-720-220" in name else seconds          # 220 frames at 5 Hz
         ds, truth = synth_dataset(turb, seconds=seconds,
                                   overlay="overlay" in name, mask="none" if name.endswith("-nomask") else "auto",
                                   lens="fisheye" if fisheye else "barrel" if barrel else "none",
                                   intrinsics="auto" if auto else "true",
-                                  size=(1920, 1080) if "-1080" in name else (320, 240))
+                                  size=(1920, 1080) if "-1080" in name else (1280, 720) if "-720" in name
+                                  else (320, 240))
         extra["synth_ingest_s"] = round(time.perf_counter() - t0, 1)
         enh = name.split("+")[1] if "+" in name else "none"
         lens_opts = dict(intrinsics="auto", camera_model="OPENCV_FISHEYE") if auto else {}
         conf = ReconConfig(matcher="sequential", enhance=enh, num_threads=threads,
-                           mapper="global" if name.endswith("-global") else "incremental", **lens_opts)
+                           mapper="global" if name.endswith("-global") else "incremental", **lens_opts,
+                           **(SMALL_720 if name.endswith("-720-220-small") else {}))
     out = OUT / "recon_runs" / name
     if out.exists() and not keep:
         shutil.rmtree(out)
