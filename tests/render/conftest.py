@@ -1,8 +1,23 @@
 """Shared fixtures of the render tests: a tiny analytic scene and a tiny field trained on it once."""
 
+import shutil
+
 import pytest
 
 from nvsaug.render.config import preset
+
+
+@pytest.fixture(scope="session")
+def ext():
+    """The compiled kernels (hash grid, march, composite); skipped without a C++ compiler, failed if one exists."""
+    from nvsaug.render._ext import build_error, load_hashgrid_ext
+
+    e = load_hashgrid_ext()
+    if e is None:
+        if shutil.which("c++") is None and shutil.which("g++") is None:
+            pytest.skip(f"no C++ compiler: fused kernel not built ({build_error()})")
+        pytest.fail(f"a compiler exists but the fused kernel did not build: {build_error()}")
+    return e
 
 # the toy scene is in air and lit evenly: no water medium and no camera lamp (their own tests opt in)
 TINY = dict(water_medium=False, lamp=False, levels=4, log2_table_size=12, base_resolution=8, max_resolution=96, hidden_dim=32, colour_hidden_dim=32,

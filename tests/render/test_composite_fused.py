@@ -1,25 +1,12 @@
 """The C++ composite of renders (``csrc/composite.cpp``) against the torch composite it replaces without gradients:
 water or clear, with and without the lamp and its per-point shares, one or per-ray exposure gains."""
 
-import shutil
-
 import pytest
 import torch
 
-from nvsaug.render._ext import build_error, load_hashgrid_ext
 from nvsaug.render.field import Field
 from nvsaug.render.renderer import composite, composite_fused, fused_composite_ext
 from tests.render.conftest import tiny_conf
-
-
-@pytest.fixture(scope="module")
-def ext():
-    e = load_hashgrid_ext()
-    if e is None:
-        if shutil.which("c++") is None and shutil.which("g++") is None:
-            pytest.skip(f"no C++ compiler: fused kernel not built ({build_error()})")
-        pytest.fail(f"a compiler exists but the fused kernel did not build: {build_error()}")
-    return e
 
 
 def _rays(R=300, K=24, seed=0):

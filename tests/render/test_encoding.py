@@ -1,23 +1,10 @@
 """Fused C++ hash-grid kernel vs the pure-torch reference: values, table gradients, contraction, march."""
 
-import shutil
-
 import pytest
 import torch
 
-from nvsaug.render._ext import build_error, load_hashgrid_ext
 from nvsaug.render.encoding import HashGrid, hash_encode_fused, hash_encode_torch, level_resolutions, sh_encode
 from nvsaug.render.field import contract
-
-
-@pytest.fixture(scope="module")
-def ext():
-    e = load_hashgrid_ext()
-    if e is None:
-        if shutil.which("c++") is None and shutil.which("g++") is None:
-            pytest.skip(f"no C++ compiler: fused kernel not built ({build_error()})")
-        pytest.fail(f"a compiler exists but the fused kernel did not build: {build_error()}")
-    return e
 
 
 def _table(L, T, F, dtype=torch.float32, seed=0):
