@@ -22,6 +22,8 @@ Cases
     basin-720-220          a 1280x720 run of 220 frames (44 s at 5 Hz), the size of a real pool sequence (target:
                            ≤ 6 min on 2 cores), recon defaults
     basin-720-220-small    the same frames, SIFT on frames downscaled to 960 px with 4,096 features
+    basin-720-220-auto     the same run without a calibration: ingest and recon ``--intrinsics auto`` (as the
+                           real 720p pool sequence was mapped)
     basin-fisheye-auto     the same frames without a calibration: ingest --intrinsics auto, recon --intrinsics auto
                            --camera-model OPENCV_FISHEYE (k1..k4 estimated in bundle adjustment)
     fox                    the real instant-ngp fox images (50 present of 67 listed), aligned to the
@@ -65,7 +67,7 @@ FOX = ROOT.parent.parent / "shared" / "data" / "fox" / "transforms.json"
 CASES = ["basin-clear", "basin-clear-60s", "basin-clear-540", "basin-clear-2000", "basin-clear-540-global",
          "basin-clear-2000-global", "basin-overlay", "basin-overlay-nomask", "basin-sea", "basin-sea+clahe",
          "basin-sea+grayworld", "basin-fisheye", "basin-fisheye-auto", "basin-1080-overlay-barrel", "basin-720-220",
-         "basin-720-220-small", "fox"]
+         "basin-720-220-small", "basin-720-220-auto", "fox"]
 #: recon settings of the 720p cases besides the defaults (SIFT on the full 1280×720 frames, 8,192 features)
 SMALL_720 = dict(max_image_size=960, max_num_features=4096)
 SEED_CASES = {"sea-forward": "basin", "sea-forward-pillar": "pillar", "sea-forward-fx1.5": "basin"}
@@ -98,7 +100,9 @@ def synth_dataset(turbidity: str, seconds: float = 20.0, overlay: bool = False,
     run = synth(SynthConfig(scene="basin", seconds=seconds, turbidity=turbidity, seed=0, width=size[0], height=size[1],
                             format="ros1", overlay=overlay, lens=lens), cache / f"{tag}_run", progress=False)
     intr = None
-    if lens != "none":
+    if lens == "none" and intrinsics == "auto":
+        intr, tag = "auto", tag + "_auto"
+    elif lens != "none":
         if intrinsics == "true":
             cam = Camera.from_dict(json.loads((Path(run) / "run.json").read_text())["camera"])
             intr = str(ros_camera_info_yaml(cam, Path(run) / "true_camera_info.yaml"))
@@ -174,7 +178,8 @@ def run_case(name: str, threads: int, keep: bool) -> dict:
                                   else (320, 240))
         extra["synth_ingest_s"] = round(time.perf_counter() - t0, 1)
         enh = name.split("+")[1] if "+" in name else "none"
-        lens_opts = dict(intrinsics="auto", camera_model="OPENCV_FISHEYE") if auto else {}
+        lens_opts = (dict(intrinsics="auto") if "-720" in name else
+                     dict(intrinsics="auto", camera_model="OPENCV_FISHEYE")) if auto else {}
         conf = ReconConfig(matcher="sequential", enhance=enh, num_threads=threads,
                            mapper="global" if name.endswith("-global") else "incremental", **lens_opts,
                            **(SMALL_720 if name.endswith("-720-220-small") else {}))
