@@ -101,6 +101,15 @@ class Lamp(nn.Module):
         self.ambient.fill_(math.log(math.expm1(1.0 - m)))
         self.power.fill_(math.log(math.expm1(m)))
 
+    def kernel_params(self) -> torch.Tensor:
+        """The lamp as the C++ composite reads it (``csrc/composite.cpp``), float32 (19,): a (3), b (3), the spot
+        knots (7, the first 1), s_ref, 1/γ, then this module's constants MIN_RANGE_SHARE, LOCAL_LOGIT_MAX, MIN_LIGHT
+        and KNOT_STEP_DEG, so that the kernel holds no copy of them."""
+        s = self.summary()
+        return torch.tensor(s["ambient"] + s["power"] + s["spot_deg_knots"]
+                            + [s["ref_m"], self.inv_gamma, MIN_RANGE_SHARE, LOCAL_LOGIT_MAX, MIN_LIGHT, KNOT_STEP_DEG],
+                            dtype=torch.float32)
+
     def summary(self) -> dict:
         """The learned lamp in numbers (for config.json / reports)."""
         sp = nn.functional.softplus

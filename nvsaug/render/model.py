@@ -75,6 +75,7 @@ class FieldModel(torch.nn.Module):
         zs = z_scale.reshape(-1)
         o = centre_n[None].expand(d.shape[0], 3)
         c = self.conf
+        k = fine_samples or c.fine_samples
         shared = None
         if coarse_stride > 1:
             db = block_directions(d.reshape(H, W, 3), coarse_stride)
@@ -86,11 +87,10 @@ class FieldModel(torch.nn.Module):
             w_b, m_b = shared_coarse(torch.cat([p[0] for p in parts]), torch.cat([p[1] for p in parts]), hb, wb)
             # rendering resamples deterministically, so every pixel of a block draws the same intervals from the
             # block's shared weights: resample once per block (s² fewer rows, and no per-pixel copy of the weights)
-            k = fine_samples or c.fine_samples
             iv = [resample(self.edges, w_b[s:s + chunk], m_b[s:s + chunk], k, None) for s in range(0, w_b.shape[0], chunk)]
             shared = (torch.cat([t[0] for t in iv]), torch.cat([t[1] for t in iv]))
             block_of = pixel_blocks(H, W, coarse_stride, d.device)
-        outs = {k: [] for k in ("rgb", "depth", "acc", "depth_std")}
+        outs = {key: [] for key in ("rgb", "depth", "acc", "depth_std")}
         gain = self.gain_for(image_idx)
         for s in range(0, d.shape[0], chunk):
             n = min(chunk, d.shape[0] - s)
@@ -100,8 +100,8 @@ class FieldModel(torch.nn.Module):
                 b = block_of[s:s + n]
                 intervals = (shared[0][b], shared[1][b])
             r = render_rays(self.field, self.grid, RayBundle(o[s:s + n].contiguous(), d[s:s + n], zs[s:s + n], None),
-                            self.edges, self.box.scale, fine_samples or c.fine_samples, c.termination_T, None, app,
+                            self.edges, self.box.scale, k, c.termination_T, None, app,
                             gain=gain, intervals=intervals, image=True)
-            for k in outs:
-                outs[k].append(r[k])
-        return {k: torch.cat(v).reshape(H, W, -1).squeeze(-1) for k, v in outs.items()}
+            for key in outs:
+                outs[key].append(r[key])
+        return {key: torch.cat(v).reshape(H, W, -1).squeeze(-1) for key, v in outs.items()}

@@ -90,17 +90,11 @@ def fused_composite_ext(field: Field, sigma: torch.Tensor):
 def composite_fused(ext, field: Field, sigma, rgb, t0, t1, scale, z_scale, lamp_logit, gain):
     """:func:`composite`, the exposure ``gain`` and render_rays' depth statistics in one C++ pass per ray
     (``csrc/composite.cpp``, no gradients, no per-sample weights): rgb (R,3), acc, depth, depth_std (R,)."""
-    sp = torch.nn.functional.softplus
     empty = torch.empty(0)
     med = field.medium()
     medium = empty if med is None else torch.cat([m.detach().float().reshape(3) for m in med])
     bg = torch.sigmoid(field.background.detach().float())
-    lamp = empty
-    if field.lamp is not None:
-        L = field.lamp
-        knots = torch.cat([torch.ones(1), sp(L.spot_knots.detach().float())])
-        lamp = torch.cat([sp(L.ambient.detach().float()), sp(L.power.detach().float()), knots,
-                          L.ref_m.detach().float().reshape(1), torch.tensor([L.inv_gamma], dtype=torch.float32)])
+    lamp = empty if field.lamp is None else field.lamp.kernel_params()
     g = empty if gain is None else gain.detach().float().reshape(-1, 3).contiguous()
     ll = empty if lamp_logit is None else lamp_logit.float().contiguous()
     out, acc, depth, std = ext.composite(sigma.contiguous(), rgb.contiguous(), t0.contiguous(), t1.contiguous(),

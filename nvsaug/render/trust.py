@@ -83,7 +83,7 @@ class TrustConfig:
     # r_lit, the nearness limit of a lamp-lit field in the unconfirmed weight w = clip((ρ − 1)/(r − 1), 0, 1), chosen
     # with u_half by benchmarks/trust_grid.py (module doc): at trust ≥ 0.5 on the moved pillar (40 views, 3 below
     # 20 dB), precision / recall with u_half 0.2: r 1.5 100 / 68 %, r 2.5 97 / 78 %, r 3 97 / 86 %, r 4 97 / 95 %,
-    # r 6 95 / 97 %, r 10 95 / 97 %
+    # r 6 95 / 97 %, r 10 92–95 / 97–100 %
     max_distance_ratio: float = 4.0
     #: r_unlit: the nearness limit without a lamp (detail only). The lit pillar holds 95 % precision up to r = 6 with
     #: its light error added, so detail alone is safe there; on the lamp-less pillar (no view below 20 dB) recall is

@@ -19,37 +19,41 @@
 
 namespace {
 
-constexpr int kKnots = 7;             // lamp beam profile: knots every 10° from 0 to 60°
-constexpr float kKnotStepDeg = 10.0f;
-constexpr float kMinRangeShare = 0.35f;
-constexpr float kLocalLogitMax = 4.0f;
-constexpr float kMinLight = 1e-6f;
+constexpr int kKnots = 7;             // lamp beam profile: knots from 0° (nvsaug.render.lamp.N_KNOTS)
 // a ray is done once its transmittance is below e^-30 ≈ 1e-13: what its later samples add (weights, backscatter,
 // the end term) is below that, far under float32's resolution of the sums
 constexpr float kDoneLogT = 30.0f;
 
+// nvsaug.render.lamp.Lamp.kernel_params: the learned lamp and the module's constants
 struct LampParams {
   bool on = false;
   float a[3], b[3], knots[kKnots], ref, inv_gamma;
+  float min_range_share, local_logit_max, min_light, knot_step_deg;
 };
 
 LampParams lamp_params(const torch::Tensor& lamp) {
   LampParams p;
   if (lamp.numel() == 0) return p;
-  TORCH_CHECK(lamp.numel() == 6 + kKnots + 2, "composite: lamp must hold a(3), b(3), knots(7), ref, 1/gamma");
+  TORCH_CHECK(lamp.numel() == 6 + kKnots + 6,
+              "composite: lamp must hold a(3), b(3), knots(7), ref, 1/gamma and 4 constants (Lamp.kernel_params)");
   auto l = lamp.to(torch::kFloat).contiguous();
   const float* v = l.data_ptr<float>();
   p.on = true;
   for (int c = 0; c < 3; ++c) { p.a[c] = v[c]; p.b[c] = v[3 + c]; }
   for (int k = 0; k < kKnots; ++k) p.knots[k] = v[6 + k];
-  p.ref = v[6 + kKnots];
-  p.inv_gamma = v[7 + kKnots];
+  const float* t = v + 6 + kKnots;
+  p.ref = t[0];
+  p.inv_gamma = t[1];
+  p.min_range_share = t[2];
+  p.local_logit_max = t[3];
+  p.min_light = t[4];
+  p.knot_step_deg = t[5];
   return p;
 }
 
 inline float spot(const LampParams& p, float cos_phi) {
   cos_phi = std::min(1.0f, std::max(-1.0f, cos_phi));
-  float x = std::acos(cos_phi) * (180.0f / static_cast<float>(M_PI)) / kKnotStepDeg;
+  float x = std::acos(cos_phi) * (180.0f / static_cast<float>(M_PI)) / p.knot_step_deg;
   x = std::min(static_cast<float>(kKnots - 1), std::max(0.0f, x));
   int i0 = std::min(static_cast<int>(std::floor(x)), kKnots - 2);
   float f = x - static_cast<float>(i0);
@@ -64,7 +68,7 @@ void check_f32(const torch::Tensor& t, const char* name) {
 }  // namespace
 
 // sigma (R,K), rgb (R,K,3), t0/t1 (R,K) normalised, zscale (R,); medium (9: σ_attn, σ_bs, c_bs) or empty;
-// background (3, the colour) used without a medium; lamp (15, see lamp_params) or empty; lamp_logit (R,K) or
+// background (3, the colour) used without a medium; lamp (19, see lamp_params) or empty; lamp_logit (R,K) or
 // empty; gain (1,3), (R,3) or empty. Returns rgb (R,3), acc (R,), depth (R,), depth_std (R,).
 std::vector<torch::Tensor> composite_infer(torch::Tensor sigma, torch::Tensor rgb, torch::Tensor t0, torch::Tensor t1,
                                            torch::Tensor zscale, double scale, torch::Tensor medium,
@@ -141,16 +145,16 @@ std::vector<torch::Tensor> composite_infer(torch::Tensor sigma, torch::Tensor rg
         if (water && lit)
           for (int c = 0; c < 3; ++c) att[c] = std::exp(-attn[c] * smid);
         if (lp.on && lit) {
-          const float fall_r = lp.ref / std::max(smid, kMinRangeShare * lp.ref);
+          const float fall_r = lp.ref / std::max(smid, lp.min_range_share * lp.ref);
           const float g0 = sp * fall_r * fall_r;
           // m_c = sigmoid(log b_c − log a_c + δ') = 1 / (1 + (a_c / b_c)·e^{−δ'}): one exp for the three channels
-          const float e_dl = local ? std::exp(-kLocalLogitMax * std::tanh(ll[r * K + i] / kLocalLogitMax)) : 1.0f;
+          const float e_dl = local ? std::exp(-lp.local_logit_max * std::tanh(ll[r * K + i] / lp.local_logit_max)) : 1.0f;
           for (int c = 0; c < 3; ++c) {
             const float g = water ? g0 * att[c] * att_ref[c] : g0;   // e^{−σ_attn (s̄ − s_ref)}
             float L;
             if (local) {
               const float m = 1.0f / (1.0f + ratio_ab[c] * e_dl);
-              L = std::max((lp.a[c] + lp.b[c]) * (1.0f - m + m * g), kMinLight);
+              L = std::max((lp.a[c] + lp.b[c]) * (1.0f - m + m * g), lp.min_light);
             } else {
               L = lp.a[c] + lp.b[c] * g;
             }
