@@ -43,7 +43,8 @@ Error against truth: synthetic cases use gt_camera_poses.csv (and show the USBL/
 for reference, and the alignment floor ‖mean USBL error‖ over the registered frames); fox uses the
 transforms.json poses (so its "truth" is COLMAP's own earlier solution).
 
-Usage: ``python benchmarks/recon.py [--cases basin-clear,fox] [--threads 2] [--keep]``; prints a table
+Usage: ``python benchmarks/recon.py [--cases basin-clear,fox] [--threads 2] [--keep] [--recon-opts prior_ba=false]``
+(``--recon-opts``: ReconConfig overrides for every case; a plain case's row and folder then carry them); prints a table
 and writes ``benchmarks/out/recon.json``. Runs are cached under ``benchmarks/out/cache`` (synthetic runs)
 and ``benchmarks/out/recon_runs`` (reconstructions; removed before each case unless ``--keep``).
 """
@@ -55,6 +56,7 @@ import json
 import os
 import shutil
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -151,7 +153,8 @@ class PeakRSS:
         return False
 
 
-def run_case(name: str, threads: int, keep: bool) -> dict:
+def run_case(name: str, threads: int, keep: bool, opts: dict | None = None) -> dict:
+    """One case (module doc) with ReconConfig overrides ``opts`` (its row and folder then carry them in the name)."""
     from nvsaug.dataset import read_dataset, read_poses_csv
     from nvsaug.recon import ReconConfig, ReconError, main
     from nvsaug.recon.evaluate import pose_errors, recon_errors, usbl_mean_error
@@ -183,7 +186,10 @@ def run_case(name: str, threads: int, keep: bool) -> dict:
         conf = ReconConfig(matcher="sequential", enhance=enh, num_threads=threads,
                            mapper="global" if name.endswith("-global") else "incremental", **lens_opts,
                            **(SMALL_720 if name.endswith("-720-220-small") else {}))
-    out = OUT / "recon_runs" / name
+    tag = ",".join(f"{k}={v}" for k, v in (opts or {}).items())
+    if opts:
+        conf = replace(conf, **opts)
+    out = OUT / "recon_runs" / (name + (f"__{tag}" if tag else ""))
     if out.exists() and not keep:
         shutil.rmtree(out)
     base_work = OUT / "recon_runs" / base / "work"
@@ -192,7 +198,8 @@ def run_case(name: str, threads: int, keep: bool) -> dict:
         # model is redone, and the row's feature / matching times are those of a skipped step
         shutil.copytree(base_work, out / "work", ignore=shutil.ignore_patterns("sparse"))
         extra["features_matches_from"] = str(base_work)
-    row = {"case": name, "dataset": str(ds), "mapper": conf.mapper, **extra}
+    row = {"case": name + (f" [{tag}]" if tag else ""), "dataset": str(ds), "mapper": conf.mapper,
+           "recon_opts": opts or {}, **extra}
     t0 = time.perf_counter()
     with PeakRSS() as mem:
         try:
@@ -397,7 +404,7 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--keep", action="store_true", help="reuse earlier reconstructions (times then show skips)")
     ap.add_argument("--mapper-seeds", type=int, default=10, help="outcome cases: recons, one per mapper seed")
-    ap.add_argument("--recon-opts", default="", help="outcome cases: ReconConfig overrides, e.g. "
+    ap.add_argument("--recon-opts", default="", help="ReconConfig overrides for every case, e.g. "
                     "max_tries=3,max_track_z=3 or intrinsics_tolerance=inf (every check's numbers, no focal failure)")
     a = ap.parse_args()
     rows = []
@@ -409,7 +416,7 @@ def main() -> None:
             rows.append(run_seeds(name, a.mapper_seeds, a.threads, parse_recon_opts(a.recon_opts)))
             print(seeds_table(rows[-1]))
             continue
-        rows.append(run_case(name, a.threads, a.keep))
+        rows.append(run_case(name, a.threads, a.keep, parse_recon_opts(a.recon_opts)))
         if rows[-1]["status"] != "ok":
             print(f"   failed: {rows[-1]['error']}")
     OUT.mkdir(parents=True, exist_ok=True)

@@ -51,6 +51,9 @@ def recon(
     max_track_z: float = typer.Option(None, "--max-track-z", help="fail a model when a tenth of its aligned centres lie "
                                       "more than this many USBL / altimeter sigmas from the track (default: report "
                                       "only)"),
+    prior_ba: bool = typer.Option(True, "--prior-ba/--no-prior-ba", help="after the alignment, bundle-adjust with "
+                                  "the dataset's poses as priors weighted by their sigmas (USBL / altimeter / compass; "
+                                  "needs --align-orientations)"),
     verbose: bool = typer.Option(False, "--verbose", help="show COLMAP's log"),
     overwrite: bool = typer.Option(False, "--overwrite", help="use an --out made from other inputs/options (its "
                                    "cached steps are reused where they still apply)"),
@@ -65,7 +68,8 @@ def recon(
                        intrinsics_tolerance=intrinsics_tolerance,
                        align_max_error=align_max_error, align_orientations=align_orientations,
                        drop_bad_frames=drop_bad_frames, image_link=image_link, num_threads=threads, seed=seed,
-                       max_tries=max_tries, try_budget_s=try_budget, max_track_z=max_track_z, verbose=verbose)
+                       max_tries=max_tries, try_budget_s=try_budget, max_track_z=max_track_z, prior_ba=prior_ba,
+                       verbose=verbose)
     main(conf, dataset, out, overwrite=overwrite)  # errors: the one boundary in nvsaug.cli (one line, exit 2)
     r = load_report(out)
     a = r["alignment"]["residual_inliers"]

@@ -9,7 +9,9 @@ Steps (each one skips itself on rerun when its inputs and settings are unchanged
 4. ``model``    incremental mapping (optionally with position priors) or global SfM (``mapper``: GLOMAP's rotation
    averaging + global positioning + one bundle adjustment, in pycolmap), models in ``work/sparse/<k>``.
 5. ``align``    robust Sim3 of the largest model's centres to ``poses.csv`` centres; model transformed.
-6. ``export``   final files, each atomically (``report.json`` last, it marks a finished run).
+6. ``prior_ba`` bundle adjustment in the world frame with the dataset's poses as 6-DoF priors, weighted by the
+   USBL / altimeter / compass sigmas (:mod:`nvsaug.recon.prior_ba`); skipped without orientations.
+7. ``export``   final files, each atomically (``report.json`` last, it marks a finished run).
 
 Output ``RECON/``::
 
@@ -143,6 +145,12 @@ class ReconConfig:
     # reject a model when a tenth of its aligned camera centres lie more than this many sigmas from the track (the
     # 90th percentile over the images, recon.align.track_agreement); None: reported, never a failure
     max_track_z: float | None = None
+    # bundle adjustment with the dataset's poses as priors after the alignment (nvsaug.recon.prior_ba). On the turbid
+    # forward-looking run (benchmarks/recon.py sea-forward) it took the kept models from 9–15 cm median / 40–50 cm
+    # worst camera error to 4 / 8 cm; sigmas: prior_std_m (or sensors.csv) and orientation_std_deg
+    prior_ba: bool = True
+    prior_ba_stages: tuple[float, ...] = (0.25, 1.0)   # the priors' sigmas × these, one solve each
+    prior_ba_loss_px: float = 1.0                      # Cauchy scale of the reprojection residuals
     verbose: bool = False
 
     def validate(self) -> None:
@@ -179,6 +187,9 @@ class ReconConfig:
                               f"{self.try_budget_s}")
         if self.max_track_z is not None and not self.max_track_z > 0:
             raise ConfigError(f"--max-track-z must be above 0, got {self.max_track_z}")
+        if not self.prior_ba_stages or min(self.prior_ba_stages) <= 0 or not self.prior_ba_loss_px > 0:
+            raise ConfigError(f"prior_ba_stages must be positive sigma scales and prior_ba_loss_px above 0, got "
+                              f"{self.prior_ba_stages}, {self.prior_ba_loss_px}")
         if not self.ba_global_ratio > 1.0:
             raise ConfigError(f"ba_global_ratio must be above 1 (the model's growth between global BAs), "
                               f"got {self.ba_global_ratio}")
@@ -801,6 +812,7 @@ class _Alignment:
     ang: np.ndarray
     weights_from: object
     track: dict
+    prior_ba: dict | None = None   # the prior-weighted adjustment's summary (None: not run)
 
 
 def _is_up_to_date(out: Path, report_path: Path, final_fp: str | None) -> bool:
@@ -868,6 +880,29 @@ def _align_model(conf: ReconConfig, ds: Dataset, rec, names: list[str]) -> _Alig
             "parallax), "
             "or a wrong lever arm or USBL sigma: " + _ADVICE_SFM, "track", track)
     return _Alignment(reg, idx, mpose, wpose, ali, ang, weights_from, track)
+
+
+def _refine_with_priors(conf: ReconConfig, ds: Dataset, rec, al: _Alignment) -> _Alignment:
+    """Adjust the aligned model with the dataset's poses as priors (:mod:`nvsaug.recon.prior_ba`); → ``al`` with
+    the adjusted world poses and the summary. Skipped (``al`` unchanged) when off or without orientations."""
+    if not conf.prior_ba or not conf.align_orientations:
+        return al
+    from nvsaug.recon.prior_ba import PriorBAConfig, refine_with_priors
+
+    rows = [al.idx[n] for n in al.reg]
+    sigma, _ = position_sigmas(ds, al.reg, conf.prior_std_m)
+    pconf = PriorBAConfig(stages=tuple(conf.prior_ba_stages), loss_px=conf.prior_ba_loss_px,
+                          num_threads=conf.num_threads)
+    with _colmap_log():
+        info = refine_with_priors(rec, al.reg, ds.poses.positions[rows], ds.poses.quats[rows], sigma,
+                                  conf.orientation_std_deg, pconf)
+    wpose = _model_poses(rec)
+    after = np.array([wpose[n][0] for n in al.reg])
+    info["track_agreement"] = track_agreement(after, ds.poses.positions[rows], sigma)
+    _say(conf, f"[bold]recon[/] prior-weighted BA: centres moved {100 * info['centre_moved_m']['median']:.1f} cm "
+               f"median ({100 * info['centre_moved_m']['max']:.1f} max), orientations turned "
+               f"{info['orientation_turned_deg']['median']:.2f}° ({info['orientation_turned_deg']['max']:.2f}° max)")
+    return replace(al, wpose=wpose, prior_ba=info)
 
 
 def _model_warnings(conf: ReconConfig, ang: np.ndarray, tries: list[dict] | None = None) -> list[str]:
@@ -960,6 +995,7 @@ def _recon_report(conf: ReconConfig, ds: Dataset, names: list[str], models: list
         "intrinsics": intr,
         "alignment_weights": al.weights_from,
         "track_agreement": al.track,
+        "prior_ba": al.prior_ba,
         "warnings": warnings,
         "matcher": steps["matches"].get("matcher", _resolve_matcher(conf, len(names))),
         "num_pairs": steps["matches"].get("num_pairs"),
@@ -1055,6 +1091,7 @@ def main(conf: ReconConfig, dataset: Path, out: Path, overwrite: bool = False) -
                              match_fp, img_dir)
         fcheck = _check_model(c, state, models, names, ds, times)
         al = timed("align", _align_model, c, ds, models[0], names)
+        al = timed("prior_ba", _refine_with_priors, c, ds, models[0], al)
         return models, info, fcheck, al
 
     def describe(res) -> dict:

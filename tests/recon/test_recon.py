@@ -73,7 +73,10 @@ def test_registers_and_writes_outputs(recon_basin, recon_basin_dataset):
     assert rep["registered"] >= 0.95 * MAX_IMAGES
     assert rep["mean_reprojection_error_px"] < 1.0
     assert rep["points"] > 300 and rep["mean_track_length"] > 2.5
-    assert set(rep["time_s"]) >= {"prepare", "features", "matches", "model", "align", "export"}
+    assert set(rep["time_s"]) >= {"prepare", "features", "matches", "model", "align", "prior_ba", "export"}
+    pba = rep["prior_ba"]   # the adjustment with the dataset's poses as priors ran, in two stages, on every image
+    assert [st["sigma_scale"] for st in pba["stages"]] == [0.25, 1.0] and pba["images"] == rep["registered"]
+    assert pba["after"]["vs_compass_deg"]["median"] < 1.0 and pba["reprojection_px"][1] < 1.0
 
     src = read_dataset(recon_basin_dataset)
     out = read_dataset(recon_basin / "dataset")
@@ -140,6 +143,22 @@ def test_rerun_skips_finished_work(recon_basin, recon_basin_dataset, tmp_path):
     rep = json.loads((out / "report.json").read_text())
     assert rep["steps"]["features"]["skipped"] and rep["steps"]["matches"]["skipped"]
     assert rep["steps"]["model"]["skipped"] and rep["config"]["min_registered"] == 0.6
+
+
+def test_prior_weighted_adjustment_can_be_turned_off(recon_basin, recon_basin_dataset, basin_truth, tmp_path):
+    """``prior_ba=False`` exports the aligned mapper model as it is (the cached model, no adjustment): the same
+    images at poses centimetres from the adjusted ones, with orientations further from the truth (on this clear
+    run the compass priors halve the rotation error: 0.18° → 0.09° on the 100-frame benchmark case)."""
+    out = _copy_recon(recon_basin, tmp_path / "r")
+    main(_conf(prior_ba=False), recon_basin_dataset, out, overwrite=True)
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["prior_ba"] is None and rep["steps"]["model"]["skipped"]
+    on, off = recon_errors(recon_basin, basin_truth), recon_errors(out, basin_truth)
+    assert on["num_images"] == off["num_images"]
+    a, b = read_poses_csv(recon_basin / "dataset" / "poses.csv"), read_poses_csv(out / "dataset" / "poses.csv")
+    moved = np.linalg.norm(a.positions - b.positions, axis=1)
+    assert 1e-4 < np.median(moved) < 0.05, moved
+    assert on["orientation_deg"]["median"] < off["orientation_deg"]["median"], (on, off)
 
 
 def test_global_mapper_reuses_the_matches(recon_basin, recon_basin_dataset, basin_truth, tmp_path):
