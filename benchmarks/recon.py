@@ -38,6 +38,8 @@ cause a failed one gave):
     sea-forward-pillar     the same flight past the pillar scene (a second structure)
     sea-forward-fx1.5      sea-forward with dataset.json's fx, fy 1.5× too long (a wrong calibration: the verdict
                            should name it)
+    sea-forward-deep-arm   another flight of the same kind: −2.5 m, the camera 0.5 m ahead of and 0.2 m above the
+                           USBL transponder (a lever arm in /tf_static), other noise draws (seed 7)
 
 Error against truth: synthetic cases use gt_camera_poses.csv (and show the USBL/compass poses' own error
 for reference, and the alignment floor ‖mean USBL error‖ over the registered frames); fox uses the
@@ -72,7 +74,10 @@ CASES = ["basin-clear", "basin-clear-60s", "basin-clear-540", "basin-clear-2000"
          "basin-720-220-small", "basin-720-220-auto", "fox"]
 #: recon settings of the 720p cases besides the defaults (SIFT on the full 1280×720 frames, 8,192 features)
 SMALL_720 = dict(max_image_size=960, max_num_features=4096)
-SEED_CASES = {"sea-forward": "basin", "sea-forward-pillar": "pillar", "sea-forward-fx1.5": "basin"}
+SEED_CASES = {"sea-forward": "basin", "sea-forward-pillar": "pillar", "sea-forward-fx1.5": "basin",
+              "sea-forward-deep-arm": "basin"}
+#: outcome cases on another flight: SynthConfig overrides (depth, lever arm, noise seed)
+SEED_FLIGHTS = {"sea-forward-deep-arm": {"depth": -2.5, "lever_arm": (0.5, 0.0, 0.2), "seed": 7}}
 
 
 def ros_camera_info_yaml(cam, path: Path) -> Path:
@@ -272,17 +277,20 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def forward_sea_dataset(scene: str) -> tuple[Path, Path]:
-    """(ingested dataset, gt_camera_poses.csv) of the turbid forward-looking run of ``scene`` (module doc)."""
+def forward_sea_dataset(scene: str, flight: dict | None = None) -> tuple[Path, Path]:
+    """(ingested dataset, gt_camera_poses.csv) of the turbid forward-looking run of ``scene`` (module doc), with
+    SynthConfig overrides ``flight`` (``SEED_FLIGHTS``)."""
     from nvsaug.ingest import IngestConfig
     from nvsaug.ingest import main as ingest
     from nvsaug.synth import SynthConfig
     from nvsaug.synth import main as synth
 
     cache = OUT / "cache"
-    tag = f"{scene}_sea_pitch8_87"
-    run = synth(SynthConfig(scene=scene, seconds=17.4, turbidity="sea", depth=-1.5, seed=5, width=320, height=240,
-                            fps=10.0, format="ros1", pitch_deg=8.0), cache / f"{tag}_run", progress=False)
+    flight = flight or {}
+    tag = f"{scene}_sea_pitch8_87" + "".join(f"_{k}{v}".replace(" ", "") for k, v in sorted(flight.items()))
+    conf = dict(scene=scene, seconds=17.4, turbidity="sea", depth=-1.5, seed=5, width=320, height=240, fps=10.0,
+                format="ros1", pitch_deg=8.0) | flight
+    run = synth(SynthConfig(**conf), cache / f"{tag}_run", progress=False)
     ds = ingest(IngestConfig(rate=5.0), run, cache / f"{tag}_ds", quiet=True, overwrite=True)
     return Path(ds), Path(run) / "gt_camera_poses.csv"
 
@@ -340,7 +348,7 @@ def run_seeds(name: str, n_seeds: int, threads: int, opts: dict | None = None, m
     from nvsaug.recon import ReconConfig, ReconError, main
     from nvsaug.recon.evaluate import recon_errors
 
-    ds, truth = forward_sea_dataset(SEED_CASES[name])
+    ds, truth = forward_sea_dataset(SEED_CASES[name], SEED_FLIGHTS.get(name))
     if name.endswith("-fx1.5"):
         ds = scaled_focal_dataset(ds, 1.5)
     work = OUT / "recon_runs" / name

@@ -176,6 +176,11 @@ def align_poses(names: list[str], src: np.ndarray, tgt: np.ndarray, src_quats: n
         Rs, Rt = quat_to_matrix(src_quats), quat_to_matrix(tgt_quats)
         R0 = mean_rotation(Rs[mask], Rt[mask])  # project_so3(Σ R̃_i R_iᵀ)
         s0, t0 = _scale_translation(R0, src[mask], tgt[mask])
+        if not (np.isfinite(s0) and s0 > 0):
+            raise AlignmentError(
+                f"rotated as the orientations say, the model's centres fit poses.csv only with scale {s0:.3g}: the "
+                "model runs against the track (folded or mirrored, a weak model) or the orientations disagree with "
+                "the camera; check T_body_camera and the compass, or align without them (--no-align-orientations)")
         S = Sim3(s0, R0, t0)
         ang0 = np.degrees(np.linalg.norm(Rotation.from_matrix(
             np.einsum("nji,jk,nkl->nil", Rt, R0, Rs)).as_rotvec(), axis=1))

@@ -23,6 +23,8 @@ def recon(
                                       help="sequential: add pairs of spatial neighbours from the prior positions"),
     max_image_size: int = typer.Option(1600, "--max-image-size", help="SIFT on images downscaled to this size"),
     max_num_features: int = typer.Option(8192, "--max-num-features"),
+    sift: str = typer.Option("default", "--sift", help="default | dsp (domain-size pooling) | affine (affine shape) | "
+                             "dsp+affine: COLMAP's SIFT variants"),
     refine_intrinsics: bool = typer.Option(False, "--refine-intrinsics", help="refine focal and distortion in BA"),
     intrinsics: str = typer.Option("dataset", "--intrinsics", help="dataset | auto: no usable calibration; estimate "
                                    "one (focal prior 1.2·max(w, h), --camera-model) in bundle adjustment and write it "
@@ -64,6 +66,7 @@ def recon(
     conf = ReconConfig(matcher=matcher, max_images=max_images, enhance=enhance, use_priors=use_priors, mapper=mapper,
                        min_registered=min_registered, allow_split=allow_split, overlap=overlap,
                        loop_closure=loop_closure, max_image_size=max_image_size, max_num_features=max_num_features,
+                       sift=sift,
                        refine_intrinsics=refine_intrinsics, intrinsics=intrinsics, camera_model=camera_model,
                        intrinsics_tolerance=intrinsics_tolerance,
                        align_max_error=align_max_error, align_orientations=align_orientations,

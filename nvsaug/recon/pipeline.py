@@ -58,6 +58,7 @@ from nvsaug.recon.verdict import run_tries
 MATCHERS = ("sequential", "exhaustive", "auto")
 MAPPERS = ("incremental", "global", "auto")
 LINKS = ("symlink", "hardlink", "copy")
+SIFT_VARIANTS = ("default", "dsp", "affine", "dsp+affine")
 AUTO_MODELS = ("SIMPLE_RADIAL", "RADIAL", "OPENCV", "OPENCV_FISHEYE")
 STATE_VERSION = 1
 
@@ -96,6 +97,7 @@ class ReconConfig:
     loop_max_distance: float | None = None
     max_image_size: int = 1600            # SIFT on images downscaled to this longest side
     max_num_features: int = 8192
+    sift: str = "default"                 # default | dsp (domain-size pooling) | affine (affine shape) | dsp+affine
     ba_global_ratio: float = 1.25         # global BA when the model grew by this factor (COLMAP: 1.1); with redundant
     #                                       points left out of it: 540 frames map in 323 s instead of 514 s, same model
     # each global BA: at most this many solver iterations and re-runs after retriangulation (COLMAP: 100 and 5). A
@@ -158,6 +160,8 @@ class ReconConfig:
             raise ConfigError(f"matcher must be one of {MATCHERS}, got {self.matcher!r}")
         if self.enhance not in METHODS:
             raise ConfigError(f"enhance must be one of {METHODS}, got {self.enhance!r}")
+        if self.sift not in SIFT_VARIANTS:
+            raise ConfigError(f"--sift must be one of {SIFT_VARIANTS}, got {self.sift!r}")
         if self.image_link not in LINKS:
             raise ConfigError(f"image_link must be one of {LINKS}, got {self.image_link!r}")
         if not 0.0 <= self.min_registered <= 1.0:
@@ -393,7 +397,7 @@ def _step_features(conf: ReconConfig, ds: Dataset, names: list[str], work: Path,
     mask = dataset_mask_path(ds.root)  # static-overlay mask (nvsaug.mask): no features where it is 0
     fp = _digest(["features", state.get("prepare").get("fp"), names, conf.enhance, conf.clahe_clip,
                   conf.clahe_tiles, conf.max_image_size, conf.max_num_features, model, params,
-                  file_digest(mask) if mask else None])
+                  file_digest(mask) if mask else None] + ([conf.sift] if conf.sift != "default" else []))
     db = work / "database.db"
     if state.done("features", fp) and db.is_file():
         return fp, {"skipped": True}
@@ -419,6 +423,8 @@ def _step_features(conf: ReconConfig, ds: Dataset, names: list[str], work: Path,
     ext.num_threads = conf.num_threads
     ext.max_image_size = conf.max_image_size
     ext.sift.max_num_features = conf.max_num_features
+    ext.sift.domain_size_pooling = "dsp" in conf.sift
+    ext.sift.estimate_affine_shape = "affine" in conf.sift
     ext.use_gpu = False
     with _colmap_log():
         pycolmap.extract_features(db, img_dir, image_names=names, camera_mode=pycolmap.CameraMode.SINGLE,

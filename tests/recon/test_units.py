@@ -109,6 +109,22 @@ def test_align_centres_errors():
         align_centres([str(i) for i in range(20)], src, tgt, max_error=0.05)
 
 
+def test_a_model_running_against_the_track_is_an_alignment_error():
+    """Centres that fit the track only turned 180° against the orientations (a folded or mirrored model) give
+    a negative scale once rotated as the orientations say: an AlignmentError (recon then tries another mapper
+    seed), not a solver crash on log(scale)."""
+    from nvsaug.recon.align import align_poses
+
+    t = np.linspace(0, 2 * np.pi, 30)
+    tgt = np.stack([3 * np.cos(t), 2 * np.sin(2 * t), np.full_like(t, -2.0)], 1)    # a planar figure-eight
+    src = 2 * tgt.mean(0) - tgt                     # the track reflected through its centre: a 180° turn in-plane
+    quats = np.tile([1.0, 0.0, 0.0, 0.0], (30, 1))  # orientations that say no turn
+    names = [str(i) for i in range(30)]
+    assert align_centres(names, src, tgt).num_inliers == 30     # the centres alone fit (turned by 180°)
+    with pytest.raises(AlignmentError, match="runs against the track"):
+        align_poses(names, src, tgt, quats, quats)
+
+
 # ---------------------------------------------------------------------------------- frame checks
 
 
@@ -214,6 +230,10 @@ def test_mapper_choice():
         ReconConfig(mapper="global", use_priors=True).validate()
     with pytest.raises(ConfigError, match="--mapper must be one of"):
         ReconConfig(mapper="glomap").validate()
+    with pytest.raises(ConfigError, match="--sift must be one of"):
+        ReconConfig(sift="surf").validate()
+    with pytest.raises(ConfigError, match="prior_ba_stages must be positive"):
+        ReconConfig(prior_ba_stages=(0.0, 1.0)).validate()
     with pytest.raises(ConfigError, match="global_max_track_views must be at least 3"):
         ReconConfig(global_max_track_views=2).validate()
 
