@@ -34,6 +34,10 @@ def recon(
                                                "by more than this fraction (inf: never fail, to keep a real "
                                                "calibration on a run that hardly constrains the focal length; "
                                                "report.json still records the drift)"),
+    intrinsics_min_gain: float = typer.Option(0.05, "--intrinsics-min-gain",
+                                              help="... and only when the free focal length fits the images at "
+                                              "least this much better (a smaller gain: the run does not determine "
+                                              "fx; the model is kept with a warning)"),
     camera_model: str = typer.Option("RADIAL", "--camera-model", help="with --intrinsics auto: RADIAL (f, k1, k2) | "
                                      "SIMPLE_RADIAL (f, k) | OPENCV (fx, fy, k1, k2, p1, p2) | "
                                      "OPENCV_FISHEYE (fx, fy, k1..k4: wide-angle / fisheye lenses)"),
@@ -68,7 +72,7 @@ def recon(
                        loop_closure=loop_closure, max_image_size=max_image_size, max_num_features=max_num_features,
                        sift=sift,
                        refine_intrinsics=refine_intrinsics, intrinsics=intrinsics, camera_model=camera_model,
-                       intrinsics_tolerance=intrinsics_tolerance,
+                       intrinsics_tolerance=intrinsics_tolerance, intrinsics_min_gain=intrinsics_min_gain,
                        align_max_error=align_max_error, align_orientations=align_orientations,
                        drop_bad_frames=drop_bad_frames, image_link=image_link, num_threads=threads, seed=seed,
                        max_tries=max_tries, try_budget_s=try_budget, max_track_z=max_track_z, prior_ba=prior_ba,

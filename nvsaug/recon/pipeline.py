@@ -129,6 +129,10 @@ class ReconConfig:
     #                                       term trades against f (+19 %) and costs 2.5° of orientation; RADIAL +1 %, 0.17°
     max_reproj_error_px: float = 2.0      # fail above this mean reprojection error (wrong intrinsics)
     intrinsics_tolerance: float | None = 0.15  # fail when BA with free focal moves fx by more (None: off; inf: run, never fail)
+    # … and fits the images at least this much better (1 − e_free / e_fixed). A free fx that moves for less is not
+    # determined by the run: the model is kept with a warning. Measured: a true fx on weak turbid models moved
+    # +15 … +39 % for 0.6–3.2 % (sea-forward, sea-forward-deep-arm), a 1.5× fx on the clear basin for 9–17 %
+    intrinsics_min_gain: float = 0.05
     align_max_error: float | None = None  # RANSAC inlier threshold, target units; None = from the data
     min_align_inlier_fraction: float = 0.5
     min_images: int = 5
@@ -183,6 +187,8 @@ class ReconConfig:
         if self.global_max_track_views < 3:
             raise ConfigError(f"global_max_track_views must be at least 3 (a track needs 3 views), "
                               f"got {self.global_max_track_views}")
+        if not 0 <= self.intrinsics_min_gain < 1:
+            raise ConfigError(f"--intrinsics-min-gain must be in [0, 1), got {self.intrinsics_min_gain}")
         if self.intrinsics_tolerance is not None and not self.intrinsics_tolerance > 0:
             raise ConfigError(f"--intrinsics-tolerance must be above 0 (inf: never fail on the focal check), "
                               f"got {self.intrinsics_tolerance}")
@@ -687,7 +693,9 @@ def _check_intrinsics(conf: ReconConfig, rec, ds: Dataset) -> dict | None:
     if conf.refine_intrinsics or conf.intrinsics == "auto" or conf.intrinsics_tolerance is None:
         return None
     fc = focal_check(rec)
-    if abs(fc["ratio"] - 1.0) > conf.intrinsics_tolerance:
+    fc["undetermined"] = abs(fc["ratio"] - 1.0) > conf.intrinsics_tolerance and fc["reproj_gain"] < \
+        conf.intrinsics_min_gain
+    if abs(fc["ratio"] - 1.0) > conf.intrinsics_tolerance and not fc["undetermined"]:
         raise ReconError(
             f"{ds.root / 'dataset.json'}: camera.fx = {fc['fx_given']:.1f} px does not fit the images: bundle "
             f"adjustment with a free focal length moves it to {fc['fx_refined']:.1f} px "
@@ -911,7 +919,8 @@ def _refine_with_priors(conf: ReconConfig, ds: Dataset, rec, al: _Alignment) -> 
     return replace(al, wpose=wpose, prior_ba=info)
 
 
-def _model_warnings(conf: ReconConfig, ang: np.ndarray, tries: list[dict] | None = None) -> list[str]:
+def _model_warnings(conf: ReconConfig, ang: np.ndarray, tries: list[dict] | None = None,
+                    fcheck: dict | None = None) -> list[str]:
     """Warn (and print) when the aligned orientations differ from ``poses.csv`` by more than 5° (median), and when
     an earlier try failed the focal check: the run then constrains the focal length weakly, so the check that the
     kept model passed cannot vouch for the calibration (benchmarks/recon.py sea-forward-fx1.5: with fx 1.5× too
@@ -920,6 +929,12 @@ def _model_warnings(conf: ReconConfig, ang: np.ndarray, tries: list[dict] | None
     if float(np.median(ang)) > 5.0:
         warnings.append(f"aligned SfM orientations differ from poses.csv by {float(np.median(ang)):.1f} deg (median): "
                         "check T_body_camera / compass in the dataset, or the intrinsics")
+    if fcheck and fcheck.get("undetermined"):
+        warnings.append(f"this run does not determine the focal length: freed in bundle adjustment, fx moves "
+                        f"{100 * (fcheck['ratio'] - 1):+.0f} % for a reprojection gain of {100 * fcheck['reproj_gain']:.1f} "
+                        f"% (under --intrinsics-min-gain {100 * conf.intrinsics_min_gain:.0f} %), so the given "
+                        "calibration is kept but not confirmed; make sure dataset.json holds a real calibration of "
+                        "this camera")
     focal = [t for t in tries or [] if t.get("cause") == "focal"]
     if focal:
         ratios = ", ".join(f"{t['numbers']['ratio']:.2f}" for t in focal)
@@ -1115,7 +1130,7 @@ def main(conf: ReconConfig, dataset: Path, out: Path, overwrite: bool = False) -
         _say(conf, f"[bold]recon[/] {out} is up to date")
         stage.mark(out, "recon", fp, config, inputs)
         return out
-    warnings = _model_warnings(conf, al.ang, tries)
+    warnings = _model_warnings(conf, al.ang, tries, fcheck)
 
     intr, report, ajson = _export(conf, ds, rec, al, names, out, lambda intr, ajson: _recon_report(
         conf, ds, names, models, al, intr, ajson, fcheck, warnings, steps, times, final_fp) | {"tries": tries},

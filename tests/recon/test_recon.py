@@ -312,6 +312,23 @@ def test_true_focal_length_gains_little_when_freed(recon_basin, recon_basin_data
         main(ReconConfig(intrinsics_tolerance=0.0), recon_basin_dataset, tmp_path / "o2")
 
 
+def test_a_focal_length_the_run_does_not_determine_is_kept_with_a_warning(recon_basin, recon_basin_dataset, tmp_path):
+    """The focal check fails a model only when a free focal length moves beyond the tolerance *and* fits clearly
+    better (``intrinsics_min_gain``, 5 %; a wrong fx here: −9 %). With a tolerance below the true fx's own drift
+    on this clear run, the drift comes with a gain under 2 %: the model is kept and the report warns that the run
+    does not confirm the calibration; with no gain required the same drift fails the run, as before."""
+    fc = json.loads((recon_basin / "report.json").read_text())["intrinsics_check"]
+    tol = max(abs(fc["ratio"] - 1) / 2, 1e-6)
+    out = _copy_recon(recon_basin, tmp_path / "r")
+    main(_conf(intrinsics_tolerance=tol), recon_basin_dataset, out, overwrite=True)
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["intrinsics_check"]["undetermined"] and rep["intrinsics_check"]["reproj_gain"] < 0.02
+    assert any("does not determine the focal length" in w for w in rep["warnings"]), rep["warnings"]
+    with pytest.raises(ReconError, match="does not fit the images"):
+        main(_conf(intrinsics_tolerance=tol, intrinsics_min_gain=0.0, max_tries=1), recon_basin_dataset,
+             tmp_path / "r2")
+
+
 def test_model_that_disagrees_with_the_track_is_rejected_and_every_try_reported(recon_basin, recon_basin_dataset,
                                                                                 tmp_path):
     """The track bent by up to 0.6 m in depth (a shape no similarity maps the model onto): with --max-track-z the
