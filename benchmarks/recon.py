@@ -158,6 +158,35 @@ class PeakRSS:
         return False
 
 
+def _synthetic_case(name: str, threads: int) -> tuple[Path, Path, object, dict]:
+    """(dataset, truth, ReconConfig, extra row fields) of a synthetic case (module doc)."""
+    from nvsaug.recon import ReconConfig
+
+    extra = {}
+    barrel = "barrel" in name
+    base = name.removesuffix("-global")
+    turb = "sea" if name.startswith("basin-sea") else "clear"
+    t0 = time.perf_counter()
+    fisheye = "fisheye" in name
+    auto = name.endswith("-auto")
+    seconds = {"-60s": 60.0, "-540": 108.0, "-2000": 400.0}.get(base[base.rfind("-"):], 20.0)
+    seconds = 44.0 if "-720-220" in name else seconds          # 220 frames at 5 Hz
+    ds, truth = synth_dataset(turb, seconds=seconds,
+                              overlay="overlay" in name, mask="none" if name.endswith("-nomask") else "auto",
+                              lens="fisheye" if fisheye else "barrel" if barrel else "none",
+                              intrinsics="auto" if auto else "true",
+                              size=(1920, 1080) if "-1080" in name else (1280, 720) if "-720" in name
+                              else (320, 240))
+    extra["synth_ingest_s"] = round(time.perf_counter() - t0, 1)
+    enh = name.split("+")[1] if "+" in name else "none"
+    lens_opts = (dict(intrinsics="auto") if "-720" in name else
+                 dict(intrinsics="auto", camera_model="OPENCV_FISHEYE")) if auto else {}
+    conf = ReconConfig(matcher="sequential", enhance=enh, num_threads=threads,
+                       mapper="global" if name.endswith("-global") else "incremental", **lens_opts,
+                       **(SMALL_720 if name.endswith("-720-220-small") else {}))
+    return ds, truth, conf, extra
+
+
 def run_case(name: str, threads: int, keep: bool, opts: dict | None = None) -> dict:
     """One case (module doc) with ReconConfig overrides ``opts`` (its row and folder then carry them in the name)."""
     from nvsaug.dataset import read_dataset, read_poses_csv
@@ -172,25 +201,7 @@ def run_case(name: str, threads: int, keep: bool, opts: dict | None = None) -> d
         conf = ReconConfig(max_image_size=1024, max_num_features=4096, num_threads=threads)
         extra["frames_missing_image"] = missing
     else:
-        turb = "sea" if name.startswith("basin-sea") else "clear"
-        t0 = time.perf_counter()
-        fisheye = "fisheye" in name
-        auto = name.endswith("-auto")
-        seconds = {"-60s": 60.0, "-540": 108.0, "-2000": 400.0}.get(base[base.rfind("-"):], 20.0)
-        seconds = 44.0 if "-720-220" in name else seconds          # 220 frames at 5 Hz
-        ds, truth = synth_dataset(turb, seconds=seconds,
-                                  overlay="overlay" in name, mask="none" if name.endswith("-nomask") else "auto",
-                                  lens="fisheye" if fisheye else "barrel" if barrel else "none",
-                                  intrinsics="auto" if auto else "true",
-                                  size=(1920, 1080) if "-1080" in name else (1280, 720) if "-720" in name
-                                  else (320, 240))
-        extra["synth_ingest_s"] = round(time.perf_counter() - t0, 1)
-        enh = name.split("+")[1] if "+" in name else "none"
-        lens_opts = (dict(intrinsics="auto") if "-720" in name else
-                     dict(intrinsics="auto", camera_model="OPENCV_FISHEYE")) if auto else {}
-        conf = ReconConfig(matcher="sequential", enhance=enh, num_threads=threads,
-                           mapper="global" if name.endswith("-global") else "incremental", **lens_opts,
-                           **(SMALL_720 if name.endswith("-720-220-small") else {}))
+        ds, truth, conf, extra = _synthetic_case(name, threads)
     tag = ",".join(f"{k}={v}" for k, v in (opts or {}).items())
     if opts:
         conf = replace(conf, **opts)

@@ -21,10 +21,9 @@ The priors are Gaussian (ingest gates the USBL's outliers): a Cauchy loss on the
 median on the same four models instead of 4.0–4.1 (docs/results.md has the table).
 
 Before the solve, observations at under 5 % of the median depth are removed (the turbid models hold points
-triangulated at a camera centre, whose Jacobian is singular); after it, observations with a reprojection error
-above 4 px (the mapper's own limit) are filtered. Points are not filtered by their triangulation angle: on the
-turbid forward-looking run that removed the far seabed seen at low parallax, and posegen's seabed estimate from
-points3D.ply rose by 0.7 m (261 of 696 candidate poses of the paper benchmark's D7 rejected as too low).
+triangulated at a camera centre, whose Jacobian is singular); after it, points with a reprojection error above
+4 px or a triangulation angle under 1.5° are filtered, as the mapper filters its own (without the angle filter, a
+low-parallax point of a turbid model drifted 3.7·10⁶ m away in the adjustment).
 
 Without orientations in the dataset's poses (``align_orientations`` off) the step is skipped: position priors alone
 leave the model's rotation about a straight track free.
@@ -40,7 +39,8 @@ import numpy as np
 from nvsaug.geometry import quat_angle_deg, quat_to_matrix
 
 MIN_DEPTH_SHARE = 0.05     # observations nearer than this share of the median depth are removed
-FILTER_REPROJ_PX = 4.0     # COLMAP's mapper default (filter_max_reproj_error)
+FILTER_REPROJ_PX = 4.0     # COLMAP's mapper defaults (filter_max_reproj_error, filter_min_tri_angle)
+FILTER_TRI_ANGLE_DEG = 1.5
 
 
 @dataclass
@@ -150,7 +150,7 @@ def refine_with_priors(rec, names: list[str], centres: np.ndarray, quats: np.nda
                        "termination": str(s.termination_type).split(".")[-1],
                        "cost": [float(cs.initial_cost), float(cs.final_cost)]})
     rec.update_point_3d_errors()
-    filtered = int(pycolmap.ObservationManager(rec).filter_all_points3D(FILTER_REPROJ_PX, 0.0))
+    filtered = int(pycolmap.ObservationManager(rec).filter_all_points3D(FILTER_REPROJ_PX, FILTER_TRI_ANGLE_DEG))
     c1, q1 = _centres_and_quats(rec, image_ids)
     moved = np.linalg.norm(c1 - c0, axis=1)
     turned = quat_angle_deg(q1, q0)
