@@ -430,6 +430,9 @@ def _plan_args(conf: RenderViewsConfig, local: Renderer, spec: RendererSpec | No
         args["source_poses_sha256"] = file_digest(Path(source) / "poses.csv")
         args["posegen"] = posegen.to_dict()
         args["structure"] = getattr(structure, "digest", None) or "renderer"
+        sensors = Path(source) / "sensors.csv"
+        if sensors.is_file():   # posegen's seabed comes from its altimeter column
+            args["source_sensors_sha256"] = file_digest(sensors)
     return args, stage_digest(args)[:16]
 
 
@@ -467,14 +470,14 @@ def _make_plan(poses_csv: Path | None, source: Path | None, posegen, structure, 
             except json.JSONDecodeError:
                 posegen_info = None
     else:
-        from nvsaug.posegen.core import generate_poses, load_structure
+        from nvsaug.posegen.core import altimeter_seabed, generate_poses, load_structure
 
         st = structure
         if st is None and spec is not None and spec.kind == "mesh":
             st = load_structure(mesh=Path(spec.path))  # the exact geometry being rendered
         elif st is None:
             st = load_structure(src_ds.poses, field=local)
-        res = generate_poses(posegen, src_ds.poses, src_ds.meta.camera, st)
+        res = generate_poses(posegen, src_ds.poses, src_ds.meta.camera, st, seabed_hint=altimeter_seabed(src_ds))
         plan, plan_extra = res.poses, res.extra
         posegen_info = {"config": posegen.to_dict(), "counts": res.counts, "structure": st.describe(),
                         **res.info}
@@ -665,7 +668,8 @@ def run(conf, out: Path | str, renderer, poses_csv: Path | None = None, source: 
     config = {"render": conf.result_params(), "renderer": renderer.kind,
               "posegen": posegen.to_dict() if posegen is not None else None, "voxel": voxel}
     inputs = {"renderer": renderer.path, "poses": poses_csv,
-              "source": [source / "dataset.json", source / "poses.csv"] if source is not None else None,
+              "source": [source / "dataset.json", source / "poses.csv"] + (
+                  [source / "sensors.csv"] if (source / "sensors.csv").is_file() else []) if source is not None else None,
               "points": points, "structure_mesh": structure_mesh}
 
     def build(dst: Path) -> None:

@@ -138,9 +138,31 @@ def _probe(structure: Structure, centres: np.ndarray, R: np.ndarray, rays_c: np.
     return hit, med, back.mean(axis=1)
 
 
+def altimeter_seabed(ds, min_readings: int = 5) -> float | None:
+    """Seabed height (world z) from the vehicle's altimeter: the median over frames of ``z_camera − range``
+    (``sensors.csv`` ``altimeter_range``; a vertical altimeter, its offset from the camera neglected); None without
+    the column or with fewer than ``min_readings`` readings."""
+    p = ds.sensors_path()
+    if not p.is_file():
+        return None
+    from nvsaug.dataset import read_sensors_csv
+
+    cols = read_sensors_csv(p)
+    if "altimeter_range" not in cols:
+        return None
+    row = {n: i for i, n in enumerate(cols["image"])}
+    idx = ds.poses.index()
+    pairs = [(ds.poses.positions[idx[n]][2], cols["altimeter_range"][row[n]]) for n in ds.poses.images if n in row]
+    z = np.array([zc - r for zc, r in pairs if np.isfinite(r) and r > 0])
+    return float(np.median(z)) if len(z) >= min_readings else None
+
+
 def generate_poses(conf: PosegenConfig, poses: Poses, camera: Camera, structure: Structure,
-                   progress: bool = False) -> PosegenResult:
-    """Candidate poses from ``poses`` (rows in source order), filtered against ``structure``."""
+                   progress: bool = False, seabed_hint: float | None = None) -> PosegenResult:
+    """Candidate poses from ``poses`` (rows in source order), filtered against ``structure``. The seabed is
+    ``conf.seabed_z`` when given, else the lower of the structure's estimate and ``seabed_hint`` (the altimeter's,
+    :func:`altimeter_seabed`): sparse points of a turbid run end above the seabed (the paper benchmark's sea D5:
+    −3.6 … −4.0 m from its points, −5.0 m true)."""
     rng = np.random.default_rng(conf.seed)
     src = poses.subset(np.arange(0, len(poses), conf.stride))
     T = src.matrices()
@@ -151,7 +173,9 @@ def generate_poses(conf: PosegenConfig, poses: Poses, camera: Camera, structure:
     lo = np.minimum(structure.points_lo, C.min(0) if len(C) else structure.points_lo) - conf.volume_margin
     hi = np.maximum(structure.points_hi, C.max(0) if len(C) else structure.points_hi) + conf.volume_margin
     max_range = conf.max_range if conf.max_range else float(np.linalg.norm(hi - lo))
-    seabed = conf.seabed_z if conf.seabed_z is not None else structure.seabed_z
+    seabed, seabed_from = (conf.seabed_z, "seabed_z") if conf.seabed_z is not None else (structure.seabed_z, "structure")
+    if conf.seabed_z is None and seabed_hint is not None and seabed_hint < seabed:
+        seabed, seabed_from = float(seabed_hint), "altimeter"
 
     _, d_src, _ = _probe(structure, C, R, rays_c, max_range)
 
@@ -174,7 +198,7 @@ def generate_poses(conf: PosegenConfig, poses: Poses, camera: Camera, structure:
     out, extra = _accepted_table(src, R, cand, Rc, policy, d_new, ok)
     counts["aim_fallback"] = int(np.sum((asked == "aim") & (policy != "aim")))
     info = {"orientation_asked": {k: int(np.sum(asked == k)) for k in ("keep", "aim", "perturb")},
-            "seabed_z": float(seabed), "surface_z": conf.surface_z, "max_range": max_range,
+            "seabed_z": float(seabed), "seabed_from": seabed_from, "surface_z": conf.surface_z, "max_range": max_range,
             "volume_lo": lo.tolist(), "volume_hi": hi.tolist(), "source_poses": len(src),
             "source_standoff_median": float(np.nanmedian(d_src)) if np.isfinite(d_src).any() else None}
     return PosegenResult(out, extra, counts, info)
@@ -340,12 +364,13 @@ def main(conf: PosegenConfig, dataset: Path, out: Path, mesh: Path | None = None
     # the content of the inputs (a field folder by its files' digests), not their paths
     key = fingerprint({"conf": conf.to_dict(), "voxel": voxel, "structure_kind": "mesh" if mesh else
                        "points" if points else "field"},
-                      {"dataset": [dataset / "dataset.json", dataset / "poses.csv"], "structure": struct_src})
+                      {"dataset": [dataset / "dataset.json", dataset / "poses.csv"], "structure": struct_src,
+                       "sensors": ds.sensors_path() if ds.sensors_path().is_file() else None})
     report_path = out.with_suffix(".json")
     if _finished(out, report_path, key, overwrite):
         return out
     structure = load_structure(ds.poses, mesh=mesh, points=points, field=field, voxel=voxel)
-    res = generate_poses(conf, ds.poses, ds.meta.camera, structure)
+    res = generate_poses(conf, ds.poses, ds.meta.camera, structure, seabed_hint=altimeter_seabed(ds))
     if res.counts["written"] == 0:
         raise DatasetError(dataset, f"posegen accepted no pose (counts {res.counts}); relax --clearance / "
                            "--max-unmapped or use smaller offsets")

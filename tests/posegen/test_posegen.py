@@ -144,3 +144,30 @@ def test_cli(tmp_path):
     assert "above_water" in r.output
     rep = json.loads((tmp_path / "p.json").read_text())
     assert rep["counts"]["above_water"] == 27 and rep["config"]["depth_offsets"] == [-4.0, 0.5]
+
+
+def test_the_altimeter_lowers_a_seabed_the_structure_puts_too_high(mesh_structure, tmp_path):
+    """Sparse points of a turbid run end above the seabed; the altimeter measures it. A dataset whose sensors.csv
+    says the seabed is 2 m below the structure's estimate lets 1.2 m deeper poses through (0.32 m above the
+    structure's seabed: too low there), and the report names where the seabed came from."""
+    from nvsaug.dataset import DatasetMeta, read_dataset, write_dataset_files, write_sensors_csv
+    from nvsaug.posegen.core import altimeter_seabed
+
+    src = source_poses()
+    write_dataset_files(tmp_path, DatasetMeta(name="t", kind="camera", camera=CAMERA), src)
+    ds = read_dataset(tmp_path, check_images=False)
+    assert altimeter_seabed(ds) is None                                     # no sensors.csv
+    floor = mesh_structure.seabed_z - 2.0
+    ranges = src.positions[:, 2] - floor
+    ranges[0] = np.nan                                                       # a frame without a reading
+    write_sensors_csv(tmp_path / "sensors.csv", {"image": src.images, "t_ns": list(src.t_ns),
+                                                 "altimeter_range": list(ranges)})
+    ds = read_dataset(tmp_path, check_images=False)
+    assert altimeter_seabed(ds) == pytest.approx(floor)
+    conf = PosegenConfig(depth_offsets=(1.2,))
+    plain = generate_poses(conf, src, CAMERA, mesh_structure)
+    hinted = generate_poses(conf, src, CAMERA, mesh_structure, seabed_hint=altimeter_seabed(ds))
+    assert plain.counts["too_low"] == 9 and plain.info["seabed_from"] == "structure"
+    assert hinted.counts["too_low"] == 0 and hinted.info["seabed_from"] == "altimeter"
+    # a hint above the structure's seabed does not raise it
+    assert generate_poses(conf, src, CAMERA, mesh_structure, seabed_hint=floor + 5).info["seabed_from"] == "structure"
