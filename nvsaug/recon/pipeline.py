@@ -693,9 +693,9 @@ def _check_intrinsics(conf: ReconConfig, rec, ds: Dataset) -> dict | None:
     if conf.refine_intrinsics or conf.intrinsics == "auto" or conf.intrinsics_tolerance is None:
         return None
     fc = focal_check(rec)
-    fc["undetermined"] = abs(fc["ratio"] - 1.0) > conf.intrinsics_tolerance and fc["reproj_gain"] < \
-        conf.intrinsics_min_gain
-    if abs(fc["ratio"] - 1.0) > conf.intrinsics_tolerance and not fc["undetermined"]:
+    moved = abs(fc["ratio"] - 1.0) > conf.intrinsics_tolerance
+    fc["undetermined"] = moved and fc["reproj_gain"] < conf.intrinsics_min_gain   # kept, with a warning
+    if moved and not fc["undetermined"]:
         raise ReconError(
             f"{ds.root / 'dataset.json'}: camera.fx = {fc['fx_given']:.1f} px does not fit the images: bundle "
             f"adjustment with a free focal length moves it to {fc['fx_refined']:.1f} px "
@@ -825,6 +825,7 @@ class _Alignment:
     ali: object
     ang: np.ndarray
     weights_from: object
+    sigma: object                  # the centres' sigmas (position_sigmas): (N, 3) per image or (3,)
     track: dict
     prior_ba: dict | None = None   # the prior-weighted adjustment's summary (None: not run)
 
@@ -893,7 +894,7 @@ def _align_model(conf: ReconConfig, ds: Dataset, rec, names: list[str]) -> _Alig
             f"m; limit --max-track-z {conf.max_track_z:g}). A distorted model (weak geometry in haze or too little "
             "parallax), "
             "or a wrong lever arm or USBL sigma: " + _ADVICE_SFM, "track", track)
-    return _Alignment(reg, idx, mpose, wpose, ali, ang, weights_from, track)
+    return _Alignment(reg, idx, mpose, wpose, ali, ang, weights_from, sigma, track)
 
 
 def _refine_with_priors(conf: ReconConfig, ds: Dataset, rec, al: _Alignment) -> _Alignment:
@@ -904,7 +905,7 @@ def _refine_with_priors(conf: ReconConfig, ds: Dataset, rec, al: _Alignment) -> 
     from nvsaug.recon.prior_ba import PriorBAConfig, refine_with_priors
 
     rows = [al.idx[n] for n in al.reg]
-    sigma, _ = position_sigmas(ds, al.reg, conf.prior_std_m)
+    sigma = al.sigma
     pconf = PriorBAConfig(stages=tuple(conf.prior_ba_stages), loss_px=conf.prior_ba_loss_px,
                           num_threads=conf.num_threads)
     with _colmap_log():

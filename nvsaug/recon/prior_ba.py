@@ -36,7 +36,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from nvsaug.geometry import quat_angle_deg, quat_to_matrix
+from nvsaug.geometry import colmap_to_pose, matrix_to_quat, pose_to_colmap, quat_angle_deg, quat_to_matrix
 
 MIN_DEPTH_SHARE = 0.05     # observations nearer than this share of the median depth are removed
 FILTER_REPROJ_PX = 4.0     # COLMAP's mapper defaults (filter_max_reproj_error, filter_min_tri_angle)
@@ -55,13 +55,8 @@ class PriorBAConfig:
 
 def _centres_and_quats(rec, image_ids: list[int]) -> tuple[np.ndarray, np.ndarray]:
     """Camera centres (N, 3) and camera-to-world quaternions (N, 4, w x y z) of ``image_ids``."""
-    C, Q = [], []
-    for iid in image_ids:
-        wc = rec.images[iid].cam_from_world().inverse()
-        C.append(np.array(wc.translation, dtype=np.float64))
-        x, y, z, w = np.array(wc.rotation.quat, dtype=np.float64)
-        Q.append([w, x, y, z])
-    return np.array(C), np.array(Q)
+    M = np.array([np.asarray(rec.images[iid].cam_from_world().matrix()) for iid in image_ids]).reshape(-1, 3, 4)
+    return colmap_to_pose(matrix_to_quat(M[:, :, :3]), M[:, :, 3])
 
 
 def _remove_near_observations(rec, image_ids: list[int]) -> int:
@@ -112,11 +107,11 @@ def _solve_stage(rec, image_ids: list[int], centres: np.ndarray, quats: np.ndarr
         config.add_image(iid)
     adjuster = pycolmap.create_default_ceres_bundle_adjuster(opts, config, rec)
     problem = adjuster.problem  # held: a residual added through a temporary handle crashed the solve
-    R_wc = quat_to_matrix(quats)
+    q_cw, t_cw = pose_to_colmap(centres, quats)
+    R_cw_all = quat_to_matrix(q_cw)
     for k, iid in enumerate(image_ids):
-        R_cw = R_wc[k].T
-        w, x, y, z = quats[k]
-        prior = pycolmap.Rigid3d(pycolmap.Rotation3d(np.array([-x, -y, -z, w])), -R_cw @ centres[k])
+        R_cw = R_cw_all[k]
+        prior = pycolmap.Rigid3d(pycolmap.Rotation3d(R_cw), t_cw[k])
         cov = np.zeros((6, 6))
         cov[:3, :3] = np.eye(3) * sigma_rot_rad ** 2
         cov[3:, 3:] = R_cw @ np.diag(sigmas[k] ** 2) @ R_cw.T
