@@ -60,6 +60,9 @@ def recon(
     prior_ba: bool = typer.Option(True, "--prior-ba/--no-prior-ba", help="after the alignment, bundle-adjust with "
                                   "the dataset's poses as priors weighted by their sigmas (USBL / altimeter / compass; "
                                   "needs --align-orientations)"),
+    track_seed: bool = typer.Option(True, "--track-seed/--no-track-seed", help="when the mapper's model is too "
+                                    "small or split, map the run from the track: images at their dataset poses, "
+                                    "points triangulated, adjusted with the priors"),
     verbose: bool = typer.Option(False, "--verbose", help="show COLMAP's log"),
     overwrite: bool = typer.Option(False, "--overwrite", help="use an --out made from other inputs/options (its "
                                    "cached steps are reused where they still apply)"),
@@ -76,7 +79,7 @@ def recon(
                        align_max_error=align_max_error, align_orientations=align_orientations,
                        drop_bad_frames=drop_bad_frames, image_link=image_link, num_threads=threads, seed=seed,
                        max_tries=max_tries, try_budget_s=try_budget, max_track_z=max_track_z, prior_ba=prior_ba,
-                       verbose=verbose)
+                       track_seed=track_seed, verbose=verbose)
     main(conf, dataset, out, overwrite=overwrite)  # errors: the one boundary in nvsaug.cli (one line, exit 2)
     r = load_report(out)
     a = r["alignment"]["residual_inliers"]

@@ -7,7 +7,9 @@ Steps (each one skips itself on rerun when its inputs and settings are unchanged
 2. ``features`` SIFT into ``work/database.db`` with the dataset's intrinsics (one camera).
 3. ``matches``  sequential window + loop-closure pairs from the prior positions, or exhaustive.
 4. ``model``    incremental mapping (optionally with position priors) or global SfM (``mapper``: GLOMAP's rotation
-   averaging + global positioning + one bundle adjustment, in pycolmap), models in ``work/sparse/<k>``.
+   averaging + global positioning + one bundle adjustment, in pycolmap), models in ``work/sparse/<k>``. When the
+   largest model is missing, too small or split, the run is mapped from the track instead (``track_seed``,
+   :mod:`nvsaug.recon.seeded`: images at their dataset poses, points triangulated, adjusted with the priors).
 5. ``align``    robust Sim3 of the largest model's centres to ``poses.csv`` centres; model transformed.
 6. ``prior_ba`` bundle adjustment in the world frame with the dataset's poses as 6-DoF priors, weighted by the
    USBL / altimeter / compass sigmas (:mod:`nvsaug.recon.prior_ba`); skipped without orientations.
@@ -157,6 +159,12 @@ class ReconConfig:
     prior_ba: bool = True
     prior_ba_stages: tuple[float, ...] = (0.25, 1.0)   # the priors' sigmas × these, one solve each
     prior_ba_loss_px: float = 1.0                      # Cauchy scale of the reprojection residuals
+    # when the mapper's largest model is too small or split, map the run from the track instead: every image at its
+    # dataset pose, points triangulated from the verified matches, adjusted with the priors (nvsaug.recon.seeded).
+    # Needs orientations and the dataset's intrinsics. On the turbid forward-looking run 3 of 10 first tries grew a
+    # 2-frame model; the seeded model of the same matches had 4.0 / 7.0 cm median / worst camera error
+    track_seed: bool = True
+    track_seed_rounds: int = 3
     verbose: bool = False
 
     def validate(self) -> None:
@@ -200,6 +208,8 @@ class ReconConfig:
         if not self.prior_ba_stages or min(self.prior_ba_stages) <= 0 or not self.prior_ba_loss_px > 0:
             raise ConfigError(f"prior_ba_stages must be positive sigma scales and prior_ba_loss_px above 0, got "
                               f"{self.prior_ba_stages}, {self.prior_ba_loss_px}")
+        if self.track_seed_rounds < 1:
+            raise ConfigError(f"track_seed_rounds must be at least 1, got {self.track_seed_rounds}")
         if not self.ba_global_ratio > 1.0:
             raise ConfigError(f"ba_global_ratio must be above 1 (the model's growth between global BAs), "
                               f"got {self.ba_global_ratio}")
@@ -859,6 +869,56 @@ def _check_model(conf: ReconConfig, state: _State, models: list, names: list[str
     return fcheck
 
 
+def _map_or_seed(conf: ReconConfig, ds: Dataset, names: list[str], work: Path, state: _State, match_fp: str,
+                 img_dir: Path, times: dict[str, float], key: str) -> tuple[list, dict]:
+    """The mapper's models (:func:`_step_model`, timed as ``times[key]``), or the model seeded from the track when
+    they do not cover the run (:func:`_seed_if_unmapped`)."""
+    t0 = time.perf_counter()
+    _say(conf, f"[bold]recon[/] {key} …")
+    models, info = _step_model(conf, ds, names, work, state, match_fp, img_dir)
+    times[key] = round(time.perf_counter() - t0, 3)
+    return _seed_if_unmapped(conf, ds, names, work, models, info, img_dir, times)
+
+
+def _seed_if_unmapped(conf: ReconConfig, ds: Dataset, names: list[str], work: Path, models: list, info: dict,
+                      img_dir: Path, times: dict[str, float]) -> tuple[list, dict]:
+    """``(models, info)`` unchanged when the mapper's largest model covers the run; when it is missing, too small or
+    split (and ``track_seed`` is on, with orientations and the dataset's intrinsics), the model seeded from the
+    track (:mod:`nvsaug.recon.seeded`) instead, with the mapper's failure in ``info["mapper_failure"]``."""
+    try:
+        _check_mapped(models, names, ds)
+        _check_coverage(conf, models, names, ds)
+        return models, info
+    except ReconError as e:
+        if not (conf.track_seed and conf.align_orientations and conf.intrinsics == "dataset"):
+            raise
+        failure = {"cause": e.cause, "numbers": e.numbers, "message": str(e)[:300]}
+    from nvsaug.recon.seeded import SeededConfig, seeded_model
+
+    t0 = time.perf_counter()
+    _say(conf, f"[bold]recon[/] the mapper's model does not cover the run ({failure['cause'].replace('_', ' ')}): "
+               "mapping it from the track")
+    idx = ds.poses.index()
+    sigma, _ = position_sigmas(ds, names, conf.prior_std_m)
+    sigma = np.broadcast_to(np.asarray(sigma, dtype=np.float64), (len(names), 3))
+    poses = {n: (ds.poses.positions[idx[n]], ds.poses.quats[idx[n]]) for n in names}
+    with _colmap_log():
+        rec, sinfo = seeded_model(work / "database.db", img_dir, work / "seeded", poses, dict(zip(names, sigma)),
+                                  conf.orientation_std_deg, _incremental_options(conf, 3, False),
+                                  SeededConfig(rounds=conf.track_seed_rounds, num_threads=conf.num_threads))
+    times["track_seed"] = round(time.perf_counter() - t0, 3)
+    _say(conf, f"[bold]recon[/] seeded from the track: {sinfo['registered']}/{len(names)} images observe "
+               f"≥ {sinfo['min_points']} points")
+    try:
+        _check_mapped([rec] if rec.num_reg_images() else [], names, ds)
+        _check_coverage(replace(conf, allow_split=True), [rec], names, ds)
+    except ReconError as e:
+        raise ReconError(f"{failure['message']} … and mapped from the track, only {sinfo['registered']}/{len(names)} "
+                         f"images observe ≥ {sinfo['min_points']} points ({e.cause.replace('_', ' ')})",
+                         failure["cause"], failure["numbers"] | {"track_seeded": sinfo}) from None
+    return [rec], info | {"source": "track_seeded", "mapper_failure": failure, "track_seeded": sinfo}
+
+
 def _align_model(conf: ReconConfig, ds: Dataset, rec, names: list[str]) -> _Alignment:
     """Robust Sim3 of the model's centres (and orientations) to ``poses.csv``; ``rec`` is transformed in place."""
     mpose = _model_poses(rec)
@@ -1109,8 +1169,8 @@ def main(conf: ReconConfig, dataset: Path, out: Path, overwrite: bool = False) -
         c = replace(conf, seed=conf.seed + k)
         if k:
             _say(conf, f"[bold]recon[/] try {k + 1} of {conf.max_tries}: mapper seed {c.seed}")
-        models, info = timed("model" if k == 0 else f"model_try{k + 1}", _step_model, c, ds, names, work, state,
-                             match_fp, img_dir)
+        models, info = _map_or_seed(c, ds, names, work, state, match_fp, img_dir, times,
+                                    "model" if k == 0 else f"model_try{k + 1}")
         fcheck = _check_model(c, state, models, names, ds, times)
         al = timed("align", _align_model, c, ds, models[0], names)
         al = timed("prior_ba", _refine_with_priors, c, ds, models[0], al)
@@ -1118,7 +1178,8 @@ def main(conf: ReconConfig, dataset: Path, out: Path, overwrite: bool = False) -
 
     def describe(res) -> dict:
         models, _, fcheck, al = res
-        return {"registered": len(al.reg), "reproj_px": float(models[0].compute_mean_reprojection_error()),
+        return {"source": res[1].get("source", "mapper"), "registered": len(al.reg),
+                "reproj_px": float(models[0].compute_mean_reprojection_error()),
                 "focal": None if fcheck is None else {k: fcheck[k] for k in ("ratio", "reproj_gain")},
                 "track": al.track}
 

@@ -329,6 +329,48 @@ def test_a_focal_length_the_run_does_not_determine_is_kept_with_a_warning(recon_
              tmp_path / "r2")
 
 
+def test_a_run_the_mapper_cannot_initialise_is_mapped_from_the_track(recon_basin, recon_basin_dataset, basin_truth,
+                                                                   tmp_path, monkeypatch):
+    """The mapper's model cut to its first 2 frames (what a failed initial pair leaves on the turbid run): recon maps
+    the run from the track instead (every image at its dataset pose, points triangulated from the cached matches,
+    adjusted with the priors). That model registers the run, and is as close to the truth as the mapper's test asks
+    (well below the USBL's error, near the alignment floor); the report says where it came from and why. With
+    ``track_seed`` off the same run fails on the registered share, as before."""
+    import nvsaug.recon.pipeline as pl
+
+    mapper = pl._step_model
+
+    def first_two_frames(*args):
+        models, info = mapper(*args)
+        rec = models[0]
+        for iid in sorted(rec.reg_image_ids())[2:]:
+            rec.deregister_frame(rec.images[iid].frame_id)
+        return [rec], info
+
+    monkeypatch.setattr(pl, "_step_model", first_two_frames)
+    with pytest.raises(ReconError, match="registered in the largest model") as e:
+        main(_conf(max_tries=1, track_seed=False), recon_basin_dataset, _copy_recon(recon_basin, tmp_path / "off"),
+             overwrite=True)
+    assert e.value.cause == "few_matches"
+
+    out = main(_conf(max_tries=1), recon_basin_dataset, _copy_recon(recon_basin, tmp_path / "r"), overwrite=True)
+    rep = json.loads((out / "report.json").read_text())
+    assert [(t["passed"], t["source"]) for t in rep["tries"]] == [(True, "track_seeded")]
+    model = rep["steps"]["model"]
+    assert model["mapper_failure"]["cause"] == "few_matches" and model["mapper_failure"]["numbers"]["registered"] == 2
+    assert len(model["track_seeded"]["rounds"]) == 3 and "track_seed" in rep["time_s"]
+    err = recon_errors(out, basin_truth)
+    src = read_dataset(recon_basin_dataset).poses
+    truth = read_poses_csv(basin_truth)
+    used = read_poses_csv(out / "dataset" / "poses.csv").images
+    usbl = pose_errors(src.subset([src.index()[n] for n in used]), truth)
+    floor = usbl_mean_error(src, truth, used)
+    assert err["num_images"] >= 0.95 * MAX_IMAGES, err
+    assert err["position_m"]["median"] < 0.7 * usbl["position_m"]["median"], (err, usbl)
+    assert err["position_m"]["median"] < max(0.05, floor + 0.025), (err, floor)
+    assert err["orientation_deg"]["median"] < usbl["orientation_deg"]["median"], (err, usbl)
+
+
 def test_model_that_disagrees_with_the_track_is_rejected_and_every_try_reported(recon_basin, recon_basin_dataset,
                                                                                 tmp_path):
     """The track bent by up to 0.6 m in depth (a shape no similarity maps the model onto): with --max-track-z the
