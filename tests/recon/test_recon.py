@@ -370,6 +370,16 @@ def test_a_run_the_mapper_cannot_initialise_is_mapped_from_the_track(recon_basin
     assert err["position_m"]["median"] < max(0.05, floor + 0.025), (err, floor)
     assert err["orientation_deg"]["median"] < usbl["orientation_deg"]["median"], (err, usbl)
 
+    # a seeded model that registers too little fails with the mapper's cause and both figures in one message
+    import functools
+
+    import nvsaug.recon.seeded as seeded
+
+    monkeypatch.setattr(seeded, "SeededConfig", functools.partial(seeded.SeededConfig, min_points=10 ** 6))
+    with pytest.raises(ReconError, match=r"registered in the largest model.*mapped from the track, only 0/40") as e:
+        main(_conf(max_tries=1), recon_basin_dataset, _copy_recon(recon_basin, tmp_path / "few"), overwrite=True)
+    assert e.value.cause == "few_matches" and e.value.numbers["track_seeded"]["registered"] == 0
+
 
 def test_model_that_disagrees_with_the_track_is_rejected_and_every_try_reported(recon_basin, recon_basin_dataset,
                                                                                 tmp_path):
