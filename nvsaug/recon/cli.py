@@ -19,6 +19,8 @@ def recon(
     min_registered: float = typer.Option(0.5, "--min-registered", help="fail below this registered fraction"),
     allow_split: bool = typer.Option(False, "--allow-split", help="keep the largest model when the mapper splits"),
     overlap: int = typer.Option(8, help="sequential matching window (frames)"),
+    guided_matching: bool = typer.Option(False, "--guided-matching", help="match each verified pair again under its "
+                                         "geometry (COLMAP's guided matching: about 2x the inliers in haze)"),
     loop_closure: bool = typer.Option(True, "--loop-closure/--no-loop-closure",
                                       help="sequential: add pairs of spatial neighbours from the prior positions"),
     max_image_size: int = typer.Option(1600, "--max-image-size", help="SIFT on images downscaled to this size"),
@@ -72,7 +74,8 @@ def recon(
 
     conf = ReconConfig(matcher=matcher, max_images=max_images, enhance=enhance, use_priors=use_priors, mapper=mapper,
                        min_registered=min_registered, allow_split=allow_split, overlap=overlap,
-                       loop_closure=loop_closure, max_image_size=max_image_size, max_num_features=max_num_features,
+                       guided_matching=guided_matching, loop_closure=loop_closure, max_image_size=max_image_size,
+                       max_num_features=max_num_features,
                        sift=sift,
                        refine_intrinsics=refine_intrinsics, intrinsics=intrinsics, camera_model=camera_model,
                        intrinsics_tolerance=intrinsics_tolerance, intrinsics_min_gain=intrinsics_min_gain,

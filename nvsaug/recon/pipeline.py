@@ -97,6 +97,9 @@ class ReconConfig:
     loop_neighbors: int = 5
     loop_max_angle_deg: float = 60.0
     loop_max_distance: float | None = None
+    # COLMAP's guided matching: after a pair's geometry is verified, its features are matched again under that
+    # geometry (epipolar constraint), which finds matches the ratio test rejected
+    guided_matching: bool = False
     max_image_size: int = 1600            # SIFT on images downscaled to this longest side
     max_num_features: int = 8192
     sift: str = "default"                 # default | dsp (domain-size pooling) | affine (affine shape) | dsp+affine
@@ -506,7 +509,7 @@ def _step_matches(conf: ReconConfig, ds: Dataset, names: list[str], work: Path, 
     use_loops = matcher == "sequential" and conf.loop_closure
     fp = _digest(["matches", feat_fp, matcher, conf.overlap, conf.quadratic_overlap, use_loops,
                   [_poses_digest(ds), conf.loop_neighbors, conf.loop_max_angle_deg, conf.loop_max_distance]
-                  if use_loops else None])
+                  if use_loops else None, *(["guided"] if conf.guided_matching else [])])
     db = work / "database.db"
     if state.done("matches", fp):
         return fp, {"skipped": True, **{k: v for k, v in state.get("matches").items() if k != "fp"}}
@@ -517,6 +520,7 @@ def _step_matches(conf: ReconConfig, ds: Dataset, names: list[str], work: Path, 
     mopt = pycolmap.FeatureMatchingOptions()
     mopt.num_threads = conf.num_threads
     mopt.use_gpu = False
+    mopt.guided_matching = conf.guided_matching
     ver = pycolmap.TwoViewGeometryOptions()
     ver.ransac.random_seed = conf.seed
     if matcher == "exhaustive":

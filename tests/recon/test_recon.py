@@ -329,6 +329,26 @@ def test_a_focal_length_the_run_does_not_determine_is_kept_with_a_warning(recon_
              tmp_path / "r2")
 
 
+def _mean_inliers(work: Path) -> float:
+    import pycolmap
+
+    with pycolmap.Database.open(work / "database.db") as d:
+        _, geoms = d.read_two_view_geometries()
+    return float(np.mean([len(g.inlier_matches) for g in geoms if len(g.inlier_matches) >= 15]))
+
+
+def test_guided_matching_matches_the_cached_features_again_with_more_inliers(recon_basin, recon_basin_dataset,
+                                                                             tmp_path):
+    """``--guided-matching``: the features are reused, the pairs matched again under their verified geometry, with
+    more inliers per pair than the ratio test kept (on the turbid run of benchmarks/recon.py: 25 → 58 median)."""
+    out = main(_conf(guided_matching=True), recon_basin_dataset, _copy_recon(recon_basin, tmp_path / "g"),
+               overwrite=True)
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["steps"]["features"]["skipped"] and not rep["steps"]["matches"].get("skipped")
+    assert _mean_inliers(out / "work") > 1.2 * _mean_inliers(recon_basin / "work")
+    assert rep["registered"] >= 0.95 * MAX_IMAGES
+
+
 def test_a_run_the_mapper_cannot_initialise_is_mapped_from_the_track(recon_basin, recon_basin_dataset, basin_truth,
                                                                    tmp_path, monkeypatch):
     """The mapper's model cut to its first 2 frames (what a failed initial pair leaves on the turbid run): recon maps
