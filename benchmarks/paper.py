@@ -131,9 +131,9 @@ class PaperConfig:
     height: int = 240
     recon_max_image_size: int = 1600
     recon_prior_ba: bool = True      # recon's prior-weighted bundle adjustment (off: --no-prior-ba)
-    # COLMAP's mapping on 2 threads is not repeatable: two sea tables from one code differed by −14 % against −42 %
-    # (D5+D7 vs D5) through recon models of equal accuracy (4.3 cm) and fields 1.4 dB apart. One thread is.
-    recon_threads: int = 1
+    # recon's threads (0: all cores). No setting makes recon repeatable between processes: on one thread, too,
+    # COLMAP's SIFT gave other keypoints on 3 of 87 identical frames, and the models and fields that follow differ
+    recon_threads: int = 0
     field_minutes: float | None = None  # a wall-time budget (--field-minutes) gives fewer steps on a loaded machine
     field_iters: int | None = 720    # steps of train-field (≈ 4 min on 2 idle cores): the same field under any load
     depth_offsets: str = "1,2"       # each source frame (D1, D2) 1 / 2 m deeper: D2 + 1 m reaches D3 (−4 m)
@@ -436,7 +436,7 @@ def make_rendered(r: Runner, conf: PaperConfig, cache: Path, key: str, n_views: 
     try:
         # runs merged (D12): every pair is matched, since the sequential window never crosses from one run to the other
         r.run(f"recon_{src}", ["recon", cache / src, "--out", recon, "--max-image-size", conf.recon_max_image_size,
-                               "--seed", conf.seed, "--threads", conf.recon_threads,
+                               "--seed", conf.seed, *(["--threads", conf.recon_threads] if conf.recon_threads else []),
                                *(["--enhance", "clahe"] if turb == "sea" else []),
                                *([] if conf.recon_prior_ba else ["--no-prior-ba"]),
                                *(["--matcher", "exhaustive"] if src not in RUNS else [])], [recon],
