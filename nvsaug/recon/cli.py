@@ -70,19 +70,13 @@ def recon(
                                    "cached steps are reused where they still apply)"),
 ) -> None:
     """Register a run with pycolmap (SIFT, matching, incremental or global mapping) and align it to poses.csv."""
+    from dataclasses import fields
+
     from nvsaug.recon.pipeline import ReconConfig, load_report, main
 
-    conf = ReconConfig(matcher=matcher, max_images=max_images, enhance=enhance, use_priors=use_priors, mapper=mapper,
-                       min_registered=min_registered, allow_split=allow_split, overlap=overlap,
-                       guided_matching=guided_matching, loop_closure=loop_closure, max_image_size=max_image_size,
-                       max_num_features=max_num_features,
-                       sift=sift,
-                       refine_intrinsics=refine_intrinsics, intrinsics=intrinsics, camera_model=camera_model,
-                       intrinsics_tolerance=intrinsics_tolerance, intrinsics_min_gain=intrinsics_min_gain,
-                       align_max_error=align_max_error, align_orientations=align_orientations,
-                       drop_bad_frames=drop_bad_frames, image_link=image_link, num_threads=threads, seed=seed,
-                       max_tries=max_tries, try_budget_s=try_budget, max_track_z=max_track_z, prior_ba=prior_ba,
-                       track_seed=track_seed, verbose=verbose)
+    given = locals()   # every option named as its ReconConfig field, but --threads and --try-budget
+    conf = ReconConfig(**{f.name: given[f.name] for f in fields(ReconConfig) if f.name in given},
+                       num_threads=threads, try_budget_s=try_budget)
     main(conf, dataset, out, overwrite=overwrite)  # errors: the one boundary in nvsaug.cli (one line, exit 2)
     r = load_report(out)
     a = r["alignment"]["residual_inliers"]
