@@ -165,7 +165,7 @@ class ReconConfig:
     # when the mapper's largest model is too small or split, map the run from the track instead: every image at its
     # dataset pose, points triangulated from the verified matches, adjusted with the priors (nvsaug.recon.seeded).
     # Needs orientations and the dataset's intrinsics. On the turbid forward-looking run 3 of 10 first tries grew a
-    # 2-frame model; the seeded model of the same matches had 4.0 / 7.0 cm median / worst camera error
+    # 2-frame model; seeded from the same matches they had 4.5 / 7.6 cm median / worst camera error
     track_seed: bool = True
     track_seed_rounds: int = 3
     verbose: bool = False
@@ -856,16 +856,18 @@ def _is_up_to_date(out: Path, report_path: Path, final_fp: str | None) -> bool:
     return False
 
 
-def _check_model(conf: ReconConfig, state: _State, models: list, names: list[str], ds: Dataset,
-                 times: dict[str, float]) -> dict:
-    """Fail on too few mapped images, a split run, a moved focal length or a high reprojection error."""
+def _check_covers(conf: ReconConfig, state: _State, models: list, names: list[str], ds: Dataset) -> None:
+    """Fail on no model, a split run or too few mapped images; the error gives the keypoints and verified pairs."""
     diag = ""
     kp, nv = state.get("features").get("num_keypoints_mean"), state.get("matches").get("num_verified_pairs")
     if kp is not None and nv is not None:
         diag = f"; {kp:.0f} SIFT keypoints per image, {nv} of {state.get('matches').get('num_pairs')} pairs verified"
     _check_mapped(models, names, ds, diag)
     _check_coverage(conf, models, names, ds)
-    rec = models[0]
+
+
+def _check_model(conf: ReconConfig, rec, ds: Dataset, times: dict[str, float]) -> dict:
+    """Fail on a moved focal length or a high reprojection error (the coverage is checked in :func:`_map_or_seed`)."""
     t0 = time.perf_counter()
     fcheck = _check_intrinsics(conf, rec, ds)
     times["intrinsics_check"] = round(time.perf_counter() - t0, 3)
@@ -881,17 +883,16 @@ def _map_or_seed(conf: ReconConfig, ds: Dataset, names: list[str], work: Path, s
     _say(conf, f"[bold]recon[/] {key} …")
     models, info = _step_model(conf, ds, names, work, state, match_fp, img_dir)
     times[key] = round(time.perf_counter() - t0, 3)
-    return _seed_if_unmapped(conf, ds, names, work, models, info, img_dir, times)
+    return _seed_if_unmapped(conf, ds, names, work, state, models, info, img_dir, times)
 
 
-def _seed_if_unmapped(conf: ReconConfig, ds: Dataset, names: list[str], work: Path, models: list, info: dict,
-                      img_dir: Path, times: dict[str, float]) -> tuple[list, dict]:
+def _seed_if_unmapped(conf: ReconConfig, ds: Dataset, names: list[str], work: Path, state: _State, models: list,
+                      info: dict, img_dir: Path, times: dict[str, float]) -> tuple[list, dict]:
     """``(models, info)`` unchanged when the mapper's largest model covers the run; when it is missing, too small or
     split (and ``track_seed`` is on, with orientations and the dataset's intrinsics), the model seeded from the
     track (:mod:`nvsaug.recon.seeded`) instead, with the mapper's failure in ``info["mapper_failure"]``."""
     try:
-        _check_mapped(models, names, ds)
-        _check_coverage(conf, models, names, ds)
+        _check_covers(conf, state, models, names, ds)
         return models, info
     except ReconError as e:
         if not (conf.track_seed and conf.align_orientations and conf.intrinsics == "dataset"):
@@ -902,20 +903,18 @@ def _seed_if_unmapped(conf: ReconConfig, ds: Dataset, names: list[str], work: Pa
     t0 = time.perf_counter()
     _say(conf, f"[bold]recon[/] the mapper's model does not cover the run ({failure['cause'].replace('_', ' ')}): "
                "mapping it from the track")
-    idx = ds.poses.index()
+    rows = [ds.poses.index()[n] for n in names]
     sigma, _ = position_sigmas(ds, names, conf.prior_std_m)
-    sigma = np.broadcast_to(np.asarray(sigma, dtype=np.float64), (len(names), 3))
-    poses = {n: (ds.poses.positions[idx[n]], ds.poses.quats[idx[n]]) for n in names}
     with _colmap_log():
-        rec, sinfo = seeded_model(work / "database.db", img_dir, work / "seeded", poses, dict(zip(names, sigma)),
-                                  conf.orientation_std_deg, _incremental_options(conf, 3, False),
+        rec, sinfo = seeded_model(work / "database.db", img_dir, work / "seeded", names, ds.poses.positions[rows],
+                                  ds.poses.quats[rows], sigma, conf.orientation_std_deg,
+                                  _incremental_options(conf, 3, False),
                                   SeededConfig(rounds=conf.track_seed_rounds, num_threads=conf.num_threads))
     times["track_seed"] = round(time.perf_counter() - t0, 3)
     _say(conf, f"[bold]recon[/] seeded from the track: {sinfo['registered']}/{len(names)} images observe "
                f"≥ {sinfo['min_points']} points")
     try:
-        _check_mapped([rec] if rec.num_reg_images() else [], names, ds)
-        _check_coverage(replace(conf, allow_split=True), [rec], names, ds)
+        _check_covers(replace(conf, allow_split=True), state, [rec] if rec.num_reg_images() else [], names, ds)
     except ReconError as e:
         raise ReconError(f"{failure['message']} … and mapped from the track, only {sinfo['registered']}/{len(names)} "
                          f"images observe ≥ {sinfo['min_points']} points ({e.cause.replace('_', ' ')})",
@@ -1175,7 +1174,7 @@ def main(conf: ReconConfig, dataset: Path, out: Path, overwrite: bool = False) -
             _say(conf, f"[bold]recon[/] try {k + 1} of {conf.max_tries}: mapper seed {c.seed}")
         models, info = _map_or_seed(c, ds, names, work, state, match_fp, img_dir, times,
                                     "model" if k == 0 else f"model_try{k + 1}")
-        fcheck = _check_model(c, state, models, names, ds, times)
+        fcheck = _check_model(c, models[0], ds, times)
         al = timed("align", _align_model, c, ds, models[0], names)
         al = timed("prior_ba", _refine_with_priors, c, ds, models[0], al)
         return models, info, fcheck, al

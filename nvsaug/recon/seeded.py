@@ -36,9 +36,9 @@ class SeededConfig:
     num_threads: int = -1
 
 
-def _images_at_priors(db_path: Path, poses: dict[str, tuple[np.ndarray, np.ndarray]]):
-    """A reconstruction with the database's cameras and every image of ``poses`` (name → centre, quaternion
-    camera-to-world) registered at its pose; → (reconstruction, names in database order)."""
+def _images_at_priors(db_path: Path, names: list[str], centres: np.ndarray, quats: np.ndarray):
+    """A reconstruction with the database's cameras and its images ``names`` registered at the poses ``centres``,
+    ``quats`` (camera-to-world, w x y z); → (reconstruction, rows of ``names`` in database order)."""
     import pycolmap
 
     with pycolmap.Database.open(db_path) as db:
@@ -46,32 +46,34 @@ def _images_at_priors(db_path: Path, poses: dict[str, tuple[np.ndarray, np.ndarr
     rec = pycolmap.Reconstruction()
     for cam in cameras:
         rec.add_camera_with_trivial_rig(cam)
-    names = []
+    row = {n: k for k, n in enumerate(names)}
+    q_cw, t_cw = pose_to_colmap(centres, quats)
+    R_cw = quat_to_matrix(q_cw)
+    rows = []
     for im in images:
-        if im.name not in poses:
+        k = row.get(im.name)
+        if k is None:
             continue
-        c, q = poses[im.name]
-        q_cw, t_cw = pose_to_colmap(c[None], q[None])
-        cam_from_world = pycolmap.Rigid3d(pycolmap.Rotation3d(quat_to_matrix(q_cw)[0]), t_cw[0])
         rec.add_image_with_trivial_frame(pycolmap.Image(name=im.name, camera_id=im.camera_id, image_id=im.image_id),
-                                         cam_from_world)
-        names.append(im.name)
-    return rec, names
+                                         pycolmap.Rigid3d(pycolmap.Rotation3d(R_cw[k]), t_cw[k]))
+        rows.append(k)
+    return rec, rows
 
 
-def seeded_model(db_path: Path, image_dir: Path, work: Path, poses: dict[str, tuple[np.ndarray, np.ndarray]],
-                 sigmas: dict[str, np.ndarray], sigma_rot_deg: float, triangulation_options,
+def seeded_model(db_path: Path, image_dir: Path, work: Path, names: list[str], centres: np.ndarray,
+                 quats: np.ndarray, sigmas, sigma_rot_deg: float, triangulation_options,
                  conf: SeededConfig | None = None):
-    """The model of the module doc; → ``(reconstruction, info)``. ``poses``: name → (centre (3,), quaternion (4,)
-    camera-to-world, w x y z); ``sigmas``: name → centre sigma (3,); ``triangulation_options``: the mapper's
+    """The model of the module doc; → ``(reconstruction, info)``. The priors as for
+    :func:`nvsaug.recon.prior_ba.refine_with_priors`: ``centres`` (N, 3), ``quats`` (N, 4, camera-to-world, w x y z)
+    of the images ``names`` and their centre sigmas (N, 3) or (3,); ``triangulation_options``: the mapper's
     ``IncrementalPipelineOptions`` (its triangulation and filter settings); ``work``: a scratch folder."""
     import pycolmap
 
     conf = conf or SeededConfig()
-    rec, names = _images_at_priors(db_path, poses)
-    centres = np.array([poses[n][0] for n in names])
-    quats = np.array([poses[n][1] for n in names])
-    sig = np.array([sigmas[n] for n in names])
+    centres, quats = np.asarray(centres, dtype=np.float64), np.asarray(quats, dtype=np.float64)
+    sigmas = np.broadcast_to(np.asarray(sigmas, dtype=np.float64), (len(names), 3))
+    rec, rows = _images_at_priors(db_path, names, centres, quats)
+    used = [names[k] for k in rows]
     work.mkdir(parents=True, exist_ok=True)
     pconf = PriorBAConfig(stages=(1.0,), num_threads=conf.num_threads)
     rounds = []
@@ -79,7 +81,7 @@ def seeded_model(db_path: Path, image_dir: Path, work: Path, poses: dict[str, tu
         rec = pycolmap.triangulate_points(rec, db_path, image_dir, work, clear_points=True,
                                           options=triangulation_options)
         points = int(rec.num_points3D())
-        info = refine_with_priors(rec, names, centres, quats, sig, sigma_rot_deg, pconf)
+        info = refine_with_priors(rec, used, centres[rows], quats[rows], sigmas[rows], sigma_rot_deg, pconf)
         rounds.append({"points": points, "seconds": info["seconds"],
                        "centre_moved_m": info["centre_moved_m"]["median"],
                        "reprojection_px": info["reprojection_px"][1]})
@@ -89,5 +91,5 @@ def seeded_model(db_path: Path, image_dir: Path, work: Path, poses: dict[str, tu
         if im.num_points3D < conf.min_points:
             dropped.append(im.name)
             rec.deregister_frame(im.frame_id)
-    return rec, {"images": len(names), "registered": len(names) - len(dropped), "dropped": dropped[:20],
+    return rec, {"images": len(used), "registered": len(used) - len(dropped), "dropped": dropped[:20],
                  "num_dropped": len(dropped), "rounds": rounds, "min_points": conf.min_points}

@@ -372,6 +372,12 @@ def test_a_run_the_mapper_cannot_initialise_is_mapped_from_the_track(recon_basin
         main(_conf(max_tries=1, track_seed=False), recon_basin_dataset, _copy_recon(recon_basin, tmp_path / "off"),
              overwrite=True)
     assert e.value.cause == "few_matches"
+    # no model at all: the error gives the features and verified pairs behind it
+    monkeypatch.setattr(pl, "_step_model", lambda *args: ([], mapper(*args)[1]))
+    with pytest.raises(ReconError, match=r"no initial image pair .*SIFT keypoints per image, \d+ of \d+ pairs verified"):
+        main(_conf(max_tries=1, track_seed=False), recon_basin_dataset, _copy_recon(recon_basin, tmp_path / "none"),
+             overwrite=True)
+    monkeypatch.setattr(pl, "_step_model", first_two_frames)
 
     out = main(_conf(max_tries=1), recon_basin_dataset, _copy_recon(recon_basin, tmp_path / "r"), overwrite=True)
     rep = json.loads((out / "report.json").read_text())
