@@ -1,8 +1,10 @@
 """render-views throughput: images/s at 224×224, serial vs local worker processes vs Ray local actors.
 
 A timed subset of new poses is rendered in each mode; the time for the paper's 4,193-image D4 is
-extrapolated as ``startup + 4193 / (images/s of the render phase)``, where startup is the measured wall time
-outside the render phase (loading the field, starting workers / Ray). Target: the D4 in under 20 minutes (≥ 3.5 images/s).
+extrapolated as ``startup + (4193 − k) / (images/s after the k-th view)``: k = the workers, whose first views carry
+their start (the field, trust's training-view depth maps), and startup = the wall time up to the k-th view (from the
+views' record times). Target: the D4 in under 20 minutes (≥ 3.5 images/s). ``auto`` (render-views' default) runs one
+process per core only when each gets ``AUTO_VIEWS_PER_WORKER`` (64) views: give ``--subset`` ≥ 128 on 2 cores.
 
     PYOPENGL_PLATFORM=osmesa .venv/bin/python benchmarks/render_views.py [--field FIELD] [--subset 8]
 
@@ -62,11 +64,18 @@ def run_mode(name: str, conf: RenderViewsConfig, field: Path, poses: Path, work:
     cpu = (cpu1.ru_utime - cpu0.ru_utime) + (cpu1.ru_stime - cpu0.ru_stime)
     rep = json.loads((out / ".render_views" / "report.json").read_text())
     n = rep["rendered_now"]
-    rate = rep["images_per_s"]
-    startup = max(wall - rep["seconds_render"], 0.0)
-    d4_s = startup + D4_IMAGES / rate
-    row = {"mode": name, "fine_samples": conf.fine_samples or "field", "images": n, "wall_s": wall, "render_s": rep["seconds_render"], "startup_s": startup,
-           "images_per_s": rate, "d4_minutes": d4_s / 60.0, "workers": len(rep["workers"]),
+    # steady state: each worker's first view carries its start (field, trust's depth maps), so the rate counts the
+    # views after the k-th record (k = workers) and the start is the wall time up to it
+    done = sorted(p.stat().st_mtime for p in (out / ".render_views" / "done").glob("*.json"))
+    k = max(1, len(rep["workers"]))
+    if len(done) < k + 2:
+        raise SystemExit(f"{name}: {len(done)} views rendered; --subset must exceed the workers + 1")
+    rate = (len(done) - k) / max(done[-1] - done[k - 1], 1e-9)
+    startup = max(done[k - 1] - t0, 0.0)
+    d4_s = startup + (D4_IMAGES - k) / rate
+    row = {"mode": name, "fine_samples": conf.fine_samples or "field", "images": n, "wall_s": wall,
+           "render_s": rep["seconds_render"], "startup_s": startup, "images_per_s": rate,
+           "images_per_s_whole_run": rep["images_per_s"], "d4_minutes": d4_s / 60.0, "workers": len(rep["workers"]),
            "meets_target": d4_s / 60.0 < TARGET_MIN}
     if name.startswith("serial"):  # in-process: CPU time is the work, whatever else shares the cores
         row["cpu_s_per_image"] = cpu / max(n, 1)
@@ -82,9 +91,10 @@ def main_cli() -> None:
     ap.add_argument("--subset", type=int, default=8)
     ap.add_argument("--size", type=int, default=224)
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--modes", default="serial,serial-k,workers,ray",
-                    help="serial | serial-k (the field's training samples per ray instead of render-views' "
-                         "default 24) | workers | ray")
+    ap.add_argument("--modes", default="auto,serial,serial-k,workers,ray",
+                    help="auto (render-views' default: one process per core for a long CPU run; a subset below "
+                         "AUTO_VIEWS_PER_WORKER per core runs serial) | serial (one process on all cores) | serial-k "
+                         "(the field's training samples per ray instead of render-views' default 16) | workers | ray")
     args = ap.parse_args()
 
     work = Path(tempfile.mkdtemp(prefix="bench_rv_"))
@@ -101,8 +111,9 @@ def main_cli() -> None:
         t_field = time.time() - t0
         poses = subset_poses(ds, args.subset, work / "poses.csv")
         base = dict(width=args.size, height=args.size)
-        modes = {"serial": RenderViewsConfig(**base),
-                 "serial-k": RenderViewsConfig(**base, fine_samples=None),   # the field's own samples per ray
+        modes = {"auto": RenderViewsConfig(**base),                          # render-views' default (workers 0)
+                 "serial": RenderViewsConfig(**base, workers=1),
+                 "serial-k": RenderViewsConfig(**base, workers=1, fine_samples=None),  # the field's samples per ray
                  "workers": RenderViewsConfig(**base, workers=args.workers, batch=1),
                  "ray": RenderViewsConfig(**base, ray="local", workers=args.workers, batch=1)}
         rows = [run_mode(m, modes[m], field, poses, work) for m in args.modes.split(",")]

@@ -27,7 +27,8 @@ def render_views(
                                     "benchmark's D4 sets (672 renders at 96x96) and on views moved +-0.75 m at the "
                                     "frames' own size (benchmarks/trust_grid.py, docs/results.md)"),
     low_confidence: str = typer.Option("drop", "--low-confidence", help="drop | flag"),
-    workers: int = typer.Option(1, "--workers", help="local worker processes (or Ray actors with --ray)"),
+    workers: int = typer.Option(0, "--workers", help="local worker processes (or Ray actors with --ray); 0: one "
+                                "per core for a field on the CPU with >= 64 views each, else 1"),
     ray: str = typer.Option(None, "--ray", help="auto | local | ADDRESS: shard over Ray actors"),
     batch: int = typer.Option(4, "--batch", help="poses per task"),
     device: str = typer.Option("auto", "--device", help="field device: auto | cpu | cuda"),

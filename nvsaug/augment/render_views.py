@@ -32,7 +32,9 @@ done only when its record exists, so a run killed at any moment and rerun with t
 renders the rest and ends with the same files as an uninterrupted run. ``poses.csv`` and
 ``dataset.json`` are written last.
 
-Parallelism: ``workers > 1`` runs local spawn processes; ``ray`` (``"local"``, ``"auto"`` or an address)
+Parallelism: ``workers > 1`` runs local spawn processes; ``workers = 0`` (the default) chooses
+(:func:`auto_workers`): one single-threaded process per core for field renders on the CPU once each has
+``AUTO_VIEWS_PER_WORKER`` views to render, else one process on all cores; ``ray`` (``"local"``, ``"auto"`` or an address)
 shards the poses over Ray actors. Each worker loads the renderer once and returns encoded PNG bytes;
 only the driver writes, so a cluster needs no shared output folder (the field folder must be readable
 on every node).
@@ -86,7 +88,7 @@ class RenderViewsConfig:
     #: of 32, at 1.3× the speed of 24 (the D4 render budget); 12 loses 0.09 / 0.24 dB against 32
     fine_samples: int | None = 16
     coarse_stride: int | None = None      #: field renders: shared coarse pass s×s (None: the field's auto rule)
-    workers: int = 1
+    workers: int = 0                      #: worker processes; 0 = auto_workers (one per core for long CPU field runs)
     ray: str | None = None                #: None | "local" | "auto" | "ray://host:port" / "host:port"
     batch: int = 4                        #: poses per task
     device: str = "auto"
@@ -104,8 +106,8 @@ class RenderViewsConfig:
             raise ConfigError(f"output size must be at least 8×8, got {self.width}×{self.height}")
         if self.low_confidence not in ("drop", "flag"):
             raise ConfigError(f"low_confidence must be 'drop' or 'flag', got {self.low_confidence!r}")
-        if self.workers < 1 or self.batch < 1:
-            raise ConfigError("workers and batch must be ≥ 1")
+        if self.workers < 0 or self.batch < 1:
+            raise ConfigError("workers must be ≥ 0 (0: auto) and batch ≥ 1")
         if self.fine_samples is not None and self.fine_samples < 2:
             raise ConfigError(f"fine_samples must be ≥ 2 (or None: the field's value), got {self.fine_samples}")
         if self.coarse_stride is not None and self.coarse_stride < 1:
@@ -255,6 +257,26 @@ def _batches(jobs: list, n: int) -> list[list]:
     return [jobs[i:i + n] for i in range(0, len(jobs), n)]
 
 
+#: auto workers: a field on the CPU renders in one single-threaded process per core (at most AUTO_MAX_WORKERS) when
+#: each has at least this many views to render, since a worker's start (field, trust's training-view depth maps)
+#: costs ≈ 10 s. Measured on 2 cores (paper benchmark's aimed field, 224², docs/results.md): 2 processes render
+#: 1.9× the views per second of one process on both cores, which leaves cores idle in its serial steps
+AUTO_VIEWS_PER_WORKER = 64
+AUTO_MAX_WORKERS = 8
+
+
+def auto_workers(spec, local, n_views: int, cpus: int | None = None) -> int:
+    """Processes for ``workers = 0``: ``min(cpus, AUTO_MAX_WORKERS, n_views // AUTO_VIEWS_PER_WORKER)`` for a
+    field (a :class:`RendererSpec` the workers can load) on the CPU, else 1 (a GPU, a mesh, a renderer object)."""
+    if not isinstance(spec, RendererSpec) or spec.kind != "field":
+        return 1
+    device = getattr(local, "device", None)
+    if getattr(device, "type", str(device)) != "cpu":
+        return 1
+    cpus = cpus or os.cpu_count() or 1
+    return max(1, min(cpus, AUTO_MAX_WORKERS, n_views // AUTO_VIEWS_PER_WORKER))
+
+
 def _run_serial(jobs, renderer, camera, params) -> Iterator[dict]:
     for j in jobs:
         r = render_one(renderer, j, camera, params)
@@ -397,7 +419,8 @@ def main(conf: RenderViewsConfig, out: Path, renderer: RendererSpec | Renderer, 
     records = _done_records(state / "done", plan.images, args_hash)
     T = plan.matrices()
     params = conf.result_params()
-    if len(records) < len(plan) and conf.workers <= 1 and not conf.ray and hasattr(local, "training_views"):
+    serial = (conf.workers or auto_workers(spec, local, len(plan) - len(records))) <= 1
+    if len(records) < len(plan) and serial and not conf.ray and hasattr(local, "training_views"):
         local.training_views()  # trust's depth maps of the training views: built once, before the render clock
     run = _Run(conf, out, spec or local, local, cam_out, params, args_hash, records, progress, len(plan))
     order = _render_order(len(plan), conf)
@@ -624,8 +647,9 @@ class _Run:
         c = self.conf
         if c.ray:
             return _run_ray(jobs, self.spec, self.camera, self.params, c.ray, c.workers, c.batch)
-        if c.workers > 1:
-            return _run_processes(jobs, self.spec, self.camera, self.params, c.workers, c.batch)
+        workers = c.workers or auto_workers(self.spec, self.local, len(jobs))
+        if workers > 1:
+            return _run_processes(jobs, self.spec, self.camera, self.params, workers, c.batch)
         return _run_serial(jobs, self.local, self.camera, self.params)
 
     def render(self, jobs: list) -> None:

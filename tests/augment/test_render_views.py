@@ -195,6 +195,42 @@ def test_ray_local_actors_load_once(baseline, toy_field, field_poses, tmp_path):
         assert np.abs(ia - ib).max() <= 1
 
 
+def test_auto_workers_render_a_long_cpu_field_run_in_one_process_per_core(baseline, toy_field, field_poses, tmp_path,
+                                                                           monkeypatch):
+    """workers = 0: one single-threaded process per core for a field on the CPU once each has
+    AUTO_VIEWS_PER_WORKER views, with the serial run's views; one process for short runs, meshes and GPUs."""
+    from types import SimpleNamespace
+
+    import torch
+
+    spec = RendererSpec("field", "FIELD")
+    cpu, gpu = SimpleNamespace(device=torch.device("cpu")), SimpleNamespace(device=torch.device("cuda"))
+    per = rv.AUTO_VIEWS_PER_WORKER
+    assert rv.auto_workers(spec, cpu, 4193, cpus=2) == 2
+    assert rv.auto_workers(spec, cpu, 4193, cpus=64) == rv.AUTO_MAX_WORKERS
+    assert rv.auto_workers(spec, cpu, 3 * per, cpus=16) == 3
+    assert rv.auto_workers(spec, cpu, per - 1, cpus=2) == 1
+    assert rv.auto_workers(spec, gpu, 4193, cpus=16) == 1
+    assert rv.auto_workers(RendererSpec("mesh", "MESH"), cpu, 4193, cpus=16) == 1
+    assert rv.auto_workers(cpu, cpu, 4193, cpus=16) == 1                  # a renderer object, not a recipe
+    _, field = toy_field
+    monkeypatch.setattr(rv, "AUTO_VIEWS_PER_WORKER", N // 2)
+    monkeypatch.setattr(rv.os, "cpu_count", lambda: 2)                     # two cores, whatever runs the test
+    pools = []
+    run_processes = rv._run_processes
+    monkeypatch.setattr(rv, "_run_processes", lambda *a: pools.append(a[4]) or run_processes(*a))
+    out = tmp_path / "auto" / "D4"
+    main(RenderViewsConfig(width=W, height=H), out, RendererSpec("field", str(field)), poses_csv=field_poses,
+         progress=False)
+    assert pools == [2]
+    rep = json.loads((out / ".render_views" / "report.json").read_text())
+    assert sum(rep["workers"].values()) == N and f":{os.getpid()}" not in "".join(rep["workers"])
+    a, b = read_dataset(out), read_dataset(baseline)
+    assert a.poses.images == b.poses.images
+    for n in a.poses.images:
+        assert np.abs(a.load_image(n).astype(int) - b.load_image(n).astype(int)).max() <= 1
+
+
 def test_min_trust_drops_or_flags_low_trust_views(baseline, toy_field, field_poses, tmp_path):
     _, field = toy_field
     _, extra = read_poses_csv(baseline / "poses.csv", keep_extra=True)

@@ -110,6 +110,75 @@ void forward_kernel(const scalar_t* x, const scalar_t* table, scalar_t* out, int
   }
 }
 
+// float32 forward, structure of arrays: per block of 256 samples and per level, the corner cells and weights, then
+// the 8 corner rows and their trilinear weights, are computed in loops over the samples that the compiler
+// vectorises (the scalar kernel above spent most of its time on this index arithmetic), and only the table reads
+// stay one sample at a time. Same operations in the same order per sample as forward_kernel, so bit-identical.
+template <int F>
+void forward_kernel_soa(const float* x, const float* table, float* out, int64_t B, int64_t L, int64_t T,
+                        const std::vector<LevelInfo>& lvs, bool contract) {
+  constexpr int64_t block = 256;
+  const int64_t nblocks = (B + block - 1) / block;
+  const uint32_t mask = static_cast<uint32_t>(T - 1);
+#pragma omp parallel
+  {
+    alignas(64) float u[3][block], w[3][block], wt[8][block];
+    alignas(64) uint32_t cell[3][block], idx[8][block];
+#pragma omp for schedule(static)
+    for (int64_t c = 0; c < nblocks; ++c) {
+      const int64_t b0 = c * block, n = std::min(B, (c + 1) * block) - b0;
+      for (int64_t b = 0; b < n; ++b) {
+        float ub[3];
+        load_point(x + (b0 + b) * 3, contract, ub);
+        for (int d = 0; d < 3; ++d) u[d][b] = ub[d];
+      }
+      for (int64_t l = 0; l < L; ++l) {
+        const LevelInfo lv = lvs[l];
+        const float nf = static_cast<float>(lv.n);
+        const int32_t top = static_cast<int32_t>(lv.n - 1);
+        for (int d = 0; d < 3; ++d) {
+          const float* ud = u[d];
+          for (int64_t b = 0; b < n; ++b) {
+            float v = ud[b];
+            v = v < 0.0f ? 0.0f : (v > 1.0f ? 1.0f : v);
+            const float p = v * nf;
+            int32_t i = static_cast<int32_t>(p);
+            i = i > top ? top : i;
+            cell[d][b] = static_cast<uint32_t>(i);
+            w[d][b] = p - static_cast<float>(i);
+          }
+        }
+        for (int corner = 0; corner < 8; ++corner) {
+          const uint32_t dx = corner & 1, dy = (corner >> 1) & 1, dz = (corner >> 2) & 1;
+          uint32_t* ix = idx[corner];
+          float* wc = wt[corner];
+          if (lv.dense) {
+            const uint32_t s1 = lv.stride, s2 = lv.stride * lv.stride;
+            for (int64_t b = 0; b < n; ++b) ix[b] = (cell[0][b] + dx) + (cell[1][b] + dy) * s1 + (cell[2][b] + dz) * s2;
+          } else {
+            for (int64_t b = 0; b < n; ++b)
+              ix[b] = ((cell[0][b] + dx) ^ ((cell[1][b] + dy) * 2654435761u) ^ ((cell[2][b] + dz) * 805459861u)) & mask;
+          }
+          for (int64_t b = 0; b < n; ++b)
+            wc[b] = (dx ? w[0][b] : 1 - w[0][b]) * (dy ? w[1][b] : 1 - w[1][b]) * (dz ? w[2][b] : 1 - w[2][b]);
+        }
+        const float* tab = table + l * T * F;
+        float* o = out + b0 * L * F + l * F;
+        for (int64_t b = 0; b < n; ++b) {
+          float acc[F];
+          for (int f = 0; f < F; ++f) acc[f] = 0;
+          for (int corner = 0; corner < 8; ++corner) {
+            const float* e = tab + static_cast<int64_t>(idx[corner][b]) * F;
+            const float wc = wt[corner][b];
+            for (int f = 0; f < F; ++f) acc[f] += wc * e[f];
+          }
+          for (int f = 0; f < F; ++f) o[b * L * F + f] = acc[f];
+        }
+      }
+    }
+  }
+}
+
 template <typename scalar_t, int F>
 void backward_kernel(const scalar_t* x, const scalar_t* gout, scalar_t* gtab, int64_t B, int64_t L,
                      int64_t T, const std::vector<LevelInfo>& lvs, bool contract) {
@@ -133,6 +202,70 @@ void backward_kernel(const scalar_t* x, const scalar_t* gout, scalar_t* gtab, in
         const scalar_t wt = (dx ? w[0] : 1 - w[0]) * (dy ? w[1] : 1 - w[1]) * (dz ? w[2] : 1 - w[2]);
         scalar_t* e = tab + static_cast<int64_t>(corner_index(c0[0] + dx, c0[1] + dy, c0[2] + dz, lv, mask)) * F;
         for (int f = 0; f < F; ++f) e[f] += wt * gv[f];
+      }
+    }
+  }
+}
+
+// float32 backward, structure of arrays like forward_kernel_soa: each thread owns whole levels (deterministic, no
+// atomics); per level and block of 256 samples the corner rows and weights are computed in vectorised loops, then
+// the scatter-add runs one sample at a time in the scalar kernel's order (bit-identical sums).
+template <int F>
+void backward_kernel_soa(const float* x, const float* gout, float* gtab, int64_t B, int64_t L, int64_t T,
+                         const std::vector<LevelInfo>& lvs, bool contract) {
+  constexpr int64_t block = 256;
+  const uint32_t mask = static_cast<uint32_t>(T - 1);
+#pragma omp parallel for schedule(static, 1)
+  for (int64_t l = 0; l < L; ++l) {
+    alignas(64) float u[3][block], w[3][block], wt[8][block];
+    alignas(64) uint32_t cell[3][block], idx[8][block];
+    const LevelInfo lv = lvs[l];
+    const float nf = static_cast<float>(lv.n);
+    const int32_t top = static_cast<int32_t>(lv.n - 1);
+    float* tab = gtab + l * T * F;
+    for (int64_t b0 = 0; b0 < B; b0 += block) {
+      const int64_t n = std::min(B - b0, block);
+      for (int64_t b = 0; b < n; ++b) {
+        float ub[3];
+        load_point(x + (b0 + b) * 3, contract, ub);
+        for (int d = 0; d < 3; ++d) u[d][b] = ub[d];
+      }
+      for (int d = 0; d < 3; ++d) {
+        for (int64_t b = 0; b < n; ++b) {
+          float v = u[d][b];
+          v = v < 0.0f ? 0.0f : (v > 1.0f ? 1.0f : v);
+          const float p = v * nf;
+          int32_t i = static_cast<int32_t>(p);
+          i = i > top ? top : i;
+          cell[d][b] = static_cast<uint32_t>(i);
+          w[d][b] = p - static_cast<float>(i);
+        }
+      }
+      for (int corner = 0; corner < 8; ++corner) {
+        const uint32_t dx = corner & 1, dy = (corner >> 1) & 1, dz = (corner >> 2) & 1;
+        uint32_t* ix = idx[corner];
+        if (lv.dense) {
+          const uint32_t s1 = lv.stride, s2 = lv.stride * lv.stride;
+          for (int64_t b = 0; b < n; ++b) ix[b] = (cell[0][b] + dx) + (cell[1][b] + dy) * s1 + (cell[2][b] + dz) * s2;
+        } else {
+          for (int64_t b = 0; b < n; ++b)
+            ix[b] = ((cell[0][b] + dx) ^ ((cell[1][b] + dy) * 2654435761u) ^ ((cell[2][b] + dz) * 805459861u)) & mask;
+        }
+        float* wc = wt[corner];
+        for (int64_t b = 0; b < n; ++b)
+          wc[b] = (dx ? w[0][b] : 1 - w[0][b]) * (dy ? w[1][b] : 1 - w[1][b]) * (dz ? w[2][b] : 1 - w[2][b]);
+      }
+      for (int64_t b = 0; b < n; ++b) {
+        const float* g = gout + (b0 + b) * L * F + l * F;
+        float gv[F];
+        bool nz = false;
+        for (int f = 0; f < F; ++f) { gv[f] = g[f]; nz |= (gv[f] != 0); }
+        if (!nz) continue;
+        for (int corner = 0; corner < 8; ++corner) {
+          float* e = tab + static_cast<int64_t>(idx[corner][b]) * F;
+          const float wc = wt[corner][b];
+          for (int f = 0; f < F; ++f) e[f] += wc * gv[f];
+        }
       }
     }
   }
@@ -166,6 +299,11 @@ torch::Tensor hashgrid_forward(torch::Tensor x, torch::Tensor table, torch::Tens
   TORCH_CHECK(res.numel() == L, "hashgrid: res must have one entry per level");
   auto lvs = level_infos(res, T);
   auto out = torch::empty({B, L * F}, x.options());
+  if (x.scalar_type() == torch::kFloat) {
+    DISPATCH_F(F, forward_kernel_soa<FF>(x.data_ptr<float>(), table.data_ptr<float>(), out.data_ptr<float>(), B, L,
+                                         T, lvs, contract));
+    return out;
+  }
   AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "hashgrid_forward", [&] {
     DISPATCH_F(F, forward_kernel<scalar_t, FF>(x.data_ptr<scalar_t>(), table.data_ptr<scalar_t>(),
                                                out.data_ptr<scalar_t>(), B, L, T, lvs, contract));
@@ -182,6 +320,11 @@ torch::Tensor hashgrid_backward(torch::Tensor grad_out, torch::Tensor x, torch::
   TORCH_CHECK(grad_out.size(0) == B && grad_out.size(1) == L * F, "hashgrid: grad_out must be (B, L*F)");
   auto lvs = level_infos(res, T);
   auto gtab = torch::zeros({L, T, F}, x.options());
+  if (x.scalar_type() == torch::kFloat) {
+    DISPATCH_F(F, backward_kernel_soa<FF>(x.data_ptr<float>(), grad_out.data_ptr<float>(), gtab.data_ptr<float>(), B,
+                                          L, T, lvs, contract));
+    return gtab;
+  }
   AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "hashgrid_backward", [&] {
     DISPATCH_F(F, backward_kernel<scalar_t, FF>(x.data_ptr<scalar_t>(), grad_out.data_ptr<scalar_t>(),
                                                 gtab.data_ptr<scalar_t>(), B, L, T, lvs, contract));
@@ -203,25 +346,41 @@ std::vector<torch::Tensor> march(torch::Tensor origins, torch::Tensor dirs, torc
   const float* e = edges.data_ptr<float>();
   const uint8_t* g = occ8.data_ptr<uint8_t>();
   const int64_t R = origins.size(0);
-  std::vector<int64_t> ri, bi;
-  std::vector<float> pos;
-  ri.reserve(R * 8); bi.reserve(R * 8); pos.reserve(R * 24);
-  for (int64_t r = 0; r < R; ++r) {
-    for (int64_t s = s0; s < s1; ++s) {
-      const float t = 0.5f * (e[s] + e[s + 1]);
-      float x[3], u[3];
-      for (int k = 0; k < 3; ++k) x[k] = o[r * 3 + k] + d[r * 3 + k] * t;
-      load_point<float>(x, true, u);
-      int64_t c[3];
-      for (int k = 0; k < 3; ++k) {
-        int64_t v = static_cast<int64_t>(u[k] * G);
-        c[k] = v < 0 ? 0 : (v > G - 1 ? G - 1 : v);
-      }
-      if (g[(c[0] * G + c[1]) * G + c[2]]) {
-        ri.push_back(r); bi.push_back(s);
-        pos.push_back(x[0]); pos.push_back(x[1]); pos.push_back(x[2]);
+  // rays in contiguous static chunks, one per thread, concatenated in thread order: the serial order
+  const int nt = std::max(1, omp_get_max_threads());
+  std::vector<std::vector<int64_t>> ri_t(nt), bi_t(nt);
+  std::vector<std::vector<float>> pos_t(nt);
+#pragma omp parallel num_threads(nt)
+  {
+    const int tid = omp_get_thread_num();
+    auto& ri = ri_t[tid];
+    auto& bi = bi_t[tid];
+    auto& pos = pos_t[tid];
+#pragma omp for schedule(static)
+    for (int64_t r = 0; r < R; ++r) {
+      for (int64_t s = s0; s < s1; ++s) {
+        const float t = 0.5f * (e[s] + e[s + 1]);
+        float x[3], u[3];
+        for (int k = 0; k < 3; ++k) x[k] = o[r * 3 + k] + d[r * 3 + k] * t;
+        load_point<float>(x, true, u);
+        int64_t c[3];
+        for (int k = 0; k < 3; ++k) {
+          int64_t v = static_cast<int64_t>(u[k] * G);
+          c[k] = v < 0 ? 0 : (v > G - 1 ? G - 1 : v);
+        }
+        if (g[(c[0] * G + c[1]) * G + c[2]]) {
+          ri.push_back(r); bi.push_back(s);
+          pos.push_back(x[0]); pos.push_back(x[1]); pos.push_back(x[2]);
+        }
       }
     }
+  }
+  std::vector<int64_t> ri, bi;
+  std::vector<float> pos;
+  for (int k = 0; k < nt; ++k) {
+    ri.insert(ri.end(), ri_t[k].begin(), ri_t[k].end());
+    bi.insert(bi.end(), bi_t[k].begin(), bi_t[k].end());
+    pos.insert(pos.end(), pos_t[k].begin(), pos_t[k].end());
   }
   const int64_t M = static_cast<int64_t>(ri.size());
   auto t_r = torch::from_blob(ri.data(), {M}, torch::kInt64).clone();
