@@ -120,7 +120,9 @@ std::vector<torch::Tensor> composite_infer(torch::Tensor sigma, torch::Tensor rg
 #pragma omp parallel
   {
     std::vector<float> wz(2 * K);   // weights and depths of the ray's samples (the std's second pass)
-#pragma omp for schedule(static)
+    // rays differ in cost (lit samples, where they stop): dynamic chunks keep both cores busy (static halves of
+    // the image: 1.23x one core; dynamic: 1.6x)
+#pragma omp for schedule(dynamic, 256)
     for (int64_t r = 0; r < R; ++r) {
       const float* s_r = sg + r * K;
       const float* c_r = cl + r * K * 3;
