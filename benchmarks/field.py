@@ -538,7 +538,7 @@ VARIANTS = {
     "water-fs-lamp-no-open": dict(water_medium=True, lamp=True, open_water_weight=0.0),  # before exposure gains + open water
     "water-fs-lamp-robust": dict(water_medium=True, lamp=True, robust=True),
     "water-fs-lamp-sh1": dict(water_medium=True, lamp=True, sh_degree=1),    # colour independent of view direction
-    "water-fs-lamp-c1": dict(water_medium=True, lamp=True, colour_layers=1),  # one hidden colour layer (was 2)
+    "water-fs-lamp-c1": dict(water_medium=True, lamp=True, colour_layers=1),  # faster, worse moved views
     "water-fs-lamp-t17": dict(water_medium=True, lamp=True, log2_table_size=17),   # 4× the hash table
     # the steps from the water-fs-lamp-s12 defaults to today's: per-point lamp share (prior 1e-4 / 1e-6 / 0),
     # then one exposure gain per frame, then no appearance code (= the defaults)
