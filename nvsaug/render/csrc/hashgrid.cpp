@@ -110,58 +110,71 @@ void forward_kernel(const scalar_t* x, const scalar_t* table, scalar_t* out, int
   }
 }
 
-// float32 forward, structure of arrays: per block of 256 samples and per level, the corner cells and weights, then
-// the 8 corner rows and their trilinear weights, are computed in loops over the samples that the compiler
-// vectorises (the scalar kernel above spent most of its time on this index arithmetic), and only the table reads
+constexpr int64_t kSoaBlock = 256;   // samples per structure-of-arrays block (its arrays stay in L1)
+
+// The corner rows idx[8][b] and trilinear weights wt[8][b] of n samples at encoding coordinates u[3][b] on level lv,
+// in loops over the samples that the compiler vectorises; the same operations per sample as corner_setup,
+// corner_index and the weight products of forward_kernel.
+inline void soa_corners(const float (&u)[3][kSoaBlock], int64_t n, const LevelInfo& lv, uint32_t mask,
+                        uint32_t (&idx)[8][kSoaBlock], float (&wt)[8][kSoaBlock]) {
+  alignas(64) float w[3][kSoaBlock];
+  alignas(64) uint32_t cell[3][kSoaBlock];
+  const float nf = static_cast<float>(lv.n);
+  const int32_t top = static_cast<int32_t>(lv.n - 1);
+  for (int d = 0; d < 3; ++d) {
+    for (int64_t b = 0; b < n; ++b) {
+      float v = u[d][b];
+      v = v < 0.0f ? 0.0f : (v > 1.0f ? 1.0f : v);
+      const float p = v * nf;
+      int32_t i = static_cast<int32_t>(p);
+      i = i > top ? top : i;
+      cell[d][b] = static_cast<uint32_t>(i);
+      w[d][b] = p - static_cast<float>(i);
+    }
+  }
+  for (int corner = 0; corner < 8; ++corner) {
+    const uint32_t dx = corner & 1, dy = (corner >> 1) & 1, dz = (corner >> 2) & 1;
+    uint32_t* ix = idx[corner];
+    if (lv.dense) {
+      const uint32_t s1 = lv.stride, s2 = lv.stride * lv.stride;
+      for (int64_t b = 0; b < n; ++b) ix[b] = (cell[0][b] + dx) + (cell[1][b] + dy) * s1 + (cell[2][b] + dz) * s2;
+    } else {
+      for (int64_t b = 0; b < n; ++b)
+        ix[b] = ((cell[0][b] + dx) ^ ((cell[1][b] + dy) * 2654435761u) ^ ((cell[2][b] + dz) * 805459861u)) & mask;
+    }
+    float* wc = wt[corner];
+    for (int64_t b = 0; b < n; ++b)
+      wc[b] = (dx ? w[0][b] : 1 - w[0][b]) * (dy ? w[1][b] : 1 - w[1][b]) * (dz ? w[2][b] : 1 - w[2][b]);
+  }
+}
+
+// The encoding coordinates u[3][b] of points b0 .. b0 + n − 1 (load_point).
+inline void soa_points(const float* x, int64_t b0, int64_t n, bool contract, float (&u)[3][kSoaBlock]) {
+  for (int64_t b = 0; b < n; ++b) {
+    float ub[3];
+    load_point(x + (b0 + b) * 3, contract, ub);
+    for (int d = 0; d < 3; ++d) u[d][b] = ub[d];
+  }
+}
+
+// float32 forward, structure of arrays: per block of kSoaBlock samples and per level the corner rows and weights come
+// from soa_corners (the scalar kernel above spent most of its time on this index arithmetic); only the table reads
 // stay one sample at a time. Same operations in the same order per sample as forward_kernel, so bit-identical.
 template <int F>
 void forward_kernel_soa(const float* x, const float* table, float* out, int64_t B, int64_t L, int64_t T,
                         const std::vector<LevelInfo>& lvs, bool contract) {
-  constexpr int64_t block = 256;
-  const int64_t nblocks = (B + block - 1) / block;
+  const int64_t nblocks = (B + kSoaBlock - 1) / kSoaBlock;
   const uint32_t mask = static_cast<uint32_t>(T - 1);
 #pragma omp parallel
   {
-    alignas(64) float u[3][block], w[3][block], wt[8][block];
-    alignas(64) uint32_t cell[3][block], idx[8][block];
+    alignas(64) float u[3][kSoaBlock], wt[8][kSoaBlock];
+    alignas(64) uint32_t idx[8][kSoaBlock];
 #pragma omp for schedule(static)
     for (int64_t c = 0; c < nblocks; ++c) {
-      const int64_t b0 = c * block, n = std::min(B, (c + 1) * block) - b0;
-      for (int64_t b = 0; b < n; ++b) {
-        float ub[3];
-        load_point(x + (b0 + b) * 3, contract, ub);
-        for (int d = 0; d < 3; ++d) u[d][b] = ub[d];
-      }
+      const int64_t b0 = c * kSoaBlock, n = std::min(B, (c + 1) * kSoaBlock) - b0;
+      soa_points(x, b0, n, contract, u);
       for (int64_t l = 0; l < L; ++l) {
-        const LevelInfo lv = lvs[l];
-        const float nf = static_cast<float>(lv.n);
-        const int32_t top = static_cast<int32_t>(lv.n - 1);
-        for (int d = 0; d < 3; ++d) {
-          const float* ud = u[d];
-          for (int64_t b = 0; b < n; ++b) {
-            float v = ud[b];
-            v = v < 0.0f ? 0.0f : (v > 1.0f ? 1.0f : v);
-            const float p = v * nf;
-            int32_t i = static_cast<int32_t>(p);
-            i = i > top ? top : i;
-            cell[d][b] = static_cast<uint32_t>(i);
-            w[d][b] = p - static_cast<float>(i);
-          }
-        }
-        for (int corner = 0; corner < 8; ++corner) {
-          const uint32_t dx = corner & 1, dy = (corner >> 1) & 1, dz = (corner >> 2) & 1;
-          uint32_t* ix = idx[corner];
-          float* wc = wt[corner];
-          if (lv.dense) {
-            const uint32_t s1 = lv.stride, s2 = lv.stride * lv.stride;
-            for (int64_t b = 0; b < n; ++b) ix[b] = (cell[0][b] + dx) + (cell[1][b] + dy) * s1 + (cell[2][b] + dz) * s2;
-          } else {
-            for (int64_t b = 0; b < n; ++b)
-              ix[b] = ((cell[0][b] + dx) ^ ((cell[1][b] + dy) * 2654435761u) ^ ((cell[2][b] + dz) * 805459861u)) & mask;
-          }
-          for (int64_t b = 0; b < n; ++b)
-            wc[b] = (dx ? w[0][b] : 1 - w[0][b]) * (dy ? w[1][b] : 1 - w[1][b]) * (dz ? w[2][b] : 1 - w[2][b]);
-        }
+        soa_corners(u, n, lvs[l], mask, idx, wt);
         const float* tab = table + l * T * F;
         float* o = out + b0 * L * F + l * F;
         for (int64_t b = 0; b < n; ++b) {
@@ -208,53 +221,21 @@ void backward_kernel(const scalar_t* x, const scalar_t* gout, scalar_t* gtab, in
 }
 
 // float32 backward, structure of arrays like forward_kernel_soa: each thread owns whole levels (deterministic, no
-// atomics); per level and block of 256 samples the corner rows and weights are computed in vectorised loops, then
-// the scatter-add runs one sample at a time in the scalar kernel's order (bit-identical sums).
+// atomics); per level and block the corner rows and weights come from soa_corners, then the scatter-add runs one
+// sample at a time in the scalar kernel's order (bit-identical sums).
 template <int F>
 void backward_kernel_soa(const float* x, const float* gout, float* gtab, int64_t B, int64_t L, int64_t T,
                          const std::vector<LevelInfo>& lvs, bool contract) {
-  constexpr int64_t block = 256;
   const uint32_t mask = static_cast<uint32_t>(T - 1);
 #pragma omp parallel for schedule(static, 1)
   for (int64_t l = 0; l < L; ++l) {
-    alignas(64) float u[3][block], w[3][block], wt[8][block];
-    alignas(64) uint32_t cell[3][block], idx[8][block];
-    const LevelInfo lv = lvs[l];
-    const float nf = static_cast<float>(lv.n);
-    const int32_t top = static_cast<int32_t>(lv.n - 1);
+    alignas(64) float u[3][kSoaBlock], wt[8][kSoaBlock];
+    alignas(64) uint32_t idx[8][kSoaBlock];
     float* tab = gtab + l * T * F;
-    for (int64_t b0 = 0; b0 < B; b0 += block) {
-      const int64_t n = std::min(B - b0, block);
-      for (int64_t b = 0; b < n; ++b) {
-        float ub[3];
-        load_point(x + (b0 + b) * 3, contract, ub);
-        for (int d = 0; d < 3; ++d) u[d][b] = ub[d];
-      }
-      for (int d = 0; d < 3; ++d) {
-        for (int64_t b = 0; b < n; ++b) {
-          float v = u[d][b];
-          v = v < 0.0f ? 0.0f : (v > 1.0f ? 1.0f : v);
-          const float p = v * nf;
-          int32_t i = static_cast<int32_t>(p);
-          i = i > top ? top : i;
-          cell[d][b] = static_cast<uint32_t>(i);
-          w[d][b] = p - static_cast<float>(i);
-        }
-      }
-      for (int corner = 0; corner < 8; ++corner) {
-        const uint32_t dx = corner & 1, dy = (corner >> 1) & 1, dz = (corner >> 2) & 1;
-        uint32_t* ix = idx[corner];
-        if (lv.dense) {
-          const uint32_t s1 = lv.stride, s2 = lv.stride * lv.stride;
-          for (int64_t b = 0; b < n; ++b) ix[b] = (cell[0][b] + dx) + (cell[1][b] + dy) * s1 + (cell[2][b] + dz) * s2;
-        } else {
-          for (int64_t b = 0; b < n; ++b)
-            ix[b] = ((cell[0][b] + dx) ^ ((cell[1][b] + dy) * 2654435761u) ^ ((cell[2][b] + dz) * 805459861u)) & mask;
-        }
-        float* wc = wt[corner];
-        for (int64_t b = 0; b < n; ++b)
-          wc[b] = (dx ? w[0][b] : 1 - w[0][b]) * (dy ? w[1][b] : 1 - w[1][b]) * (dz ? w[2][b] : 1 - w[2][b]);
-      }
+    for (int64_t b0 = 0; b0 < B; b0 += kSoaBlock) {
+      const int64_t n = std::min(B - b0, kSoaBlock);
+      soa_points(x, b0, n, contract, u);
+      soa_corners(u, n, lvs[l], mask, idx, wt);
       for (int64_t b = 0; b < n; ++b) {
         const float* g = gout + (b0 + b) * L * F + l * F;
         float gv[F];
