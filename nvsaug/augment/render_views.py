@@ -34,8 +34,8 @@ renders the rest and ends with the same files as an uninterrupted run. ``poses.c
 
 Parallelism: ``workers > 1`` runs local spawn processes; ``workers = 0`` (the default) chooses
 (:func:`auto_workers`): one single-threaded process per core for field renders on the CPU once each has
-``AUTO_VIEWS_PER_WORKER`` views to render, else one process on all cores; ``ray`` (``"local"``, ``"auto"`` or an address)
-shards the poses over Ray actors. Each worker loads the renderer once and returns encoded PNG bytes;
+``AUTO_VIEWS_PER_WORKER`` views to render, else one process on all cores; ``ray`` (``"local"``, ``"auto"`` or an
+address) shards the poses over Ray actors. Each worker loads the renderer once and returns encoded PNG bytes;
 only the driver writes, so a cluster needs no shared output folder (the field folder must be readable
 on every node).
 """
@@ -260,7 +260,7 @@ def _batches(jobs: list, n: int) -> list[list]:
 #: auto workers: a field on the CPU renders in one single-threaded process per core (at most AUTO_MAX_WORKERS) when
 #: each has at least this many views to render, since a worker's start (field, trust's training-view depth maps)
 #: costs ≈ 10 s. Measured on 2 cores (paper benchmark's aimed field, 224², docs/results.md): 2 processes render
-#: 1.9× the views per second of one process on both cores, which leaves cores idle in its serial steps
+#: 1.5–1.7× the views per second of one process on both cores, which leaves cores idle in its serial steps
 AUTO_VIEWS_PER_WORKER = 64
 AUTO_MAX_WORKERS = 8
 
