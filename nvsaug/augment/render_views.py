@@ -265,6 +265,11 @@ AUTO_VIEWS_PER_WORKER = 64
 AUTO_MAX_WORKERS = 8
 
 
+def _workers(conf: RenderViewsConfig, spec, local, n_views: int) -> int:
+    """The local worker processes for ``n_views`` renders: ``conf.workers``, or :func:`auto_workers` when it is 0."""
+    return conf.workers or auto_workers(spec, local, n_views)
+
+
 def auto_workers(spec, local, n_views: int, cpus: int | None = None) -> int:
     """Processes for ``workers = 0``: ``min(cpus, AUTO_MAX_WORKERS, n_views // AUTO_VIEWS_PER_WORKER)`` for a
     field (a :class:`RendererSpec` the workers can load) on the CPU, else 1 (a GPU, a mesh, a renderer object)."""
@@ -419,7 +424,7 @@ def main(conf: RenderViewsConfig, out: Path, renderer: RendererSpec | Renderer, 
     records = _done_records(state / "done", plan.images, args_hash)
     T = plan.matrices()
     params = conf.result_params()
-    serial = (conf.workers or auto_workers(spec, local, len(plan) - len(records))) <= 1
+    serial = _workers(conf, spec, local, len(plan) - len(records)) <= 1
     if len(records) < len(plan) and serial and not conf.ray and hasattr(local, "training_views"):
         local.training_views()  # trust's depth maps of the training views: built once, before the render clock
     run = _Run(conf, out, spec or local, local, cam_out, params, args_hash, records, progress, len(plan))
@@ -647,7 +652,7 @@ class _Run:
         c = self.conf
         if c.ray:
             return _run_ray(jobs, self.spec, self.camera, self.params, c.ray, c.workers, c.batch)
-        workers = c.workers or auto_workers(self.spec, self.local, len(jobs))
+        workers = _workers(c, self.spec, self.local, len(jobs))
         if workers > 1:
             return _run_processes(jobs, self.spec, self.camera, self.params, workers, c.batch)
         return _run_serial(jobs, self.local, self.camera, self.params)

@@ -30,24 +30,6 @@ inline void load_point(const scalar_t* xp, bool contract, scalar_t u[3]) {
   for (int d = 0; d < 3; ++d) u[d] = (xp[d] * f + scalar_t(2)) * scalar_t(0.25);
 }
 
-template <typename scalar_t>
-inline void corner_setup(const scalar_t* up, const LevelInfo& lv, uint32_t c0[3], scalar_t w[3]) {
-  for (int d = 0; d < 3; ++d) {
-    scalar_t v = up[d];
-    v = v < scalar_t(0) ? scalar_t(0) : (v > scalar_t(1) ? scalar_t(1) : v);
-    scalar_t p = v * scalar_t(lv.n);
-    int64_t i = static_cast<int64_t>(p);
-    if (i > lv.n - 1) i = lv.n - 1;
-    c0[d] = static_cast<uint32_t>(i);
-    w[d] = p - scalar_t(i);
-  }
-}
-
-inline uint32_t corner_index(uint32_t i, uint32_t j, uint32_t k, const LevelInfo& lv, uint32_t mask) {
-  if (lv.dense) return i + j * lv.stride + k * lv.stride * lv.stride;
-  return (i ^ (j * 2654435761u) ^ (k * 805459861u)) & mask;
-}
-
 std::vector<LevelInfo> level_infos(const torch::Tensor& res, int64_t T) {
   auto r = res.to(torch::kCPU).to(torch::kInt64).contiguous();
   const int64_t* rp = r.data_ptr<int64_t>();
@@ -59,77 +41,28 @@ std::vector<LevelInfo> level_infos(const torch::Tensor& res, int64_t T) {
   return out;
 }
 
-// Forward: sample-blocked (each thread owns blocks of 1024 samples and runs all levels over a block while its
-// contracted coordinates and output rows stay in cache); ~1.3x the level-major loop here. Per level, the block's
-// corner rows and weights are computed first and gathered after, so that the table loads do not wait on the index
-// arithmetic: 13.4 -> 19.1 M samples/s on a render's points (2 cores). Same arithmetic per sample, so the values
-// are bit-identical.
-template <typename scalar_t, int F>
-void forward_kernel(const scalar_t* x, const scalar_t* table, scalar_t* out, int64_t B, int64_t L,
-                    int64_t T, const std::vector<LevelInfo>& lvs, bool contract) {
-  const int64_t block = 1024;
-  const int64_t nblocks = (B + block - 1) / block;
-  const uint32_t mask = static_cast<uint32_t>(T - 1);
-#pragma omp parallel
-  {
-    std::vector<scalar_t> ub(block * 3);
-    std::vector<uint32_t> idx(block * 8);   // a level's corner rows of the block: computed first, then gathered,
-    std::vector<scalar_t> wb(block * 3);    // so that the loads do not wait on the index arithmetic
-#pragma omp for schedule(static)
-    for (int64_t c = 0; c < nblocks; ++c) {
-      const int64_t b0 = c * block, b1 = std::min(B, (c + 1) * block);
-      for (int64_t b = b0; b < b1; ++b) load_point(x + b * 3, contract, &ub[(b - b0) * 3]);
-      for (int64_t l = 0; l < L; ++l) {
-        const LevelInfo lv = lvs[l];
-        const scalar_t* tab = table + l * T * F;
-        for (int64_t b = b0; b < b1; ++b) {
-          uint32_t c0[3];
-          corner_setup(&ub[(b - b0) * 3], lv, c0, &wb[(b - b0) * 3]);
-          uint32_t* ix = &idx[(b - b0) * 8];
-          for (int corner = 0; corner < 8; ++corner) {
-            const uint32_t dx = corner & 1, dy = (corner >> 1) & 1, dz = (corner >> 2) & 1;
-            ix[corner] = corner_index(c0[0] + dx, c0[1] + dy, c0[2] + dz, lv, mask);
-          }
-        }
-        for (int64_t b = b0; b < b1; ++b) {
-          const scalar_t* w = &wb[(b - b0) * 3];
-          const uint32_t* ix = &idx[(b - b0) * 8];
-          scalar_t acc[F];
-          for (int f = 0; f < F; ++f) acc[f] = 0;
-          for (int corner = 0; corner < 8; ++corner) {
-            const uint32_t dx = corner & 1, dy = (corner >> 1) & 1, dz = (corner >> 2) & 1;
-            const scalar_t wt = (dx ? w[0] : 1 - w[0]) * (dy ? w[1] : 1 - w[1]) * (dz ? w[2] : 1 - w[2]);
-            const scalar_t* e = tab + static_cast<int64_t>(ix[corner]) * F;
-            for (int f = 0; f < F; ++f) acc[f] += wt * e[f];
-          }
-          scalar_t* o = out + b * L * F + l * F;
-          for (int f = 0; f < F; ++f) o[f] = acc[f];
-        }
-      }
-    }
-  }
-}
-
 constexpr int64_t kSoaBlock = 256;   // samples per structure-of-arrays block (its arrays stay in L1)
 
-// The corner rows idx[8][b] and trilinear weights wt[8][b] of n samples at encoding coordinates u[3][b] on level lv,
-// in loops over the samples that the compiler vectorises; the same operations per sample as corner_setup,
-// corner_index and the weight products of forward_kernel.
-inline void soa_corners(const float (&u)[3][kSoaBlock], int64_t n, const LevelInfo& lv, uint32_t mask,
-                        uint32_t (&idx)[8][kSoaBlock], float (&wt)[8][kSoaBlock]) {
-  alignas(64) float w[3][kSoaBlock];
+// The corner rows idx[8][b] and trilinear weights wt[8][b] of n samples at encoding coordinates (u[0][b], u[1][b],
+// u[2][b]) on level lv, in loops over the samples that the compiler vectorises (the index arithmetic, which a
+// sample-at-a-time kernel spent most of its time on: 2.2x the forward here). Resolutions are below 2^31.
+template <typename scalar_t>
+inline void soa_corners(const scalar_t* const u[3], int64_t n, const LevelInfo& lv, uint32_t mask,
+                        uint32_t (&idx)[8][kSoaBlock], scalar_t (&wt)[8][kSoaBlock]) {
+  alignas(64) scalar_t w[3][kSoaBlock];
   alignas(64) uint32_t cell[3][kSoaBlock];
-  const float nf = static_cast<float>(lv.n);
+  const scalar_t nf = static_cast<scalar_t>(lv.n);
   const int32_t top = static_cast<int32_t>(lv.n - 1);
   for (int d = 0; d < 3; ++d) {
+    const scalar_t* ud = u[d];
     for (int64_t b = 0; b < n; ++b) {
-      float v = u[d][b];
-      v = v < 0.0f ? 0.0f : (v > 1.0f ? 1.0f : v);
-      const float p = v * nf;
+      scalar_t v = ud[b];
+      v = v < scalar_t(0) ? scalar_t(0) : (v > scalar_t(1) ? scalar_t(1) : v);
+      const scalar_t p = v * nf;
       int32_t i = static_cast<int32_t>(p);
       i = i > top ? top : i;
       cell[d][b] = static_cast<uint32_t>(i);
-      w[d][b] = p - static_cast<float>(i);
+      w[d][b] = p - static_cast<scalar_t>(i);
     }
   }
   for (int corner = 0; corner < 8; ++corner) {
@@ -142,47 +75,49 @@ inline void soa_corners(const float (&u)[3][kSoaBlock], int64_t n, const LevelIn
       for (int64_t b = 0; b < n; ++b)
         ix[b] = ((cell[0][b] + dx) ^ ((cell[1][b] + dy) * 2654435761u) ^ ((cell[2][b] + dz) * 805459861u)) & mask;
     }
-    float* wc = wt[corner];
+    scalar_t* wc = wt[corner];
     for (int64_t b = 0; b < n; ++b)
       wc[b] = (dx ? w[0][b] : 1 - w[0][b]) * (dy ? w[1][b] : 1 - w[1][b]) * (dz ? w[2][b] : 1 - w[2][b]);
   }
 }
 
-// The encoding coordinates u[3][b] of points b0 .. b0 + n − 1 (load_point).
-inline void soa_points(const float* x, int64_t b0, int64_t n, bool contract, float (&u)[3][kSoaBlock]) {
+// The encoding coordinates of points b0 .. b0 + n − 1 (load_point) into u[0..2][0 .. n − 1].
+template <typename scalar_t>
+inline void soa_points(const scalar_t* x, int64_t b0, int64_t n, bool contract, scalar_t* const u[3]) {
   for (int64_t b = 0; b < n; ++b) {
-    float ub[3];
+    scalar_t ub[3];
     load_point(x + (b0 + b) * 3, contract, ub);
     for (int d = 0; d < 3; ++d) u[d][b] = ub[d];
   }
 }
 
-// float32 forward, structure of arrays: per block of kSoaBlock samples and per level the corner rows and weights come
-// from soa_corners (the scalar kernel above spent most of its time on this index arithmetic); only the table reads
-// stay one sample at a time. Same operations in the same order per sample as forward_kernel, so bit-identical.
-template <int F>
-void forward_kernel_soa(const float* x, const float* table, float* out, int64_t B, int64_t L, int64_t T,
-                        const std::vector<LevelInfo>& lvs, bool contract) {
+// Forward: sample-blocked (each thread owns blocks of kSoaBlock samples and runs all levels over a block while its
+// coordinates and output rows stay in cache); per level the corner rows and weights come from soa_corners, and only
+// the table reads stay one sample at a time.
+template <typename scalar_t, int F>
+void forward_kernel(const scalar_t* x, const scalar_t* table, scalar_t* out, int64_t B, int64_t L, int64_t T,
+                    const std::vector<LevelInfo>& lvs, bool contract) {
   const int64_t nblocks = (B + kSoaBlock - 1) / kSoaBlock;
   const uint32_t mask = static_cast<uint32_t>(T - 1);
 #pragma omp parallel
   {
-    alignas(64) float u[3][kSoaBlock], wt[8][kSoaBlock];
+    alignas(64) scalar_t u[3][kSoaBlock], wt[8][kSoaBlock];
     alignas(64) uint32_t idx[8][kSoaBlock];
+    scalar_t* const ub[3] = {u[0], u[1], u[2]};
 #pragma omp for schedule(static)
     for (int64_t c = 0; c < nblocks; ++c) {
       const int64_t b0 = c * kSoaBlock, n = std::min(B, (c + 1) * kSoaBlock) - b0;
-      soa_points(x, b0, n, contract, u);
+      soa_points(x, b0, n, contract, ub);
       for (int64_t l = 0; l < L; ++l) {
-        soa_corners(u, n, lvs[l], mask, idx, wt);
-        const float* tab = table + l * T * F;
-        float* o = out + b0 * L * F + l * F;
+        soa_corners(ub, n, lvs[l], mask, idx, wt);
+        const scalar_t* tab = table + l * T * F;
+        scalar_t* o = out + b0 * L * F + l * F;
         for (int64_t b = 0; b < n; ++b) {
-          float acc[F];
+          scalar_t acc[F];
           for (int f = 0; f < F; ++f) acc[f] = 0;
           for (int corner = 0; corner < 8; ++corner) {
-            const float* e = tab + static_cast<int64_t>(idx[corner][b]) * F;
-            const float wc = wt[corner][b];
+            const scalar_t* e = tab + static_cast<int64_t>(idx[corner][b]) * F;
+            const scalar_t wc = wt[corner][b];
             for (int f = 0; f < F; ++f) acc[f] += wc * e[f];
           }
           for (int f = 0; f < F; ++f) o[b * L * F + f] = acc[f];
@@ -192,59 +127,37 @@ void forward_kernel_soa(const float* x, const float* table, float* out, int64_t 
   }
 }
 
+// Backward: the points' coordinates once (3 × B), then each thread owns whole levels (deterministic, no atomics);
+// per level and block the corner rows and weights come from soa_corners and the scatter-add runs sample by sample.
 template <typename scalar_t, int F>
-void backward_kernel(const scalar_t* x, const scalar_t* gout, scalar_t* gtab, int64_t B, int64_t L,
-                     int64_t T, const std::vector<LevelInfo>& lvs, bool contract) {
+void backward_kernel(const scalar_t* x, const scalar_t* gout, scalar_t* gtab, int64_t B, int64_t L, int64_t T,
+                     const std::vector<LevelInfo>& lvs, bool contract) {
   const uint32_t mask = static_cast<uint32_t>(T - 1);
-#pragma omp parallel for schedule(static, 1)
-  for (int64_t l = 0; l < L; ++l) {
-    const LevelInfo lv = lvs[l];
-    scalar_t* tab = gtab + l * T * F;
-    for (int64_t b = 0; b < B; ++b) {
-      const scalar_t* g = gout + b * L * F + l * F;
-      scalar_t gv[F];
-      bool nz = false;
-      for (int f = 0; f < F; ++f) { gv[f] = g[f]; nz |= (gv[f] != 0); }
-      if (!nz) continue;
-      uint32_t c0[3];
-      scalar_t w[3], u[3];
-      load_point(x + b * 3, contract, u);
-      corner_setup(u, lv, c0, w);
-      for (int corner = 0; corner < 8; ++corner) {
-        const uint32_t dx = corner & 1, dy = (corner >> 1) & 1, dz = (corner >> 2) & 1;
-        const scalar_t wt = (dx ? w[0] : 1 - w[0]) * (dy ? w[1] : 1 - w[1]) * (dz ? w[2] : 1 - w[2]);
-        scalar_t* e = tab + static_cast<int64_t>(corner_index(c0[0] + dx, c0[1] + dy, c0[2] + dz, lv, mask)) * F;
-        for (int f = 0; f < F; ++f) e[f] += wt * gv[f];
-      }
-    }
+  std::vector<scalar_t> coords(3 * B);
+  scalar_t* const u_all[3] = {coords.data(), coords.data() + B, coords.data() + 2 * B};
+#pragma omp parallel for schedule(static)
+  for (int64_t b0 = 0; b0 < B; b0 += kSoaBlock) {
+    scalar_t* const ub[3] = {u_all[0] + b0, u_all[1] + b0, u_all[2] + b0};
+    soa_points(x, b0, std::min(B - b0, kSoaBlock), contract, ub);
   }
-}
-
-// float32 backward, structure of arrays like forward_kernel_soa: each thread owns whole levels (deterministic, no
-// atomics); per level and block the corner rows and weights come from soa_corners, then the scatter-add runs one
-// sample at a time in the scalar kernel's order (bit-identical sums).
-template <int F>
-void backward_kernel_soa(const float* x, const float* gout, float* gtab, int64_t B, int64_t L, int64_t T,
-                         const std::vector<LevelInfo>& lvs, bool contract) {
-  const uint32_t mask = static_cast<uint32_t>(T - 1);
 #pragma omp parallel for schedule(static, 1)
   for (int64_t l = 0; l < L; ++l) {
-    alignas(64) float u[3][kSoaBlock], wt[8][kSoaBlock];
+    alignas(64) scalar_t wt[8][kSoaBlock];
     alignas(64) uint32_t idx[8][kSoaBlock];
-    float* tab = gtab + l * T * F;
+    scalar_t* tab = gtab + l * T * F;
     for (int64_t b0 = 0; b0 < B; b0 += kSoaBlock) {
       const int64_t n = std::min(B - b0, kSoaBlock);
-      soa_points(x, b0, n, contract, u);
-      soa_corners(u, n, lvs[l], mask, idx, wt);
+      const scalar_t* const ub[3] = {u_all[0] + b0, u_all[1] + b0, u_all[2] + b0};
+      soa_corners(ub, n, lvs[l], mask, idx, wt);
       for (int64_t b = 0; b < n; ++b) {
-        const float* g = gout + (b0 + b) * L * F + l * F;
-        float gv[F];
+        const scalar_t* g = gout + (b0 + b) * L * F + l * F;
+        scalar_t gv[F];
         bool nz = false;
         for (int f = 0; f < F; ++f) { gv[f] = g[f]; nz |= (gv[f] != 0); }
         if (!nz) continue;
         for (int corner = 0; corner < 8; ++corner) {
-          float* e = tab + static_cast<int64_t>(idx[corner][b]) * F;
-          const float wc = wt[corner][b];
+          scalar_t* e = tab + static_cast<int64_t>(idx[corner][b]) * F;
+          const scalar_t wc = wt[corner][b];
           for (int f = 0; f < F; ++f) e[f] += wc * gv[f];
         }
       }
@@ -280,11 +193,6 @@ torch::Tensor hashgrid_forward(torch::Tensor x, torch::Tensor table, torch::Tens
   TORCH_CHECK(res.numel() == L, "hashgrid: res must have one entry per level");
   auto lvs = level_infos(res, T);
   auto out = torch::empty({B, L * F}, x.options());
-  if (x.scalar_type() == torch::kFloat) {
-    DISPATCH_F(F, forward_kernel_soa<FF>(x.data_ptr<float>(), table.data_ptr<float>(), out.data_ptr<float>(), B, L,
-                                         T, lvs, contract));
-    return out;
-  }
   AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "hashgrid_forward", [&] {
     DISPATCH_F(F, forward_kernel<scalar_t, FF>(x.data_ptr<scalar_t>(), table.data_ptr<scalar_t>(),
                                                out.data_ptr<scalar_t>(), B, L, T, lvs, contract));
@@ -301,11 +209,6 @@ torch::Tensor hashgrid_backward(torch::Tensor grad_out, torch::Tensor x, torch::
   TORCH_CHECK(grad_out.size(0) == B && grad_out.size(1) == L * F, "hashgrid: grad_out must be (B, L*F)");
   auto lvs = level_infos(res, T);
   auto gtab = torch::zeros({L, T, F}, x.options());
-  if (x.scalar_type() == torch::kFloat) {
-    DISPATCH_F(F, backward_kernel_soa<FF>(x.data_ptr<float>(), grad_out.data_ptr<float>(), gtab.data_ptr<float>(), B,
-                                          L, T, lvs, contract));
-    return gtab;
-  }
   AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "hashgrid_backward", [&] {
     DISPATCH_F(F, backward_kernel<scalar_t, FF>(x.data_ptr<scalar_t>(), grad_out.data_ptr<scalar_t>(),
                                                 gtab.data_ptr<scalar_t>(), B, L, T, lvs, contract));
