@@ -539,6 +539,8 @@ VARIANTS = {
     "water-fs-lamp-robust": dict(water_medium=True, lamp=True, robust=True),
     "water-fs-lamp-sh1": dict(water_medium=True, lamp=True, sh_degree=1),    # colour independent of view direction
     "water-fs-lamp-c1": dict(water_medium=True, lamp=True, colour_layers=1),  # faster, worse moved views
+    # the defaults with fp32 MLPs in training and renders (the path of a CPU without native bf16)
+    "water-fs-lamp-fp32": dict(water_medium=True, lamp=True, train_dtype="float32", inference_dtype="float32"),
     "water-fs-lamp-t17": dict(water_medium=True, lamp=True, log2_table_size=17),   # 4× the hash table
     # the steps from the water-fs-lamp-s12 defaults to today's: per-point lamp share (prior 1e-4 / 1e-6 / 0),
     # then one exposure gain per frame, then no appearance code (= the defaults)

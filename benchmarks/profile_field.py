@@ -4,8 +4,9 @@ Training: a ``Trainer`` on a RECON (default: ``benchmarks/field.py``'s clear bas
 default field (``--preset``: water medium, lamp, exposure, priors), ``--warmup`` steps, then ``--steps`` steps under
 ``torch.profiler``. Each component is a ``record_function`` range put around its function here (the library is not
 changed): the occupancy-grid update, batch sampling, the coarse pass, resampling, the field's forward (encoding +
-density MLP + colour MLP), the hash-grid encoding and the density MLP (wherever they are called: the coarse pass
-calls them too), the composite (medium, exposure) and the lamp inside it, the losses (robust, depth, free space,
+density MLP + colour MLP), the hash-grid encoding (wherever it is called: the coarse pass calls it too), the density
+MLP where it runs alone (the coarse pass, the occupancy update, renders), the forward of the training's blocked MLPs
+(density + colour, :mod:`nvsaug.render.blocked_mlp`; their backward is in ``backward``), the composite (medium, exposure) and the lamp inside it, the losses (robust, depth, free space,
 open water), ``backward`` and the Adam step; then the torch ops with the most self time. Ranges nest, so shares do
 not add up. Renders: ``--renders`` views at ``--size``² through ``FieldRenderer.render`` and the per-image trust,
 timed the same way.
@@ -41,7 +42,8 @@ COMPONENTS = (
     ("resample", "nvsaug.render.renderer", "resample"),
     ("field forward (encoding + MLPs)", "nvsaug.render.field", "Field.forward"),
     ("hash-grid encoding", "nvsaug.render.field", "Field.encode"),
-    ("density MLP", "nvsaug.render.field", "Field.density_head"),
+    ("density MLP (alone)", "nvsaug.render.field", "Field.density_out"),
+    ("blocked MLPs forward (training)", "nvsaug.render.field", "blocked_mlps"),
     ("composite (medium, lamp)", "nvsaug.render.renderer", "composite"),
     ("lamp", "nvsaug.render.lamp", "Lamp.light"),
     ("robust loss", "nvsaug.render.losses", "RobustLoss.forward"),

@@ -27,6 +27,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from nvsaug.errors import ConfigError
+from nvsaug.render.blocked_mlp import blocked_mlps
 from nvsaug.render.config import FieldConfig
 from nvsaug.render.contraction import contract  # noqa: F401 - re-exported
 from nvsaug.render.encoding import HashGrid, sh_encode
@@ -219,9 +220,14 @@ class Field(nn.Module):
     def density_head(self, enc: torch.Tensor, mode: str | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """σ (B,) fp32 and the geometry features (B, geo) from encodings (bf16 when the MLPs run in bf16);
         ``mode`` as :func:`inference_mode` (default: from the config)."""
-        mode = mode or inference_mode(enc.device, self.conf.inference_dtype, self.conf.train_dtype)
-        h = run_mlp(self.density_mlp, enc, mode)
+        h = self.density_out(enc, mode)
         return trunc_exp(h[:, 0].float() - 1.0), h[:, 1:]
+
+    def density_out(self, enc: torch.Tensor, mode: str | None = None) -> torch.Tensor:
+        """The density MLP's output ``h`` (B, 1 + geo) from encodings: σ = exp(h₀ − 1), the geometry features
+        h₁..; ``mode`` as :func:`inference_mode` (default: from the config)."""
+        mode = mode or inference_mode(enc.device, self.conf.inference_dtype, self.conf.train_dtype)
+        return run_mlp(self.density_mlp, enc, mode)
 
     def density_and_geo(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         return self.density_head(self.encode(x))
@@ -239,7 +245,7 @@ class Field(nn.Module):
         """Per-point lamp-share offset δ (B,) fp32 from geometry features (B, geo), or None (no per-point share)."""
         if self.lamp_head is None:
             return None
-        return F.linear(geo.float(), self.lamp_head.weight, self.lamp_head.bias)[:, 0]
+        return F.linear(geo.to(self.lamp_head.weight.dtype), self.lamp_head.weight, self.lamp_head.bias)[:, 0]
 
     def forward(self, x: torch.Tensor, d: torch.Tensor, app: torch.Tensor
                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
@@ -248,22 +254,33 @@ class Field(nn.Module):
         and appearance codes ``app`` (R,A).
 
         The colour MLP's first layer ``W·[g, SH(d), a] + b`` is split into a per-sample part ``W_g·g`` and a
-        per-ray part ``W_{d,a}·[SH(d), a] + b`` (the same for the K samples of a ray).
+        per-ray part ``W_{d,a}·[SH(d), a] + b`` (the same for the K samples of a ray). With gradients on the CPU both
+        MLPs run on blocks of rows, in fp32 or bf16 (:mod:`nvsaug.render.blocked_mlp`).
         """
         R, K = x.shape[:2]
         per_ray_in = torch.cat([sh_encode(d, self.sh_degree), app], dim=-1)
         mode = inference_mode(x.device, self.conf.inference_dtype, self.conf.train_dtype)
         if mode in ("onednn", "blocked"):
             return self._forward_blocks(x, per_ray_in, mode)
-        sigma, geo = self.density_and_geo(x.reshape(R * K, 3))
         first = self.colour_mlp[0]
-        g = geo.shape[-1]
-        with torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=mode == "autocast"):
+        g = self.conf.geo_feat_dim
+        enc = self.encode(x.reshape(R * K, 3))
+        # W_g·g as [0, W_g]·[d₀, g] on the density MLP's whole output d: a contiguous operand with 16 columns,
+        # not a 15-column view (measured: the layer's forward + backward matmuls 10.8 → 5.8 ms at 73,728 rows)
+        w_geo = F.pad(first.weight[:, :g], (1, 0))
+        if x.device.type == "cpu":                     # with gradients: fp32 or bf16 (where autocast would be)
             per_ray = F.linear(per_ray_in, first.weight[:, g:], first.bias)
-            h = F.linear(geo, first.weight[:, :g]).reshape(R, K, -1) + per_ray[:, None, :]
-            h = torch.relu(h).reshape(R * K, -1)
-            logits = self.colour_mlp[2:](h)
-        rgb = torch.sigmoid(logits.float())
+            h_density, logits = blocked_mlps(enc, per_ray, w_geo, K, self.density_mlp,
+                                             [m for m in self.colour_mlp[2:] if isinstance(m, nn.Linear)],
+                                             dtype=torch.bfloat16 if mode == "autocast" else first.weight.dtype)
+        else:
+            with torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=mode == "autocast"):
+                per_ray = F.linear(per_ray_in, first.weight[:, g:], first.bias)
+                h_density = self.density_out(enc, mode)
+                h = F.linear(h_density, w_geo).reshape(R, K, -1) + per_ray[:, None, :]
+                logits = self.colour_mlp[2:](torch.relu(h).reshape(R * K, -1))
+        sigma, geo = trunc_exp(h_density[:, 0].to(x.dtype) - 1.0), h_density[:, 1:]
+        rgb = torch.sigmoid(logits.to(x.dtype))
         delta = self.lamp_logit(geo)
         return sigma.reshape(R, K), rgb.reshape(R, K, 3), None if delta is None else delta.reshape(R, K)
 
