@@ -6,10 +6,10 @@ default field (``--preset``: water medium, lamp, exposure, priors), ``--warmup``
 changed): the occupancy-grid update, batch sampling, the coarse pass, resampling, the field's forward (encoding +
 density MLP + colour MLP), the hash-grid encoding (wherever it is called: the coarse pass calls it too), the density
 MLP where it runs alone (the coarse pass, the occupancy update, renders), the forward of the training's blocked MLPs
-(density + colour, :mod:`nvsaug.render.blocked_mlp`; their backward is in ``backward``), the composite (medium, exposure) and the lamp inside it, the losses (robust, depth, free space,
-open water), ``backward`` and the Adam step; then the torch ops with the most self time. Ranges nest, so shares do
-not add up. Renders: ``--renders`` views at ``--size``² through ``FieldRenderer.render`` and the per-image trust,
-timed the same way.
+(density + colour, :mod:`nvsaug.render.blocked_mlp`; their backward is in ``backward``), the composite (medium,
+exposure) and the lamp inside it, the losses (robust, depth, free space, open water), ``backward`` and the Adam step;
+then the torch ops with the most self time. Ranges nest, so shares do not add up. Renders: ``--renders`` views at
+``--size``² through ``FieldRenderer.render`` and the per-image trust, timed the same way.
 
 Prints the tables (ms per step and share; fine and coarse samples/s; steps/s; views/s at the size) and writes
 ``benchmarks/out/profile_field.json``.

@@ -119,7 +119,7 @@ class _BlockedMLPs(torch.autograd.Function):
         r = n // k
         g_enc = g_d.new_empty(n, density[0][0].shape[1], dtype=dt)
         g_per_ray = g_d.new_empty(r, w_geo.shape[0], dtype=dt)
-        per_block = len(saved_inputs) // len(range(0, r, step))     # each block saved every layer's input
+        per_block = nd + 1 + len(colour)                # inputs saved per block: each layer's, and d
         for b, r0 in enumerate(range(0, r, step)):
             r1 = min(r, r0 + step)
             s0, s1 = r0 * k, r1 * k

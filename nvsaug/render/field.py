@@ -268,7 +268,7 @@ class Field(nn.Module):
         # W_g·g as [0, W_g]·[d₀, g] on the density MLP's whole output d: a contiguous operand with 16 columns,
         # not a 15-column view (measured: the layer's forward + backward matmuls 10.8 → 5.8 ms at 73,728 rows)
         w_geo = F.pad(first.weight[:, :g], (1, 0))
-        if x.device.type == "cpu":                     # with gradients: fp32 or bf16 (where autocast would be)
+        if x.device.type == "cpu":                     # fp32 or bf16 (where autocast would be): blocks of rows
             per_ray = F.linear(per_ray_in, first.weight[:, g:], first.bias)
             h_density, logits = blocked_mlps(enc, per_ray, w_geo, K, self.density_mlp,
                                              [m for m in self.colour_mlp[2:] if isinstance(m, nn.Linear)],

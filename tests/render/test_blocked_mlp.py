@@ -1,4 +1,4 @@
-"""The fp32 training path's blocked MLPs give eager autograd's outputs and gradients."""
+"""The training path's blocked MLPs give eager autograd's outputs and gradients (fp32), or autocast's (bf16)."""
 
 import pytest
 import torch
