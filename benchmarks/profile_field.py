@@ -1,15 +1,16 @@
 """Where one training step and one render of the default field spend their time, by component.
 
 Training: a ``Trainer`` on a RECON (default: ``benchmarks/field.py``'s clear basin recon, built if missing) with the
-default field (``--preset``: water medium, lamp, exposure, priors), ``--warmup`` steps, then ``--steps`` steps under
-``torch.profiler``. Each component is a ``record_function`` range put around its function here (the library is not
-changed): the occupancy-grid update, batch sampling, the coarse pass, resampling, the field's forward (encoding +
-density MLP + colour MLP), the hash-grid encoding (wherever it is called: the coarse pass calls it too), the density
-MLP where it runs alone (the coarse pass, the occupancy update, renders), the forward of the training's blocked MLPs
-(density + colour, :mod:`nvsaug.render.blocked_mlp`; their backward is in ``backward``), the composite (medium,
-exposure) and the lamp inside it, the losses (robust, depth, free space, open water), ``backward`` and the Adam step;
-then the torch ops with the most self time. Ranges nest, so shares do not add up. Renders: ``--renders`` views at
-``--size``² through ``FieldRenderer.render`` and the per-image trust, timed the same way.
+default field (``--preset``: water medium, lamp, exposure, priors), ``--warmup`` steps, ``--timed-steps`` timed
+without the profiler, then ``--steps`` steps under ``torch.profiler``. Each component is a ``record_function`` range
+put around its function here (the library is not changed): the occupancy-grid update, batch sampling, the coarse
+pass, resampling, the field's forward (encoding + density MLP + colour MLP), the hash-grid encoding (wherever it is
+called: the coarse pass calls it too), the density MLP where it runs alone (the coarse pass, the occupancy update,
+renders), the forward of the training's blocked MLPs (density + colour, :mod:`nvsaug.render.blocked_mlp`; their
+backward is in ``backward``), the composite (medium, exposure) with the lamp and the training's C++ water composite
+inside it, the losses (robust, depth, free space, open water), ``backward`` and the Adam step; then the torch ops with
+the most self time. Ranges nest, so shares do not add up. Renders: ``--renders`` views at ``--size``² through
+``FieldRenderer.render`` and the per-image trust, timed the same way.
 
 Prints the tables (ms per step and share; fine and coarse samples/s; steps/s; views/s at the size) and writes
 ``benchmarks/out/profile_field.json``.
@@ -46,6 +47,7 @@ COMPONENTS = (
     ("blocked MLPs forward (training)", "nvsaug.render.field", "blocked_mlps"),
     ("composite (medium, lamp)", "nvsaug.render.renderer", "composite"),
     ("lamp", "nvsaug.render.lamp", "Lamp.light"),
+    ("water composite kernel (training)", "nvsaug.render.composite_train", "water_composite"),
     ("robust loss", "nvsaug.render.losses", "RobustLoss.forward"),
     ("keypoint depth loss", "nvsaug.render.trainer", "keypoint_depth_loss"),
     ("free-space loss", "nvsaug.render.trainer", "free_space_loss"),
@@ -97,7 +99,25 @@ def _top_ops(prof, n: int, top: int = 10) -> dict[str, float]:
     return {ev.key: ev.self_cpu_time_total / 1e3 / n for ev in ops}
 
 
-def profile_training(recon: Path, preset_name: str, steps: int, warmup: int, train_dtype: str = "auto") -> dict:
+def time_steps(tr, n: int) -> dict:
+    """``n`` training steps without the profiler: ms per step (mean, median, fastest tenth) and samples/s."""
+    import numpy as np
+
+    ms, fine, coarse = [], 0, 0
+    for _ in range(n):
+        t0 = time.perf_counter()
+        rec = tr.train_step()
+        ms.append(1e3 * (time.perf_counter() - t0))
+        fine += rec["n_fine"]
+        coarse += rec["n_coarse"]
+    wall = sum(ms) / 1e3
+    return {"steps": n, "ms_mean": float(np.mean(ms)), "ms_median": float(np.median(ms)),
+            "ms_p10": float(np.percentile(ms, 10)), "fine_samples_per_s": fine / wall,
+            "coarse_samples_per_s": coarse / wall, "samples_per_s": (fine + coarse) / wall}
+
+
+def profile_training(recon: Path, preset_name: str, steps: int, warmup: int, train_dtype: str = "auto",
+                     timed: int = 0) -> dict:
     import torch
 
     from nvsaug.render.config import preset
@@ -109,6 +129,7 @@ def profile_training(recon: Path, preset_name: str, steps: int, warmup: int, tra
     tr = Trainer(conf, data, device)
     for _ in range(warmup):
         tr.train_step()
+    plain = time_steps(tr, timed) if timed > 0 else None
     fine = coarse = 0
     with torch.profiler.profile(activities=[torch.profiler.ProfilerActivity.CPU]) as prof:
         t0 = time.perf_counter()
@@ -123,7 +144,8 @@ def profile_training(recon: Path, preset_name: str, steps: int, warmup: int, tra
             "steps_per_s": steps / wall, "fine_per_step": fine / steps, "coarse_per_step": coarse / steps,
             "fine_samples_per_s": fine / wall, "coarse_samples_per_s": coarse / wall,
             "samples_per_s": (fine + coarse) / wall, "ranges_ms": ranges, "top_ops_ms": _top_ops(prof, steps),
-            "preset": preset_name, "train_dtype": train_dtype, "max_resolution": tr.conf.max_resolution}
+            "preset": preset_name, "train_dtype": train_dtype, "max_resolution": tr.conf.max_resolution,
+            "unprofiled": plain}
 
 
 def _step_with_ranges(tr) -> dict:
@@ -176,6 +198,11 @@ def print_table(res: dict) -> None:
     print(f"\ntraining: {t['ms_per_step']:.1f} ms/step ({t['steps_per_s']:.2f} steps/s), fine {t['fine_per_step']:.0f} "
           f"+ coarse {t['coarse_per_step']:.0f} samples/step: {t['fine_samples_per_s'] / 1e3:.0f} K fine + "
           f"{t['coarse_samples_per_s'] / 1e3:.0f} K coarse = {t['samples_per_s'] / 1e3:.0f} K samples/s")
+    u = t.get("unprofiled")
+    if u:
+        print(f"without the profiler, {u['steps']} steps: {u['ms_mean']:.1f} ms/step mean, {u['ms_median']:.1f} "
+              f"median, {u['ms_p10']:.1f} fastest tenth; {u['fine_samples_per_s'] / 1e3:.0f} K fine + "
+              f"{u['coarse_samples_per_s'] / 1e3:.0f} K coarse = {u['samples_per_s'] / 1e3:.0f} K samples/s")
     print("\n| component | ms / step | share |\n|---|---|---|")
     for k, v in sorted(t["ranges_ms"].items(), key=lambda kv: -kv[1]):
         print(f"| {k} | {v:.1f} | {100 * v / t['ms_per_step']:.0f} % |")
@@ -197,8 +224,11 @@ def main() -> None:
     ap.add_argument("--field-iters", type=int, default=300)
     ap.add_argument("--preset", default="cpu-fast")
     ap.add_argument("--steps", type=int, default=20)
-    ap.add_argument("--warmup", type=int, default=150, help="steps before the profile (the occupancy grid and the "
-                    "sample counts settle)")
+    ap.add_argument("--warmup", type=int, default=300, help="steps before the profile: past the occupancy grid's "
+                    "warm-up (FieldConfig.grid_warmup_steps, all cells updated every 8 steps), so the sample counts "
+                    "and the grid's cost are those of the rest of a run")
+    ap.add_argument("--timed-steps", type=int, default=40, help="steps timed without the profiler before the "
+                    "profile (its ranges slow a step)")
     ap.add_argument("--renders", type=int, default=4)
     ap.add_argument("--size", type=int, default=224)
     ap.add_argument("--threads", type=int, default=2)
@@ -213,7 +243,7 @@ def main() -> None:
     labels = instrument()
     res = {"recon": str(recon), "threads": a.threads, "instrumented": labels, "cpu_count": os.cpu_count(),
            "loadavg_start": os.getloadavg()}
-    res["training"] = profile_training(recon, a.preset, a.steps, a.warmup, a.train_dtype)
+    res["training"] = profile_training(recon, a.preset, a.steps, a.warmup, a.train_dtype, a.timed_steps)
     fld = a.field
     if fld is None and a.renders > 0:
         from nvsaug.render.api import train_field

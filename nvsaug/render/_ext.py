@@ -1,5 +1,6 @@
-"""JIT build of the fused C++/OpenMP kernels: the hash-grid encoding and occupancy marching (``csrc/hashgrid.cpp``)
-and the gradient-free volume compositing (``csrc/composite.cpp``).
+"""JIT build of the fused C++/OpenMP kernels: the hash-grid encoding and occupancy marching (``csrc/hashgrid.cpp``),
+the gradient-free volume compositing of renders (``csrc/composite.cpp``) and the training composite through
+water with its gradients (``csrc/composite_train.cpp``).
 
 Built once with :func:`torch.utils.cpp_extension.load` (ninja) into
 ``$NVSAUG_EXT_DIR`` or ``~/.cache/nvsaug/torch_ext/<torch version>/``; later imports reuse the cached
@@ -44,7 +45,7 @@ def load_hashgrid_ext(verbose: bool = False):
             from torch.utils.cpp_extension import load
 
             flags = ["-O3", "-fopenmp", "-march=native", "-ffp-contract=off"]
-            sources = [str(CSRC / "hashgrid.cpp"), str(CSRC / "composite.cpp")]
+            sources = [str(CSRC / name) for name in ("hashgrid.cpp", "composite.cpp", "composite_train.cpp")]
             _EXT = load(name="nvsaug_hashgrid", sources=sources, extra_cflags=flags,
                         extra_ldflags=["-fopenmp"], build_directory=str(ext_build_dir()), verbose=verbose)
         except Exception as e:  # noqa: BLE001 - any build failure means: fall back to torch

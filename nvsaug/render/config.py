@@ -45,7 +45,7 @@ class FieldConfig:
     # --- sampling ----------------------------------------------------------------------------
     grid_resolution: int = 64        # occupancy grid over the contracted cube [-2, 2]³
     grid_update_every: int = 16
-    grid_warmup_steps: int = 256     # update every step (all cells) before this
+    grid_warmup_steps: int = 256     # before this: all cells updated every grid_update_every // 2 steps
     grid_decay: float = 0.95
     grid_density_threshold: float = 0.01  # occupied if σ·Δt_min > threshold
     coarse_steps_inner: int = 128    # candidate steps across the [-1, 1] box (Δt_min = 2√3 / this)

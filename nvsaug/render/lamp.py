@@ -90,7 +90,7 @@ class Lamp(nn.Module):
         if share_logit is None:
             L = a + b * g
         else:
-            delta = LOCAL_LOGIT_MAX * torch.tanh(share_logit.float() / LOCAL_LOGIT_MAX)
+            delta = LOCAL_LOGIT_MAX * torch.tanh(share_logit.to(s.dtype) / LOCAL_LOGIT_MAX)
             m = torch.sigmoid(torch.log(b) - torch.log(a) + delta[..., None])
             L = ((a + b) * (1 - m + m * g)).clamp_min(MIN_LIGHT)
         return L if self.inv_gamma == 1.0 else L ** self.inv_gamma
@@ -100,6 +100,14 @@ class Lamp(nn.Module):
         """Start at share ``m`` with ``a + b = 1`` (``m = 0.5``: the parameters' initial values)."""
         self.ambient.fill_(math.log(math.expm1(1.0 - m)))
         self.power.fill_(math.log(math.expm1(m)))
+
+    def train_kernel_terms(self, cos_phi: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, list[float]]:
+        """The lamp as the training composite's kernel reads it (``csrc/composite_train.cpp``), with gradients:
+        ``(a, b)`` (6,), the rays' beam profile ``spot(φ)`` (R,), and the constants s_ref, 1/γ, MIN_RANGE_SHARE,
+        LOCAL_LOGIT_MAX, MIN_LIGHT."""
+        sp = nn.functional.softplus
+        ab = torch.cat([sp(self.ambient), sp(self.power)])
+        return ab, self.spot(cos_phi), [float(self.ref_m), self.inv_gamma, MIN_RANGE_SHARE, LOCAL_LOGIT_MAX, MIN_LIGHT]
 
     def kernel_params(self) -> torch.Tensor:
         """The lamp as the C++ composite reads it (``csrc/composite.cpp``), float32 (19,): a (3), b (3), the spot

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import torch
 
+from nvsaug.render import composite_train
 from nvsaug.render.field import Field
 from nvsaug.render.sampler import OccupancyGrid, coarse_weights, resample
 
@@ -38,12 +39,19 @@ class RayBundle:
     image_idx: torch.Tensor | None  # (R,) long, or None = mean appearance
 
 
-def composite(sigma, rgb, t0, t1, scale, medium=None, background=None, lamp=None, cos_phi=None, lamp_logit=None):
+def composite(sigma, rgb, t0, t1, scale, medium=None, background=None, lamp=None, cos_phi=None, lamp_logit=None,
+              ext=None):
     """Composite (R,K) densities (per normalised unit) and (R,K,3) colours; returns rgb, weights, acc, s_mid.
 
     ``lamp`` (:class:`nvsaug.render.lamp.Lamp`) lights the colours first, ``c ⊙ L(s̄_i, φ)``, with ``cos_phi`` (R,)
-    the rays' angle to the optical axis and ``lamp_logit`` (R,K) the per-point share offsets δ (or None)."""
+    the rays' angle to the optical axis and ``lamp_logit`` (R,K) the per-point share offsets δ (or None).
+    ``ext``: the compiled module; through water on the CPU it then composites in C++
+    (:mod:`nvsaug.render.composite_train`, gradients included); None: torch throughout (the reference)."""
     s0, s1 = t0 * scale, t1 * scale
+    if medium is not None and composite_train.usable(ext, sigma, rgb, t0, t1):
+        out, w, acc = composite_train.water_composite(ext, sigma, rgb, t0, t1, scale, medium, lamp, cos_phi,
+                                                      lamp_logit)
+        return out, w, acc, 0.5 * (s0 + s1)
     delta = (s1 - s0).clamp_min(0)
     if lamp is not None:
         rgb = rgb * lamp.light(0.5 * (s0 + s1), cos_phi, medium[0] if medium is not None else None, lamp_logit)
@@ -152,7 +160,7 @@ def render_rays(field: Field, grid: OccupancyGrid, rays: RayBundle, edges: torch
         return {"rgb": out, "acc": acc, "depth": depth, "depth_std": std, "weights": None, "t0": t0, "t1": t1,
                 "n_coarse": n_coarse, "n_fine": R * K, "lamp_logit": lamp_logit}
     out, w, acc, s_mid = composite(sigma, rgb, t0, t1, scale, field.medium(), field.background, field.lamp,
-                                   rays.z_scale, lamp_logit)
+                                   rays.z_scale, lamp_logit, ext=field.grid._ext if field.grid.fused_active else None)
     if gain is not None:
         out = out * gain
     z = rays.z_scale[:, None] * s_mid

@@ -278,11 +278,24 @@ std::vector<torch::Tensor> composite_infer(torch::Tensor sigma, torch::Tensor rg
                                            torch::Tensor zscale, double scale, torch::Tensor medium,
                                            torch::Tensor background, torch::Tensor lamp, torch::Tensor lamp_logit,
                                            torch::Tensor gain);
+// composite_train.cpp
+std::vector<torch::Tensor> composite_train_forward(torch::Tensor sigma, torch::Tensor rgb, torch::Tensor t0,
+                                                   torch::Tensor t1, double scale, torch::Tensor medium,
+                                                   torch::Tensor ab, torch::Tensor sp, torch::Tensor logit,
+                                                   std::vector<double> consts);
+std::vector<torch::Tensor> composite_train_backward(torch::Tensor sigma, torch::Tensor rgb, torch::Tensor t0,
+                                                    torch::Tensor t1, double scale, torch::Tensor medium,
+                                                    torch::Tensor ab, torch::Tensor sp, torch::Tensor logit,
+                                                    std::vector<double> consts, torch::Tensor g_out,
+                                                    torch::Tensor g_w, torch::Tensor g_acc);
 
 PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
   m.def("forward", &hashgrid_forward, "hash-grid encoding forward (CPU, OpenMP)");
   m.def("backward", &hashgrid_backward, "hash-grid encoding backward w.r.t. the table (CPU, OpenMP)");
   m.def("march", &march, "occupied candidate samples along rays");
   m.def("composite", &composite_infer, "volume compositing without gradients (medium, lamp, exposure, depth)");
+  m.def("composite_train_forward", &composite_train_forward,
+        "volume compositing through water (and the lamp), for training");
+  m.def("composite_train_backward", &composite_train_backward, "its gradients (sigma, colours, medium, lamp)");
   m.def("num_threads", []() { return omp_get_max_threads(); });
 }
