@@ -39,6 +39,11 @@ class RayBundle:
     image_idx: torch.Tensor | None  # (R,) long, or None = mean appearance
 
 
+def compiled(field: Field):
+    """The compiled module of the field's kernels where they run (CPU, built), else None (torch)."""
+    return field.grid._ext if field.grid.fused_active else None
+
+
 def composite(sigma, rgb, t0, t1, scale, medium=None, background=None, lamp=None, cos_phi=None, lamp_logit=None,
               ext=None):
     """Composite (R,K) densities (per normalised unit) and (R,K,3) colours; returns rgb, weights, acc, s_mid.
@@ -91,7 +96,7 @@ def fused_composite_ext(field: Field, sigma: torch.Tensor):
     float32), else None (training, CUDA, no compiler: the torch path)."""
     if torch.is_grad_enabled() or sigma.device.type != "cpu" or sigma.dtype != torch.float32:
         return None
-    ext = field.grid._ext if field.grid.fused_active else None
+    ext = compiled(field)
     return ext if ext is not None and hasattr(ext, "composite") else None
 
 
@@ -113,7 +118,7 @@ def composite_fused(ext, field: Field, sigma, rgb, t0, t1, scale, z_scale, lamp_
 def coarse_pass(field: Field, grid: OccupancyGrid, origins: torch.Tensor, dirs: torch.Tensor, edges: torch.Tensor,
                 termination_T: float) -> tuple[torch.Tensor, torch.Tensor]:
     """Coarse weights and mask (R,S) of the candidate bins (:func:`nvsaug.render.sampler.coarse_weights`)."""
-    ext = field.grid._ext if field.grid.fused_active else None
+    ext = compiled(field)
     return coarse_weights(field.density, grid, origins, dirs, edges, termination_T, ext=ext)
 
 
@@ -160,7 +165,7 @@ def render_rays(field: Field, grid: OccupancyGrid, rays: RayBundle, edges: torch
         return {"rgb": out, "acc": acc, "depth": depth, "depth_std": std, "weights": None, "t0": t0, "t1": t1,
                 "n_coarse": n_coarse, "n_fine": R * K, "lamp_logit": lamp_logit}
     out, w, acc, s_mid = composite(sigma, rgb, t0, t1, scale, field.medium(), field.background, field.lamp,
-                                   rays.z_scale, lamp_logit, ext=field.grid._ext if field.grid.fused_active else None)
+                                   rays.z_scale, lamp_logit, ext=compiled(field))
     if gain is not None:
         out = out * gain
     z = rays.z_scale[:, None] * s_mid

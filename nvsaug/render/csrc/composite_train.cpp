@@ -132,24 +132,26 @@ LampTerms<T> lamp_terms(const torch::Tensor& ab, const torch::Tensor& sp, const 
 
 // one ray's per-sample terms: T_i, w_i, δ_i, s̄_i, s0_i and, channel-major ([c·K + i]), e^{−σ_attn s̄_i},
 // e^{−σ_bs s0_i}, q_i and ∂q_i/∂a; with the lamp, per channel the colour factor L^{1/γ}, ∂L^{1/γ}/∂L (0 where L is
-// held at L_min), fE and m, and per sample 1 − tanh²(ℓ/δ_max)
+// held at L_min), fE and m, and per sample tanh(ℓ/δ_max)
 template <typename T>
 struct RayTerms {
   std::vector<T> buf;
   int64_t K;
-  T *Tv, *w, *delta, *smid, *s0, *dth, *E, *e0, *q, *dq, *Lg, *P, *fE, *m;
+  T *Tv, *w, *delta, *smid, *s0, *th, *E, *e0, *q, *dq, *Lg, *P, *fE, *m;
   T logT_end = 0;
   explicit RayTerms(int64_t K_) : buf(30 * K_), K(K_) {
     T* p = buf.data();
-    for (T** a : {&Tv, &w, &delta, &smid, &s0, &dth}) { *a = p; p += K; }
+    for (T** a : {&Tv, &w, &delta, &smid, &s0, &th}) { *a = p; p += K; }
     for (T** a : {&E, &e0, &q, &dq, &Lg, &P, &fE, &m}) { *a = p; p += 3 * K; }
   }
 
-  // one channel of the lamp's terms; the local share and γ as template flags keep the loop free of branches
+  // one channel of the lamp's terms; the local share and γ as template flags keep the loop free of branches. Not
+  // inlined: inlined into the forward's ray loop, gcc 12 left the per-point loop scalar (7.3 against 1.2 ms)
   template <bool kLocal, bool kGamma>
-  void lamp_channel(const LampTerms<T>& lp, int c, T sp, const T* __restrict ll, T att) {
+  __attribute__((noinline)) void lamp_channel(const LampTerms<T>& lp, int c, T sp, T att) {
     const int64_t n = K;
     const T* __restrict smid_ = smid;
+    const T* __restrict th_ = th;
     T* __restrict Lg_ = Lg + c * K;
     T* __restrict P_ = P + c * K;
     T* __restrict fE_ = fE + c * K;
@@ -164,8 +166,7 @@ struct RayTerms {
       const T g = sp * fe;
       T L, mi = 0, keep = 1;
       if constexpr (kLocal) {
-        const T th = T(1) - T(2) / (exp_t(T(2) * ll[i] / lmax) + T(1));   // tanh(ℓ/δ_max)
-        mi = T(1) / (T(1) + exp_t(-(z0 + lmax * th)));
+        mi = T(1) / (T(1) + exp_t(-(z0 + lmax * th_[i])));
         const T raw = S * (T(1) - mi + mi * g);
         keep = raw < lmin ? T(0) : T(1);
         L = std::max(raw, lmin);
@@ -186,23 +187,20 @@ struct RayTerms {
 
   void fill_lamp(const LampTerms<T>& lp, int64_t r, const T* attn) {
     const T sp = lp.sp[r];
-    const T* ll = lp.local ? lp.logit + r * K : nullptr;
-    const bool gamma = lp.inv_gamma != T(1);
-    for (int c = 0; c < 3; ++c) {
-      if (ll && gamma) lamp_channel<true, true>(lp, c, sp, ll, attn[c]);
-      else if (ll) lamp_channel<true, false>(lp, c, sp, ll, attn[c]);
-      else if (gamma) lamp_channel<false, true>(lp, c, sp, ll, attn[c]);
-      else lamp_channel<false, false>(lp, c, sp, ll, attn[c]);
-    }
-    if (ll) {
+    if (lp.local) {                                  // tanh(ℓ/δ_max), once per sample for the three channels
+      const T* __restrict ll = lp.logit + r * K;
+      T* __restrict th_ = th;
       const int64_t n = K;
       const T lmax = lp.local_max;
-      T* __restrict dth_ = dth;
 #pragma omp simd
-      for (int64_t i = 0; i < n; ++i) {
-        const T th = T(1) - T(2) / (exp_t(T(2) * ll[i] / lmax) + T(1));
-        dth_[i] = T(1) - th * th;                          // dδ/dℓ
-      }
+      for (int64_t i = 0; i < n; ++i) th_[i] = T(1) - T(2) / (exp_t(T(2) * ll[i] / lmax) + T(1));
+    }
+    const bool gamma = lp.inv_gamma != T(1);
+    for (int c = 0; c < 3; ++c) {
+      if (lp.local && gamma) lamp_channel<true, true>(lp, c, sp, attn[c]);
+      else if (lp.local) lamp_channel<true, false>(lp, c, sp, attn[c]);
+      else if (gamma) lamp_channel<false, true>(lp, c, sp, attn[c]);
+      else lamp_channel<false, false>(lp, c, sp, attn[c]);
     }
   }
 
@@ -375,7 +373,7 @@ void backward_impl(const T* sg, const T* cl, const T* a0, const T* a1, const T* 
         }
         const T g_sd = G * (Ti - w) - Sw - sB;         // T_{i+1} = T_i − w_i
         out.gs[r * K + i] = g_sd * rt.delta[i] / sc + gsig_q / sc;
-        if (lp.local) out.glogit[r * K + i] = g_delta * rt.dth[i];
+        if (lp.local) out.glogit[r * K + i] = g_delta * (T(1) - rt.th[i] * rt.th[i]);   // dδ/dℓ = 1 − tanh²
         Sw += G * w;
       }
       if (lp.on) out.gsp[r] = g_sp;
