@@ -27,7 +27,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from nvsaug.errors import ConfigError
-from nvsaug.render.blocked_mlp import blocked_mlps
+from nvsaug.render.blocked_mlp import blocked_mlps, linear, onednn_linear
 from nvsaug.render.config import FieldConfig
 from nvsaug.render.contraction import contract  # noqa: F401 - re-exported
 from nvsaug.render.encoding import HashGrid, sh_encode
@@ -113,23 +113,18 @@ _ROW_BLOCK = 16384      # rows per pass through all layers (hidden activations s
 COLOUR_MIN_WEIGHT = 1e-5  # renders: samples with a compositing weight at most this get no colour (Field.render_forward)
 
 
-def _onednn_chain(linears: list[nn.Linear], h: torch.Tensor) -> torch.Tensor:
+def _chain(linears: list[nn.Linear], h: torch.Tensor) -> torch.Tensor:
+    """The layers on ``h`` (bf16 or fp32), ReLU between, through :func:`nvsaug.render.blocked_mlp.linear`. oneDNN
+    builds a kernel per shape: rows are padded to a multiple of ``_ROW_BUCKET`` so that its cache stays warm (fp32
+    matmuls of varying row counts measured 3× slower unpadded, 0.8× MKL's padded)."""
     n = h.shape[0]
-    pad = -n % _ROW_BUCKET
+    pad = -n % _ROW_BUCKET if onednn_linear(h.dtype) else 0
     if pad:
         h = torch.nn.functional.pad(h, (0, 0, 0, pad))
     for i, lin in enumerate(linears):
-        W, b = _bf16_params(lin)
-        h = torch.ops.mkldnn._linear_pointwise(h, W, b, "relu" if i < len(linears) - 1 else "none", [], "")
+        W, b = _bf16_params(lin) if h.dtype == torch.bfloat16 else (lin.weight, lin.bias)
+        h = linear(h, W, b, relu=i < len(linears) - 1)
     return h[:n]
-
-
-def _fp32_chain(linears: list[nn.Linear], h: torch.Tensor) -> torch.Tensor:
-    for i, lin in enumerate(linears):
-        h = torch.addmm(lin.bias, h, lin.weight.t())
-        if i < len(linears) - 1:
-            h.relu_()
-    return h
 
 
 def run_mlp(seq: nn.Sequential, h: torch.Tensor, mode: str) -> torch.Tensor:
@@ -142,16 +137,16 @@ def run_mlp(seq: nn.Sequential, h: torch.Tensor, mode: str) -> torch.Tensor:
             return seq(h)
     linears = [m for m in seq if isinstance(m, nn.Linear)]
     if mode == "onednn":
-        h, chain, dt = h.to(torch.bfloat16), _onednn_chain, torch.bfloat16
+        h, dt = h.to(torch.bfloat16), torch.bfloat16
     elif mode == "blocked":
-        h, chain, dt = h.float(), _fp32_chain, torch.float32
+        h, dt = h.float(), torch.float32
     else:
         raise ValueError(f"run_mlp: unknown mode {mode!r}")
     if h.shape[0] <= _ROW_BLOCK:
-        return chain(linears, h)
+        return _chain(linears, h)
     out = torch.empty(h.shape[0], linears[-1].out_features, dtype=dt, device=h.device)
     for s in range(0, h.shape[0], _ROW_BLOCK):
-        out[s:s + _ROW_BLOCK] = chain(linears, h[s:s + _ROW_BLOCK])
+        out[s:s + _ROW_BLOCK] = _chain(linears, h[s:s + _ROW_BLOCK])
     return out
 
 
@@ -247,6 +242,18 @@ class Field(nn.Module):
             return None
         return F.linear(geo.to(self.lamp_head.weight.dtype), self.lamp_head.weight, self.lamp_head.bias)[:, 0]
 
+    def _read_outs(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """The linear read-outs of the density MLP's output d = [d₀, g] that the training path needs, as one
+        (M, 1 + geo) matrix and (M,) bias: row 0 picks d₀ (σ = exp(d₀ − 1)); row 1, with a per-point lamp share, is
+        the lamp head [0, w]·d + b = δ (:meth:`lamp_logit`). Gradients reach the lamp head through it."""
+        w = self.density_mlp[-1].weight
+        pick = torch.zeros(1, w.shape[0], dtype=w.dtype, device=w.device)
+        pick[0, 0] = 1.0
+        if self.lamp_head is None:
+            return pick, pick.new_zeros(1)
+        return (torch.cat([pick, F.pad(self.lamp_head.weight.to(w.dtype), (1, 0))]),
+                torch.cat([pick.new_zeros(1), self.lamp_head.bias.to(w.dtype)]))
+
     def forward(self, x: torch.Tensor, d: torch.Tensor, app: torch.Tensor
                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """σ (R,K), rgb (R,K,3) and the lamp-share offsets δ (R,K) (None without a per-point share,
@@ -270,15 +277,19 @@ class Field(nn.Module):
         w_geo = F.pad(first.weight[:, :g], (1, 0))
         if x.device.type == "cpu":                     # fp32 or bf16 (where autocast would be): blocks of rows
             per_ray = F.linear(per_ray_in, first.weight[:, g:], first.bias)
-            h_density, logits = blocked_mlps(enc, per_ray, w_geo, K, self.density_mlp,
-                                             [m for m in self.colour_mlp[2:] if isinstance(m, nn.Linear)],
-                                             dtype=torch.bfloat16 if mode == "autocast" else first.weight.dtype)
-        else:
-            with torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=mode == "autocast"):
-                per_ray = F.linear(per_ray_in, first.weight[:, g:], first.bias)
-                h_density = self.density_out(enc, mode)
-                h = F.linear(h_density, w_geo).reshape(R, K, -1) + per_ray[:, None, :]
-                logits = self.colour_mlp[2:](torch.relu(h).reshape(R * K, -1))
+            w_head, b_head = self._read_outs()
+            heads, logits = blocked_mlps(enc, per_ray, w_geo, w_head, b_head, K, self.density_mlp,
+                                         [m for m in self.colour_mlp[2:] if isinstance(m, nn.Linear)],
+                                         dtype=torch.bfloat16 if mode == "autocast" else first.weight.dtype)
+            sigma = trunc_exp(heads[:, 0].to(x.dtype) - 1.0)
+            rgb = torch.sigmoid(logits.to(x.dtype))
+            delta = heads[:, 1].to(x.dtype).reshape(R, K) if self.lamp_head is not None else None
+            return sigma.reshape(R, K), rgb.reshape(R, K, 3), delta
+        with torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=mode == "autocast"):
+            per_ray = F.linear(per_ray_in, first.weight[:, g:], first.bias)
+            h_density = self.density_out(enc, mode)
+            h = F.linear(h_density, w_geo).reshape(R, K, -1) + per_ray[:, None, :]
+            logits = self.colour_mlp[2:](torch.relu(h).reshape(R * K, -1))
         sigma, geo = trunc_exp(h_density[:, 0].to(x.dtype) - 1.0), h_density[:, 1:]
         rgb = torch.sigmoid(logits.to(x.dtype))
         delta = self.lamp_logit(geo)

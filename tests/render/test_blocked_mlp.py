@@ -39,11 +39,19 @@ def _outputs_and_grads(fn, field, x, d, idx):
     return [sigma.detach(), rgb.detach(), delta.detach()], grads
 
 
-@pytest.mark.parametrize("dtype,mlp,tol", [(torch.float64, "fp32", 1e-11), (torch.float32, "fp32", 2e-5),
-                                           (torch.float32, "bf16", 2e-2)])
-def test_blocked_training_mlps_match_eager_autograd(monkeypatch, dtype, mlp, tol):
-    """fp32 (float64 parameters too) against eager autograd; bf16 against eager autocast, to bf16 rounding."""
+@pytest.mark.parametrize("dtype,mlp,tol,matmuls", [
+    (torch.float64, "fp32", 1e-11, "auto"), (torch.float32, "fp32", 2e-5, "onednn"),
+    (torch.float32, "fp32", 2e-5, "onednn+mkl-wgrad"), (torch.float32, "fp32", 2e-5, "mkl"),
+    (torch.float32, "bf16", 2e-2, "auto")])
+def test_blocked_training_mlps_match_eager_autograd(monkeypatch, dtype, mlp, tol, matmuls):
+    """fp32 (float64 parameters too) against eager autograd; bf16 against eager autocast, to bf16 rounding. fp32
+    with each matmul route: oneDNN throughout, oneDNN with MKL's weight gradients (the AVX2 rule), MKL throughout."""
     monkeypatch.setenv("NVSAUG_MLP_PRECISION", mlp)     # this MLP path on any CPU (bf16 emulated where not native)
+    if matmuls != "auto":
+        if matmuls != "mkl" and not blocked_mlp.onednn_linear(torch.float32):
+            pytest.skip("torch without oneDNN's linear")
+        monkeypatch.setattr(blocked_mlp, "USE_ONEDNN", matmuls != "mkl")
+        monkeypatch.setattr(blocked_mlp, "USE_ONEDNN_WGRAD", matmuls == "onednn")
     torch.manual_seed(0)
     conf = FieldConfig(max_resolution=256, lamp=True, water_medium=True, appearance_dim=4, train_dtype="float32")
     field = Field(conf, n_images=5).to(dtype)
@@ -86,8 +94,10 @@ def test_blocked_mlps_pass_gradcheck():
     enc = torch.randn(4 * k, 4, dtype=torch.float64, requires_grad=True)
     per_ray = torch.randn(4, 5, dtype=torch.float64, requires_grad=True)
     w_geo = torch.randn(5, 3, dtype=torch.float64, requires_grad=True)
+    w_head = torch.randn(2, 3, dtype=torch.float64, requires_grad=True)
+    b_head = torch.randn(2, dtype=torch.float64, requires_grad=True)
 
-    def f(enc, per_ray, w_geo):
-        return blocked_mlp.blocked_mlps(enc, per_ray, w_geo, k, dens, col, row_block=2 * k)
+    def f(enc, per_ray, w_geo, w_head, b_head):
+        return blocked_mlp.blocked_mlps(enc, per_ray, w_geo, w_head, b_head, k, dens, col, row_block=2 * k)
 
-    assert torch.autograd.gradcheck(f, (enc, per_ray, w_geo))
+    assert torch.autograd.gradcheck(f, (enc, per_ray, w_geo, w_head, b_head))
