@@ -8,10 +8,14 @@ Forward and backward run a block of rows through every layer before the next blo
 activations and their gradients stay in cache; eager autograd streams each (B, 64) tensor through memory once per
 op. The matmuls run in ``dtype`` (bf16 where autocast would use it); d, the logits and every gradient come back in
 the parameters' dtype, and the per-block weight gradients are summed in it. In fp32 the result equals eager
-autograd up to float rounding (the sums' order); in bf16 it is eager autocast's up to bf16 rounding.
+autograd up to float rounding (the sums' order); in bf16 it is eager autocast's up to bf16 rounding. The linear
+read-outs of d that the caller needs (σ's d₀, the lamp head) are taken inside the blocks, so that no (B, 1 + geo)
+output and its gradient's copies cross the autograd boundary. On x86-64 the matmuls go through oneDNN (:func:`linear`).
 """
 
 from __future__ import annotations
+
+import platform
 
 import torch
 from torch import nn
@@ -20,8 +24,10 @@ from torch import nn
 TRAIN_ROW_BLOCK = 8192
 
 _relu_grad = torch.ops.aten.threshold_backward
-#: oneDNN's linear (torch's CPU inductor kernel), where this torch has it; :func:`_linear` falls back to addmm
-_ONEDNN_LINEAR = (getattr(torch.ops.mkldnn, "_linear_pointwise", None) if torch.backends.mkldnn.is_available()
+#: oneDNN's linear (the kernel of torch's CPU compiler) on x86-64 where this torch has it; :func:`linear` falls back
+#: to addmm (elsewhere, e.g. aarch64, oneDNN's fp32 rate was not measured)
+_ONEDNN_LINEAR = (getattr(torch.ops.mkldnn, "_linear_pointwise", None)
+                  if torch.backends.mkldnn.is_available() and platform.machine().lower() in ("x86_64", "amd64")
                   else None)
 USE_ONEDNN = True
 _ONEDNN_DTYPES = (torch.float32, torch.bfloat16)
@@ -35,8 +41,8 @@ def onednn_linear(dtype: torch.dtype) -> bool:
 def linear(h: torch.Tensor, w: torch.Tensor, b: torch.Tensor | None, relu: bool = False,
            add: torch.Tensor | None = None) -> torch.Tensor:
     """``h·wᵀ + b`` (+ ``add``; ReLU'd if ``relu``) for ``w`` (out, in), on the CPU. oneDNN's kernel where torch has
-    it: in fp32 about 2× the MKL matmul's rate on the fine pass's (8192 × 64) blocks (MKL ran its AVX2 path on an
-    AVX-512 EPYC; with oneDNN capped at AVX2, 1.1×); else ``addmm``."""
+    it: in fp32 on an AVX-512 EPYC, 228 GFLOP/s on the fine pass's (8192 × 64)·(64 × 64) blocks against MKL's 117
+    (1.1–1.3× MKL's with oneDNN capped at AVX2); else ``addmm``."""
     if onednn_linear(h.dtype):
         if add is not None:
             return _ONEDNN_LINEAR.binary(h, add, w, b, "add")
@@ -73,8 +79,8 @@ def _forward_block(enc: torch.Tensor, per_ray: torch.Tensor, k: int, density: li
     return d, h, inputs
 
 
-#: weight gradients through oneDNN (≈ 1.7× MKL's at the fine pass's blocks, their layout conversions included) on a
-#: CPU with AVX-512; with AVX2 only, MKL's were faster (oneDNN capped with ONEDNN_MAX_CPU_ISA=AVX2)
+#: weight gradients through oneDNN on a CPU with AVX-512: its layout conversions included, the fp32 training step
+#: 5 % shorter than with MKL's; with oneDNN capped at AVX2 (ONEDNN_MAX_CPU_ISA=AVX2), 6 % longer
 USE_ONEDNN_WGRAD = torch.backends.cpu.get_cpu_capability() == "AVX512"
 
 
