@@ -3,7 +3,7 @@
 glibc hands a freed block above its mmap threshold back to the system, and trims the top of its heap beyond the
 trim threshold; the next allocation of that size then faults every page in again. A training step allocates and
 frees its (73,728 × 24..64) tensors, and oneDNN's weight gradients convert each (8,192 × 64) block to its own layout:
-4,000–5,400 minor page faults a step (fp32, 2026-12-25). With the mmap threshold at 32 MiB (glibc's largest) and the
+4,000–8,700 minor page faults a step (fp32, 2026-12-25). With the mmap threshold at 32 MiB (glibc's largest) and the
 trim threshold at 1 GiB, the same step faulted no page and took 110 → 90, 87 → 83 and 119 → 83 ms in three
 alternating process pairs. The memory a job frees stays with the process until it exits (up to the trim threshold at
 the heap's top). A user's own ``MALLOC_MMAP_THRESHOLD_``, ``MALLOC_TRIM_THRESHOLD_`` or ``GLIBC_TUNABLES``, or
