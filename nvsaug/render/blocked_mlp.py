@@ -87,7 +87,7 @@ USE_ONEDNN_WGRAD = torch.backends.cpu.get_cpu_capability() == "AVX512"
 def _add_product(acc: torch.Tensor, g: torch.Tensor, a: torch.Tensor, acc_bias: torch.Tensor | None = None) -> None:
     """``acc += gᵀ·a`` (a weight gradient) with ``acc`` in the parameters' dtype, ``g``, ``a`` in the compute dtype;
     ``acc_bias += Σ_rows g`` where given."""
-    if USE_ONEDNN_WGRAD and USE_ONEDNN and _ONEDNN_LINEAR is not None and acc.dtype == g.dtype == torch.float32:
+    if USE_ONEDNN_WGRAD and acc.dtype == g.dtype == torch.float32 and onednn_linear(g.dtype):
         gw, gb = torch.ops.aten.mkldnn_linear_backward_weights(g.to_mkldnn(), a.to_mkldnn(), acc, acc_bias is not None)
         acc.add_(gw)
         if acc_bias is not None:
@@ -170,9 +170,7 @@ class _BlockedMLPs(torch.autograd.Function):
             s0, s1 = r0 * k, r1 * k
             inputs = saved_inputs[b * per_block:(b + 1) * per_block]
             g_h = g_heads[s0:s1]
-            d = inputs[nd].to(w_head.dtype)
-            grads["w_head"].addmm_(g_h.t(), d)
-            grads["b_head"].add_(g_h.sum(0))
+            _add_product(grads["w_head"], g_h, inputs[nd].to(w_head.dtype), grads["b_head"])
             g_d = torch.mm(g_h, w_head).to(w_geo.dtype)
             g_enc[s0:s1], g_per_ray[r0:r1] = _backward_block(g_d, g_logits[s0:s1], inputs, k, density_t,
                                                              w_geo_t, colour_t, grads)

@@ -243,7 +243,7 @@ class Field(nn.Module):
         return F.linear(geo.to(self.lamp_head.weight.dtype), self.lamp_head.weight, self.lamp_head.bias)[:, 0]
 
     def _read_outs(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """The linear read-outs of the density MLP's output d = [d₀, g] that the training path needs, as one
+        """The linear read-outs of the density MLP's output d = [d₀, g] that :meth:`forward` needs, as one
         (M, 1 + geo) matrix and (M,) bias: row 0 picks d₀ (σ = exp(d₀ − 1)); row 1, with a per-point lamp share, is
         the lamp head [0, w]·d + b = δ (:meth:`lamp_logit`). Gradients reach the lamp head through it."""
         w = self.density_mlp[-1].weight
@@ -275,25 +275,23 @@ class Field(nn.Module):
         # W_g·g as [0, W_g]·[d₀, g] on the density MLP's whole output d: a contiguous operand with 16 columns,
         # not a 15-column view (measured: the layer's forward + backward matmuls 10.8 → 5.8 ms at 73,728 rows)
         w_geo = F.pad(first.weight[:, :g], (1, 0))
+        w_head, b_head = self._read_outs()
         if x.device.type == "cpu":                     # fp32 or bf16 (where autocast would be): blocks of rows
             per_ray = F.linear(per_ray_in, first.weight[:, g:], first.bias)
-            w_head, b_head = self._read_outs()
             heads, logits = blocked_mlps(enc, per_ray, w_geo, w_head, b_head, K, self.density_mlp,
                                          [m for m in self.colour_mlp[2:] if isinstance(m, nn.Linear)],
                                          dtype=torch.bfloat16 if mode == "autocast" else first.weight.dtype)
-            sigma = trunc_exp(heads[:, 0].to(x.dtype) - 1.0)
-            rgb = torch.sigmoid(logits.to(x.dtype))
-            delta = heads[:, 1].to(x.dtype).reshape(R, K) if self.lamp_head is not None else None
-            return sigma.reshape(R, K), rgb.reshape(R, K, 3), delta
-        with torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=mode == "autocast"):
-            per_ray = F.linear(per_ray_in, first.weight[:, g:], first.bias)
-            h_density = self.density_out(enc, mode)
-            h = F.linear(h_density, w_geo).reshape(R, K, -1) + per_ray[:, None, :]
-            logits = self.colour_mlp[2:](torch.relu(h).reshape(R * K, -1))
-        sigma, geo = trunc_exp(h_density[:, 0].to(x.dtype) - 1.0), h_density[:, 1:]
+        else:
+            with torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=mode == "autocast"):
+                per_ray = F.linear(per_ray_in, first.weight[:, g:], first.bias)
+                h_density = self.density_out(enc, mode)
+                h = F.linear(h_density, w_geo).reshape(R, K, -1) + per_ray[:, None, :]
+                logits = self.colour_mlp[2:](torch.relu(h).reshape(R * K, -1))
+            heads = F.linear(h_density.to(w_head.dtype), w_head, b_head)
+        sigma = trunc_exp(heads[:, 0].to(x.dtype) - 1.0)
         rgb = torch.sigmoid(logits.to(x.dtype))
-        delta = self.lamp_logit(geo)
-        return sigma.reshape(R, K), rgb.reshape(R, K, 3), None if delta is None else delta.reshape(R, K)
+        delta = heads[:, 1].to(x.dtype).reshape(R, K) if self.lamp_head is not None else None
+        return sigma.reshape(R, K), rgb.reshape(R, K, 3), delta
 
     def _forward_blocks(self, x: torch.Tensor, per_ray_in: torch.Tensor, mode: str
                         ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:

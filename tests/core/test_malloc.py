@@ -4,6 +4,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 from nvsaug._malloc import OPT_OUT, wanted
 
 # four 8 MiB arrays allocated, touched and freed together, 20 times (as a training step's tensors are): the minor
@@ -37,7 +39,7 @@ def test_a_users_settings_and_the_opt_out_leave_the_allocator_alone():
 
 def test_import_keeps_freed_blocks_so_a_repeated_allocation_faults_no_page():
     if not sys.platform.startswith("linux"):
-        return
+        pytest.skip("glibc's allocator: Linux only")
     kept, system = _faults(), _faults(**{OPT_OUT: "system"})
     # glibc's defaults trim the heap's top after each round and fault ≈ 2,000 pages in again (measured 40,586 in
     # the 20 rounds); kept: none
